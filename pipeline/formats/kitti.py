@@ -1,0 +1,377 @@
+"""KITTI tracking formats: labels / results, calibration, AB3DMOT detection files, pose files.
+
+Readers return column arrays and raise `InputError` naming file and line for malformed input.
+Writers write to a temporary file and rename it, so a failed write leaves nothing half written.
+
+Frames. KITTI boxes live in the rectified camera frame (x right, y down, z forward) as
+`h w l x y z ry` with (x, y, z) the centre of the bottom face and `ry` the yaw about y.
+mot3d's algorithms use the *ego frame* (x forward, y left, z up) with boxes as
+`x y z l w h yaw`, (x, y, z) the geometric centre and yaw about z (0 = facing x).
+`kitti_to_ego_boxes` / `ego_to_kitti_boxes` convert between the two exactly (an axis
+permutation, no calibration involved).
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError
+
+# ego = CAM_TO_EGO @ cam   (x_e = z_c, y_e = -x_c, z_e = -y_c)
+CAM_TO_EGO = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+DETECTION_COLUMNS = ("frame", "type", "x1", "y1", "x2", "y2", "score", "h", "w", "l", "x", "y", "z", "ry", "alpha")
+DETECTION_TYPES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
+DETECTION_TYPE_IDS = {name: code for code, name in DETECTION_TYPES.items()}
+LABEL_FIELDS = 17  # frame id type truncated occluded alpha x1 y1 x2 y2 h w l x y z ry
+RESULT_FIELDS = 18  # label fields + score
+
+
+def wrap_angle(a):
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def kitti_to_ego_boxes(hwl: np.ndarray, xyz: np.ndarray, ry: np.ndarray) -> np.ndarray:
+    """KITTI camera boxes (h w l, bottom-centre x y z, ry) -> ego boxes (N, 7) `x y z l w h yaw`."""
+    hwl = np.asarray(hwl, dtype=float).reshape(-1, 3)
+    xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
+    out = np.empty((len(hwl), 7))
+    out[:, 0] = xyz[:, 2]
+    out[:, 1] = -xyz[:, 0]
+    out[:, 2] = -xyz[:, 1] + hwl[:, 0] / 2.0
+    out[:, 3] = hwl[:, 2]
+    out[:, 4] = hwl[:, 1]
+    out[:, 5] = hwl[:, 0]
+    out[:, 6] = wrap_angle(-np.asarray(ry, dtype=float).reshape(-1) - np.pi / 2.0)
+    return out
+
+
+def ego_to_kitti_boxes(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ego boxes (N, 7) -> (hwl, bottom-centre xyz, ry in [-pi, pi)) in the KITTI camera frame."""
+    boxes = np.asarray(boxes, dtype=float).reshape(-1, 7)
+    hwl = boxes[:, [5, 4, 3]].copy()
+    xyz = np.stack([-boxes[:, 1], -(boxes[:, 2] - boxes[:, 5] / 2.0), boxes[:, 0]], axis=1)
+    ry = wrap_angle(-boxes[:, 6] - np.pi / 2.0)
+    return hwl, xyz, ry
+
+
+# ----------------------------------------------------------------------------------------------
+# Tracking labels and results
+
+
+@dataclass
+class TrackingTable:
+    """Rows of a KITTI tracking label file (17 fields) or result file (18 fields, + score)."""
+
+    path: str
+    line: np.ndarray  # 1-based source line of each row
+    frame: np.ndarray
+    track_id: np.ndarray
+    obj_type: np.ndarray  # str, as written (e.g. "Car", "DontCare")
+    truncated: np.ndarray
+    occluded: np.ndarray
+    alpha: np.ndarray
+    bbox2d: np.ndarray  # (N, 4) x1 y1 x2 y2 in pixels
+    hwl: np.ndarray  # (N, 3)
+    xyz: np.ndarray  # (N, 3) bottom centre, camera frame
+    ry: np.ndarray
+    score: np.ndarray  # nan for labels
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def select(self, mask: np.ndarray) -> "TrackingTable":
+        return TrackingTable(self.path, *(getattr(self, f)[mask] for f in _TABLE_COLUMNS))
+
+
+_TABLE_COLUMNS = ("line", "frame", "track_id", "obj_type", "truncated", "occluded", "alpha", "bbox2d", "hwl", "xyz", "ry", "score")
+
+
+def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
+    """Read a KITTI tracking label file (`results=False`) or a result file with a score column."""
+    path = str(path)
+    want = RESULT_FIELDS if results else LABEL_FIELDS
+    lines, types, numbers = [], [], []
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    for number, raw in enumerate(text.splitlines(), start=1):
+        fields = raw.split()
+        if not fields:
+            continue
+        if len(fields) != want and not (not results and len(fields) == RESULT_FIELDS):
+            kind = "result" if results else "label"
+            raise InputError(f"expected {want} fields in a KITTI tracking {kind} row, found {len(fields)}", path, number)
+        try:
+            values = [float(v) for v in fields[:2]] + [float(v) for v in fields[3:]]
+        except ValueError:
+            raise InputError("non-numeric field in a KITTI tracking row", path, number) from None
+        if not all(math.isfinite(v) for v in values):
+            raise InputError("NaN or infinite value", path, number)
+        lines.append(number)
+        types.append(fields[2])
+        numbers.append(values if len(values) == RESULT_FIELDS - 1 else values + [math.nan])
+    arr = np.array(numbers, dtype=float).reshape(-1, RESULT_FIELDS - 1)
+    frame = arr[:, 0].astype(np.int64)
+    if np.any(frame != arr[:, 0]) or np.any(frame < 0):
+        bad = int(np.flatnonzero((frame != arr[:, 0]) | (frame < 0))[0])
+        raise InputError("frame must be a non-negative integer", path, lines[bad])
+    return TrackingTable(
+        path=path,
+        line=np.array(lines, dtype=np.int64),
+        frame=frame,
+        track_id=arr[:, 1].astype(np.int64),
+        obj_type=np.array(types, dtype=object),
+        truncated=arr[:, 2],
+        occluded=arr[:, 3],
+        alpha=arr[:, 4],
+        bbox2d=arr[:, 5:9],
+        hwl=arr[:, 9:12],
+        xyz=arr[:, 12:15],
+        ry=arr[:, 15],
+        score=arr[:, 16],
+    )
+
+
+def format_tracking_rows(frame, track_id, obj_type, alpha, bbox2d, hwl, xyz, ry, score) -> str:
+    """KITTI tracking result rows (truncation and occlusion written as 0, as AB3DMOT does)."""
+    rows = []
+    for i in range(len(frame)):
+        b, d, p = bbox2d[i], hwl[i], xyz[i]
+        rows.append(
+            "%d %d %s 0 0 %f %f %f %f %f %f %f %f %f %f %f %f %f\n"
+            % (frame[i], track_id[i], obj_type[i], alpha[i], b[0], b[1], b[2], b[3], d[0], d[1], d[2], p[0], p[1], p[2], ry[i], score[i])
+        )
+    return "".join(rows)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write a file whole or not at all (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+# ----------------------------------------------------------------------------------------------
+# AB3DMOT detection files
+
+
+@dataclass
+class Detections:
+    """AB3DMOT-style detections of one file: `frame,type,x1,y1,x2,y2,score,h,w,l,x,y,z,ry,alpha`."""
+
+    path: str
+    frame: np.ndarray
+    type_id: np.ndarray
+    bbox2d: np.ndarray
+    score: np.ndarray
+    hwl: np.ndarray
+    xyz: np.ndarray
+    ry: np.ndarray
+    alpha: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+
+def _detection_row_problem(fields: list[str]) -> str | None:
+    if len(fields) != len(DETECTION_COLUMNS):
+        return f"expected {len(DETECTION_COLUMNS)} comma-separated columns ({','.join(DETECTION_COLUMNS)}), found {len(fields)}"
+    try:
+        values = [float(v) for v in fields]
+    except ValueError:
+        return "non-numeric column"
+    for name, v in zip(DETECTION_COLUMNS, values):
+        if not math.isfinite(v):
+            return f"column '{name}' is {v}"
+    if values[0] < 0 or values[0] != int(values[0]):
+        return "column 'frame' must be a non-negative integer"
+    if int(values[1]) not in DETECTION_TYPES or values[1] != int(values[1]):
+        return f"column 'type' must be one of {sorted(DETECTION_TYPES)} (1 Pedestrian, 2 Car, 3 Cyclist), found {fields[1]}"
+    for name in ("h", "w", "l"):
+        v = values[DETECTION_COLUMNS.index(name)]
+        if v <= 0:
+            return f"column '{name}' (box size) must be positive, found {v}"
+    return None
+
+
+def read_detections(path: str | os.PathLike) -> Detections:
+    """Read an AB3DMOT detection file. Validates every row; errors name file:line and column."""
+    path = str(path)
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    rows = []
+    for number, raw in enumerate(text.splitlines(), start=1):
+        raw = raw.strip()
+        if not raw:
+            continue
+        fields = raw.split(",")
+        problem = _detection_row_problem(fields)
+        if problem:
+            raise InputError(problem, path, number)
+        rows.append(raw)
+    arr = np.array([r.split(",") for r in rows], dtype=float).reshape(-1, len(DETECTION_COLUMNS))
+    return Detections(
+        path=path,
+        frame=arr[:, 0].astype(np.int64),
+        type_id=arr[:, 1].astype(np.int64),
+        bbox2d=arr[:, 2:6],
+        score=arr[:, 6],
+        hwl=arr[:, 7:10],
+        xyz=arr[:, 10:13],
+        ry=arr[:, 13],
+        alpha=arr[:, 14],
+    )
+
+
+def format_detections(frame, type_id, bbox2d, score, hwl, xyz, ry, alpha) -> str:
+    rows = []
+    for i in range(len(frame)):
+        values = [*bbox2d[i], score[i], *hwl[i], *xyz[i], ry[i], alpha[i]]
+        rows.append("%d,%d," % (frame[i], type_id[i]) + ",".join("%.4f" % v for v in values) + "\n")
+    return "".join(rows)
+
+
+# ----------------------------------------------------------------------------------------------
+# Calibration and poses
+
+_CALIB_ALIASES = {"R_rect": "R0_rect", "Tr_velo_cam": "Tr_velo_to_cam", "Tr_imu_velo": "Tr_imu_to_velo"}
+_CALIB_SHAPES = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4)}
+
+
+def _homogeneous(m: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[: m.shape[0], : m.shape[1]] = m
+    return out
+
+
+@dataclass
+class Calib:
+    """A KITTI tracking calibration file. Matrices as 4x4 homogeneous transforms where rigid."""
+
+    path: str
+    P2: np.ndarray  # 3x4 projection of the left colour camera (rectified)
+    R0_rect: np.ndarray  # 4x4
+    Tr_velo_to_cam: np.ndarray  # 4x4
+    Tr_imu_to_velo: np.ndarray  # 4x4
+    matrices: dict = field(default_factory=dict)
+
+    @property
+    def cam_from_imu(self) -> np.ndarray:
+        """Rectified camera <- IMU (AB3DMOT's `C`)."""
+        return self.R0_rect @ self.Tr_velo_to_cam @ self.Tr_imu_to_velo
+
+    @property
+    def cam_from_velo(self) -> np.ndarray:
+        return self.R0_rect @ self.Tr_velo_to_cam
+
+
+def read_calib(path: str | os.PathLike) -> Calib:
+    path = str(path)
+    matrices: dict[str, np.ndarray] = {}
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    for number, raw in enumerate(text.splitlines(), start=1):
+        raw = raw.strip()
+        if not raw:
+            continue
+        key, _, rest = raw.partition(":") if ":" in raw.split()[0] else raw.partition(" ")
+        key = _CALIB_ALIASES.get(key.strip(), key.strip())
+        try:
+            values = np.array(rest.split(), dtype=float)
+        except ValueError:
+            raise InputError(f"non-numeric value in calibration entry '{key}'", path, number) from None
+        shape = _CALIB_SHAPES.get(key)
+        if shape is not None:
+            if values.size != shape[0] * shape[1]:
+                raise InputError(f"calibration entry '{key}' needs {shape[0] * shape[1]} numbers, found {values.size}", path, number)
+            values = values.reshape(shape)
+        matrices[key] = values
+    for key in ("P2", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo"):
+        if key not in matrices:
+            raise InputError(f"calibration entry '{key}' is missing", path)
+    return Calib(
+        path=path,
+        P2=matrices["P2"],
+        R0_rect=_homogeneous(matrices["R0_rect"]),
+        Tr_velo_to_cam=_homogeneous(matrices["Tr_velo_to_cam"]),
+        Tr_imu_to_velo=_homogeneous(matrices["Tr_imu_to_velo"]),
+        matrices=matrices,
+    )
+
+
+def format_calib(P2: np.ndarray, R0_rect: np.ndarray, Tr_velo_to_cam: np.ndarray, Tr_imu_to_velo: np.ndarray) -> str:
+    def row(name, m):
+        return name + ": " + " ".join("%.12e" % v for v in np.asarray(m).reshape(-1)) + "\n"
+
+    return "".join(
+        [row(f"P{i}", P2) for i in range(4)]
+        + [row("R0_rect", np.asarray(R0_rect)[:3, :3]), row("Tr_velo_to_cam", np.asarray(Tr_velo_to_cam)[:3, :4]), row("Tr_imu_to_velo", np.asarray(Tr_imu_to_velo)[:3, :4])]
+    )
+
+
+def read_poses(path: str | os.PathLike) -> np.ndarray:
+    """A pose file (one 3x4 row-major [R|t] per line) -> (N, 4, 4)."""
+    path = str(path)
+    rows = []
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    for number, raw in enumerate(text.splitlines(), start=1):
+        fields = raw.split()
+        if not fields:
+            continue
+        if len(fields) != 12:
+            raise InputError(f"a pose row needs 12 numbers (3x4 row-major), found {len(fields)}", path, number)
+        try:
+            values = [float(v) for v in fields]
+        except ValueError:
+            raise InputError("non-numeric value in a pose row", path, number) from None
+        if not all(math.isfinite(v) for v in values):
+            raise InputError("NaN or infinite value in a pose row", path, number)
+        rows.append(values)
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :] = np.array(rows, dtype=float).reshape(-1, 3, 4)
+    return poses
+
+
+def format_poses(poses: np.ndarray) -> str:
+    return "".join(" ".join("%.9f" % v for v in p[:3, :].reshape(-1)) + "\n" for p in np.asarray(poses))
+
+
+def read_seqmap(path: str | os.PathLike) -> dict[str, int]:
+    """`SSSS empty 000000 NNNNNN` lines -> {sequence: number of frames}."""
+    path = str(path)
+    seqs: dict[str, int] = {}
+    with open(path) as f:
+        for number, raw in enumerate(f, start=1):
+            fields = raw.split()
+            if not fields:
+                continue
+            if len(fields) != 4 or not fields[3].isdigit():
+                raise InputError("expected 'SSSS empty 000000 NNNNNN'", path, number)
+            seqs[fields[0]] = int(fields[3])
+    return seqs

@@ -1,0 +1,265 @@
+"""Oriented 3D boxes and their pairwise overlaps.
+
+A box is a row `x y z l w h yaw` in a z-up frame: (x, y, z) the geometric centre, l along the
+heading, w across it, h vertical, yaw the heading about z (0 = along x). Boxes are upright
+(no roll/pitch), which is what LiDAR detectors and AB3DMOT assume.
+
+Every pairwise function takes boxes (N, 7) and (M, 7) and returns an (N, M) float64 matrix in
+one call. The kernels are compiled with numba (cached on disk after the first use): the
+footprint intersection is an exact convex polygon clip (Sutherland-Hodgman) and the GIoU hull
+an exact convex hull (monotone chain), so results agree with a general polygon library to
+rounding error.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+BOX_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
+
+
+def as_boxes(boxes) -> np.ndarray:
+    arr = np.ascontiguousarray(boxes, dtype=np.float64)
+    if arr.ndim == 1 and arr.size == 0:
+        arr = arr.reshape(0, 7)
+    if arr.ndim != 2 or arr.shape[1] != 7:
+        raise ValueError(f"boxes must have shape (N, 7) [{' '.join(BOX_COLUMNS)}], got {arr.shape}")
+    return arr
+
+
+def box_corners_bev(boxes) -> np.ndarray:
+    """Footprint corners (N, 4, 2), counter-clockwise seen from above."""
+    b = as_boxes(boxes)
+    c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
+    dx = np.array([0.5, -0.5, -0.5, 0.5])[None, :] * b[:, 3:4]
+    dy = np.array([0.5, 0.5, -0.5, -0.5])[None, :] * b[:, 4:5]
+    x = b[:, 0:1] + c[:, None] * dx - s[:, None] * dy
+    y = b[:, 1:2] + s[:, None] * dx + c[:, None] * dy
+    return np.stack([x, y], axis=-1)
+
+
+def box_corners(boxes) -> np.ndarray:
+    """All 8 corners (N, 8, 3): the footprint at the bottom (0-3), then at the top (4-7)."""
+    b = as_boxes(boxes)
+    bev = box_corners_bev(b)
+    bottom = (b[:, 2] - b[:, 5] / 2.0)[:, None, None]
+    top = (b[:, 2] + b[:, 5] / 2.0)[:, None, None]
+    lower = np.concatenate([bev, np.broadcast_to(bottom, (len(b), 4, 1))], axis=2)
+    upper = np.concatenate([bev, np.broadcast_to(top, (len(b), 4, 1))], axis=2)
+    return np.concatenate([lower, upper], axis=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# compiled kernels
+
+
+@njit(cache=True, inline="always")
+def _corners(box, out):
+    c = math.cos(box[6])
+    s = math.sin(box[6])
+    hl = box[3] * 0.5
+    hw = box[4] * 0.5
+    dxs = (hl, -hl, -hl, hl)
+    dys = (hw, hw, -hw, -hw)
+    for k in range(4):
+        out[k, 0] = box[0] + c * dxs[k] - s * dys[k]
+        out[k, 1] = box[1] + s * dxs[k] + c * dys[k]
+
+
+@njit(cache=True)
+def _polygon_area(poly, n):
+    area = 0.0
+    for i in range(n):
+        j = (i + 1) % n
+        area += poly[i, 0] * poly[j, 1] - poly[j, 0] * poly[i, 1]
+    return 0.5 * abs(area)
+
+
+@njit(cache=True)
+def _intersection_area(pa, pb, buf_in, buf_out):
+    """Area of the intersection of two convex CCW quadrilaterals (Sutherland-Hodgman)."""
+    n = 4
+    for k in range(4):
+        buf_in[k, 0] = pa[k, 0]
+        buf_in[k, 1] = pa[k, 1]
+    for e in range(4):
+        ax, ay = pb[e, 0], pb[e, 1]
+        bx, by = pb[(e + 1) % 4, 0], pb[(e + 1) % 4, 1]
+        ex, ey = bx - ax, by - ay
+        m = 0
+        for i in range(n):
+            px, py = buf_in[i, 0], buf_in[i, 1]
+            qx, qy = buf_in[(i + 1) % n, 0], buf_in[(i + 1) % n, 1]
+            sp = ex * (py - ay) - ey * (px - ax)
+            sq = ex * (qy - ay) - ey * (qx - ax)
+            if sp >= 0.0:
+                buf_out[m, 0] = px
+                buf_out[m, 1] = py
+                m += 1
+                if sq < 0.0:
+                    t = sp / (sp - sq)
+                    buf_out[m, 0] = px + t * (qx - px)
+                    buf_out[m, 1] = py + t * (qy - py)
+                    m += 1
+            elif sq >= 0.0:
+                t = sp / (sp - sq)
+                buf_out[m, 0] = px + t * (qx - px)
+                buf_out[m, 1] = py + t * (qy - py)
+                m += 1
+        n = m
+        if n < 3:
+            return 0.0
+        for i in range(n):
+            buf_in[i, 0] = buf_out[i, 0]
+            buf_in[i, 1] = buf_out[i, 1]
+    return _polygon_area(buf_in, n)
+
+
+@njit(cache=True)
+def _cross(o, a, b):
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+@njit(cache=True)
+def _hull_area(pa, pb, pts, hull):
+    """Area of the convex hull of the 8 corners of two footprints (Andrew's monotone chain)."""
+    for k in range(4):
+        pts[k, 0], pts[k, 1] = pa[k, 0], pa[k, 1]
+        pts[k + 4, 0], pts[k + 4, 1] = pb[k, 0], pb[k, 1]
+    # insertion sort by (x, y): 8 points
+    for i in range(1, 8):
+        x, y = pts[i, 0], pts[i, 1]
+        j = i - 1
+        while j >= 0 and (pts[j, 0] > x or (pts[j, 0] == x and pts[j, 1] > y)):
+            pts[j + 1, 0], pts[j + 1, 1] = pts[j, 0], pts[j, 1]
+            j -= 1
+        pts[j + 1, 0], pts[j + 1, 1] = x, y
+    k = 0
+    for i in range(8):
+        while k >= 2 and _cross(hull[k - 2], hull[k - 1], pts[i]) <= 0.0:
+            k -= 1
+        hull[k, 0], hull[k, 1] = pts[i, 0], pts[i, 1]
+        k += 1
+    lower = k + 1
+    for i in range(6, -1, -1):
+        while k >= lower and _cross(hull[k - 2], hull[k - 1], pts[i]) <= 0.0:
+            k -= 1
+        hull[k, 0], hull[k, 1] = pts[i, 0], pts[i, 1]
+        k += 1
+    return _polygon_area(hull, k - 1)
+
+
+# kind: 0 iou_bev, 1 giou_bev, 2 iou_3d, 3 giou_3d
+@njit(cache=True)
+def _pairwise_overlap(a, b, kind):
+    n, m = a.shape[0], b.shape[0]
+    out = np.empty((n, m))
+    ca = np.empty((n, 4, 2))
+    cb = np.empty((m, 4, 2))
+    for i in range(n):
+        _corners(a[i], ca[i])
+    for j in range(m):
+        _corners(b[j], cb[j])
+    buf_in = np.empty((16, 2))
+    buf_out = np.empty((16, 2))
+    pts = np.empty((8, 2))
+    hull = np.empty((17, 2))
+    for i in range(n):
+        area_a = a[i, 3] * a[i, 4]
+        za0, za1 = a[i, 2] - a[i, 5] * 0.5, a[i, 2] + a[i, 5] * 0.5
+        for j in range(m):
+            area_b = b[j, 3] * b[j, 4]
+            inter = _intersection_area(ca[i], cb[j], buf_in, buf_out)
+            if kind <= 1:
+                union = area_a + area_b - inter
+                iou = inter / union
+                if kind == 0:
+                    out[i, j] = iou
+                else:
+                    hull_area = _hull_area(ca[i], cb[j], pts, hull)
+                    out[i, j] = iou - (hull_area - union) / hull_area
+            else:
+                zb0, zb1 = b[j, 2] - b[j, 5] * 0.5, b[j, 2] + b[j, 5] * 0.5
+                overlap_h = max(0.0, min(za1, zb1) - max(za0, zb0))
+                inter3 = inter * overlap_h
+                union3 = area_a * a[i, 5] + area_b * b[j, 5] - inter3
+                iou = inter3 / union3
+                if kind == 2:
+                    out[i, j] = iou
+                else:
+                    union_h = max(za1, zb1) - min(za0, zb0)
+                    hull3 = _hull_area(ca[i], cb[j], pts, hull) * union_h
+                    out[i, j] = iou - (hull3 - union3) / hull3
+    return out
+
+
+def _pairwise(a, b, kind: int) -> np.ndarray:
+    a, b = as_boxes(a), as_boxes(b)
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    return _pairwise_overlap(a, b, kind)
+
+
+def boxes_iou_bev(a, b) -> np.ndarray:
+    """Bird's-eye-view IoU of the footprints (N, M)."""
+    return _pairwise(a, b, 0)
+
+
+def boxes_giou_bev(a, b) -> np.ndarray:
+    """Bird's-eye-view GIoU: IoU - (hull - union) / hull of the footprints."""
+    return _pairwise(a, b, 1)
+
+
+def boxes_iou3d(a, b) -> np.ndarray:
+    """3D IoU of upright boxes: footprint intersection x vertical overlap over the volume union."""
+    return _pairwise(a, b, 2)
+
+
+def boxes_giou3d(a, b) -> np.ndarray:
+    """3D GIoU: IoU - (C - U) / C with C = footprint hull area x union of the height ranges."""
+    return _pairwise(a, b, 3)
+
+
+def boxes_center_distance(a, b) -> np.ndarray:
+    """Euclidean distance between box centres (N, M)."""
+    a, b = as_boxes(a), as_boxes(b)
+    d = a[:, None, :3] - b[None, :, :3]
+    return np.sqrt(np.einsum("nmk,nmk->nm", d, d))
+
+
+def boxes_ground_distance(a, b) -> np.ndarray:
+    """Distance between box centres on the ground plane (x, y) (N, M)."""
+    a, b = as_boxes(a), as_boxes(b)
+    d = a[:, None, :2] - b[None, :, :2]
+    return np.sqrt(np.einsum("nmk,nmk->nm", d, d))
+
+
+def image_boxes_iou(a, b) -> np.ndarray:
+    """IoU of axis-aligned image boxes `x1 y1 x2 y2` (N, M), as the KITTI devkit computes it."""
+    a = np.asarray(a, dtype=float).reshape(-1, 4)
+    b = np.asarray(b, dtype=float).reshape(-1, 4)
+    inter = _image_intersection(a, b)
+    area_a = ((a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]))[:, None]
+    area_b = ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]))[None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = inter / (area_a + area_b - inter)
+    return np.where(inter > 0, out, 0.0)
+
+
+def image_boxes_overlap_of_first(a, b) -> np.ndarray:
+    """Intersection area over the area of the first box (N, M) — KITTI's DontCare test."""
+    a = np.asarray(a, dtype=float).reshape(-1, 4)
+    b = np.asarray(b, dtype=float).reshape(-1, 4)
+    inter = _image_intersection(a, b)
+    area_a = ((a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]))[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = inter / area_a
+    return np.where(inter > 0, out, 0.0)
+
+
+def _image_intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    h = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    return np.where((w > 0) & (h > 0), w * h, 0.0)

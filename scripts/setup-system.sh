@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# System packages the Python stack needs on Debian. Installs only what is missing, and says so.
+set -euo pipefail
+missing=()
+# open3d's wheel links libusb-1.0 (and libgomp); kiss-icp/open3d need them at import time.
+for pkg in libusb-1.0-0 libgomp1; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+done
+if [ ${#missing[@]} -eq 0 ]; then
+  exit 0
+fi
+echo "setup-system: installing Debian packages needed by open3d: ${missing[*]}"
+if [ "$(id -u)" -ne 0 ]; then
+  SUDO=sudo
+else
+  SUDO=
+fi
+$SUDO apt-get update -qq
+DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
