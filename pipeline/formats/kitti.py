@@ -375,3 +375,44 @@ def read_seqmap(path: str | os.PathLike) -> dict[str, int]:
                 raise InputError("expected 'SSSS empty 000000 NNNNNN'", path, number)
             seqs[fields[0]] = int(fields[3])
     return seqs
+
+
+# ----------------------------------------------------------------------------------------------
+# KITTI -> tracker inputs
+
+# per-detection values a track carries to the result file (AB3DMOT repeats the last ones)
+KITTI_EXTRA_COLUMNS = ("alpha", "x1", "y1", "x2", "y2")
+
+
+def _cam_to_ego_h() -> np.ndarray:
+    a = np.eye(4)
+    a[:3, :3] = CAM_TO_EGO
+    return a
+
+
+def camera_poses_to_ego(poses: np.ndarray) -> np.ndarray:
+    """Camera poses cam_0 <- cam_k (N, 4, 4) -> ego poses ego_0 <- ego_k in the ego axes."""
+    a = _cam_to_ego_h()
+    return a @ np.asarray(poses, float) @ a.T
+
+
+def reference_body_from_ego(calib: Calib) -> np.ndarray:
+    """IMU <- ego: the frame in which AB3DMOT computes its ego compensation (`C^-1` of the
+    reference description, composed with the camera-to-ego axis change)."""
+    return np.linalg.inv(calib.cam_from_imu) @ _cam_to_ego_h().T
+
+
+def detection_frames(dets: Detections, n_frames: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Split a detection file by frame -> per frame (ego boxes (N, 7), scores (N,), extras (N, 5)),
+    rows in file order. Frames beyond `n_frames` are an error naming the file."""
+    if len(dets) and dets.frame.max() >= n_frames:
+        raise InputError(f"detection frame {int(dets.frame.max())} is beyond the sequence's {n_frames} frames", dets.path)
+    boxes = kitti_to_ego_boxes(dets.hwl, dets.xyz, dets.ry)
+    extras = np.concatenate([dets.alpha[:, None], dets.bbox2d], axis=1)
+    order = np.argsort(dets.frame, kind="stable")
+    bounds = np.searchsorted(dets.frame[order], np.arange(n_frames + 1))
+    out = []
+    for f in range(n_frames):
+        idx = order[bounds[f] : bounds[f + 1]]
+        out.append((boxes[idx], dets.score[idx], extras[idx]))
+    return out

@@ -1,0 +1,383 @@
+"""The AB3DMOT tracking core: a 3D constant-velocity Kalman filter per track plus association.
+
+Pure: no zenoh, no files. One `Tracker` tracks one category of one stream; call `update()` once
+per frame, also for frames without detections.
+
+Frame. Boxes are rows `x y z l w h yaw` in the ego frame (x forward, y left, z up; geometric
+centre; see `pipeline.geometry`). The filter state is `x y z yaw l w h vx vy vz` with velocities
+per frame and (x, y, z) the centre of the box's bottom face, as in AB3DMOT (whose state is the
+KITTI bottom centre): which point is filtered changes the estimates, so it is kept. `ego_pose` is the 4x4 pose world <- ego of the current frame; tracks
+are kept in the current ego frame and moved with the ego motion between frames.
+
+Modes (`TrackerConfig.mode`):
+- "reference" behaves like the public AB3DMOT code: the assignment is solved on the whole
+  affinity matrix and pairs below the threshold are dropped afterwards; the affinity matrix is
+  float32; ego compensation moves only the track centres, with the rotation R_{k-1} R_k^T
+  computed in the frame of `reference_body_from_ego` (AB3DMOT's IMU frame).
+- "default" fixes those flaws: pairs below the threshold are forbidden before the assignment;
+  the ego motion is applied as the exact rigid transform inv(T_k) T_{k-1} to position, heading,
+  velocity and covariance; the Mahalanobis yaw difference is wrapped properly.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field, replace
+from typing import Iterator, Literal
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from pipeline import geometry
+
+Metric = Literal["iou_3d", "giou_3d", "iou_bev", "giou_bev", "dist_3d", "dist_2d", "m_dis"]
+Algorithm = Literal["hungar", "greedy"]
+Mode = Literal["default", "reference"]
+
+STATE_DIM, MEAS_DIM = 10, 7
+_FORBIDDEN = 1e6  # cost of a gated pair in the default mode's assignment
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Association and life-cycle settings of one category.
+
+    threshold: minimum affinity of an accepted pair. For the distance metrics (`dist_3d`,
+    `dist_2d`, `m_dis`) affinity is the negative distance, so `-2.0` means "closer than 2 m".
+    """
+
+    category: str = "Car"
+    metric: Metric = "giou_3d"
+    algorithm: Algorithm = "hungar"
+    threshold: float = -0.2
+    min_hits: int = 3
+    max_age: int = 2
+    mode: Mode = "default"
+    # Kalman filter noise, as AB3DMOT: P0 = 10 I with the velocity block x1000, Q = I with the
+    # velocity block x0.01, R = I.
+    initial_covariance: float = 10.0
+    initial_velocity_covariance_factor: float = 1000.0
+    process_noise: float = 1.0
+    process_velocity_noise_factor: float = 0.01
+    measurement_noise: float = 1.0
+
+    @classmethod
+    def for_category(cls, category: str, mode: Mode = "default", **overrides) -> "TrackerConfig":
+        """AB3DMOT's settings tuned for PointRCNN detections on KITTI."""
+        try:
+            base = POINTRCNN_SETTINGS[category]
+        except KeyError:
+            raise ValueError(f"no tracker settings for category '{category}' (known: {', '.join(POINTRCNN_SETTINGS)})") from None
+        return replace(base, mode=mode, **overrides)
+
+
+POINTRCNN_SETTINGS = {
+    "Car": TrackerConfig("Car", "giou_3d", "hungar", -0.2, min_hits=3, max_age=2),
+    "Pedestrian": TrackerConfig("Pedestrian", "giou_3d", "greedy", -0.4, min_hits=1, max_age=4),
+    "Cyclist": TrackerConfig("Cyclist", "dist_3d", "hungar", -2.0, min_hits=3, max_age=4),
+}
+
+
+@dataclass
+class FrameDetections:
+    """Detections of one frame: boxes (N, 7) ego frame, scores (N,), and per-detection float
+    `extras` (N, K) that a track carries from the last detection that updated it."""
+
+    boxes: np.ndarray
+    scores: np.ndarray
+    extras: np.ndarray | None = None
+
+    @classmethod
+    def empty(cls, extra_dim: int = 0) -> "FrameDetections":
+        return cls(np.zeros((0, 7)), np.zeros(0), np.zeros((0, extra_dim)))
+
+    def __len__(self) -> int:
+        return len(self.boxes)
+
+
+@dataclass
+class TrackSet:
+    """Tracks output in one frame (newest first, as AB3DMOT writes them)."""
+
+    ids: np.ndarray
+    boxes: np.ndarray
+    velocities: np.ndarray
+    scores: np.ndarray
+    extras: np.ndarray
+    hits: np.ndarray
+    time_since_update: np.ndarray
+    age: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass
+class _Tracks:
+    """Struct of arrays of all live tracks, in creation order."""
+
+    x: np.ndarray  # (T, 10)
+    P: np.ndarray  # (T, 10, 10)
+    ids: np.ndarray
+    hits: np.ndarray
+    tsu: np.ndarray
+    age: np.ndarray
+    scores: np.ndarray
+    extras: np.ndarray
+
+    @classmethod
+    def empty(cls, extra_dim: int) -> "_Tracks":
+        return cls(np.zeros((0, STATE_DIM)), np.zeros((0, STATE_DIM, STATE_DIM)), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                   np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, extra_dim)))
+
+    def select(self, keep: np.ndarray) -> "_Tracks":
+        return _Tracks(*(getattr(self, f)[keep] for f in _TRACK_FIELDS))
+
+    def extend(self, other: "_Tracks") -> "_Tracks":
+        return _Tracks(*(np.concatenate([getattr(self, f), getattr(other, f)]) for f in _TRACK_FIELDS))
+
+
+_TRACK_FIELDS = ("x", "P", "ids", "hits", "tsu", "age", "scores", "extras")
+
+
+def wrap_angle(a):
+    """[-pi, pi), as AB3DMOT's within_range for angles within one turn of that range."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def orientation_correction(theta_pre: np.ndarray, theta_obs: np.ndarray) -> np.ndarray:
+    """Return the track yaw moved by pi and/or 2 pi so that it is within 90 deg of the
+    detection's yaw (both wrapped first), as AB3DMOT does before an update."""
+    pre, obs = wrap_angle(theta_pre), wrap_angle(theta_obs)
+    diff = np.abs(obs - pre)
+    flip = (diff > np.pi / 2) & (diff < 3 * np.pi / 2)
+    pre = np.where(flip, wrap_angle(pre + np.pi), pre)
+    far = np.abs(obs - pre) >= 3 * np.pi / 2
+    return np.where(far, np.where(obs > 0, pre + 2 * np.pi, pre - 2 * np.pi), pre)
+
+
+class Tracker:
+    """AB3DMOT for one category. See the module docstring for frames and modes."""
+
+    def __init__(self, config: TrackerConfig, id_source: Iterator[int] | None = None, extra_dim: int = 0,
+                 reference_body_from_ego: np.ndarray | None = None):
+        self.config = config
+        self.id_source = id_source if id_source is not None else itertools.count(1)
+        self.extra_dim = extra_dim
+        self.body_from_ego = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
+        self.frame_count = 0
+        self.tracks = _Tracks.empty(extra_dim)
+        self._last_pose: np.ndarray | None = None
+        self._F = np.eye(STATE_DIM)
+        self._F[:3, 7:] = np.eye(3)
+        self._Q = np.eye(STATE_DIM) * config.process_noise
+        self._Q[7:, 7:] *= config.process_velocity_noise_factor
+        self._P0 = np.eye(STATE_DIM) * config.initial_covariance
+        self._P0[7:, 7:] *= config.initial_velocity_covariance_factor
+        self._R = np.eye(MEAS_DIM) * config.measurement_noise
+
+    # -- per frame -------------------------------------------------------------------------
+    def update(self, detections: FrameDetections, ego_pose: np.ndarray | None = None) -> TrackSet:
+        """Advance one frame with this frame's detections; return the tracks to output."""
+        self.frame_count += 1
+        dets = self._checked(detections)
+        if len(self.tracks.ids):
+            self._predict()
+            if ego_pose is not None and self._last_pose is not None:
+                self._compensate_ego(np.asarray(ego_pose, float))
+        if ego_pose is not None:
+            self._last_pose = np.asarray(ego_pose, float)
+        det_boxes = _box_to_meas(dets.boxes)
+        matches, unmatched = self._associate(dets)
+        if len(matches):
+            self._correct(matches, det_boxes, dets)
+        if len(unmatched):
+            self._birth(det_boxes[unmatched], dets.scores[unmatched], dets.extras[unmatched])
+        return self._output_and_prune()
+
+    def _checked(self, d: FrameDetections) -> FrameDetections:
+        boxes = np.asarray(d.boxes, float).reshape(-1, 7)
+        scores = np.asarray(d.scores, float).reshape(-1)
+        extras = np.zeros((len(boxes), self.extra_dim)) if d.extras is None else np.asarray(d.extras, float).reshape(len(boxes), self.extra_dim)
+        if len(scores) != len(boxes) or extras.shape[1] != self.extra_dim:
+            raise ValueError(f"detections: {len(boxes)} boxes, {len(scores)} scores, extras {extras.shape} (expected width {self.extra_dim})")
+        return FrameDetections(boxes, scores, extras)
+
+    def _predict(self) -> None:
+        t = self.tracks
+        t.x[:, :3] += t.x[:, 7:]
+        t.x[:, 3] = wrap_angle(t.x[:, 3])
+        t.P = self._F @ t.P @ self._F.T + self._Q
+        t.tsu += 1
+        t.age += 1
+
+    def _compensate_ego(self, pose: np.ndarray) -> None:
+        t = self.tracks
+        if self.config.mode == "reference":
+            B, Binv = self.body_from_ego, np.linalg.inv(self.body_from_ego)
+            prev, cur = B @ self._last_pose @ Binv, B @ pose @ Binv
+            R_prev, t_prev, R_cur, t_cur = prev[:3, :3], prev[:3, 3], cur[:3, :3], cur[:3, 3]
+            p = t.x[:, :3] @ B[:3, :3].T + B[:3, 3]
+            p = p @ (R_prev @ R_cur.T).T + R_cur.T @ (t_prev - t_cur)
+            t.x[:, :3] = p @ Binv[:3, :3].T + Binv[:3, 3]
+            return
+        delta = np.linalg.solve(pose, self._last_pose)  # ego_{k-1} -> ego_k
+        R, tr = delta[:3, :3], delta[:3, 3]
+        t.x[:, :3] = t.x[:, :3] @ R.T + tr
+        t.x[:, 7:] = t.x[:, 7:] @ R.T
+        heading = np.stack([np.cos(t.x[:, 3]), np.sin(t.x[:, 3]), np.zeros(len(t.x))], axis=1) @ R.T
+        t.x[:, 3] = np.arctan2(heading[:, 1], heading[:, 0])
+        J = np.eye(STATE_DIM)
+        J[:3, :3] = R
+        J[7:, 7:] = R
+        t.P = J @ t.P @ J.T
+
+    # -- association -----------------------------------------------------------------------
+    def affinity(self, det_boxes: np.ndarray) -> np.ndarray:
+        """Affinity (N detections, T tracks) of the configured metric (higher is better)."""
+        trk_boxes = _state_to_box(self.tracks.x)
+        metric = self.config.metric
+        if metric == "giou_3d":
+            aff = geometry.boxes_giou3d(det_boxes, trk_boxes)
+        elif metric == "iou_3d":
+            aff = geometry.boxes_iou3d(det_boxes, trk_boxes)
+        elif metric == "giou_bev":
+            aff = geometry.boxes_giou_bev(det_boxes, trk_boxes)
+        elif metric == "iou_bev":
+            aff = geometry.boxes_iou_bev(det_boxes, trk_boxes)
+        elif metric == "dist_3d":
+            aff = -geometry.boxes_center_distance(det_boxes, trk_boxes)
+        elif metric == "dist_2d":
+            aff = -geometry.boxes_ground_distance(det_boxes, trk_boxes)
+        elif metric == "m_dis":
+            aff = -self._mahalanobis(det_boxes)
+        else:
+            raise ValueError(f"unknown affinity metric '{metric}'")
+        return aff.astype(np.float32) if self.config.mode == "reference" else aff
+
+    def _mahalanobis(self, det_boxes: np.ndarray) -> np.ndarray:
+        diff = _box_to_meas(det_boxes)[:, None, :] - self.tracks.x[None, :, :MEAS_DIM]
+        yaw = diff[..., 3]
+        if self.config.mode == "reference":
+            yaw = np.where(yaw > np.pi / 2, yaw - np.pi, yaw)
+            yaw = np.where(yaw < -np.pi / 2, yaw + np.pi, yaw)
+        else:
+            yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
+        diff[..., 3] = yaw
+        S_inv = np.linalg.inv(self.tracks.P[:, :MEAS_DIM, :MEAS_DIM] + self._R)
+        return np.sqrt(np.maximum(np.einsum("ntk,tkl,ntl->nt", diff, S_inv, diff), 0.0))
+
+    def _associate(self, dets: FrameDetections) -> tuple[np.ndarray, np.ndarray]:
+        """Return matched (detection, track) pairs (M, 2) and unmatched detection indices, the
+        latter in AB3DMOT's order (unassigned first, then those dropped by the threshold)."""
+        n, t = len(dets), len(self.tracks.ids)
+        if n == 0 or t == 0:
+            return np.zeros((0, 2), np.int64), np.arange(n)
+        aff = self.affinity(dets.boxes)
+        thr = self.config.threshold
+        reference = self.config.mode == "reference"
+        if self.config.algorithm == "hungar":
+            cost = -aff if reference else np.where(aff >= thr, -aff.astype(float), _FORBIDDEN)
+            rows, cols = linear_sum_assignment(cost)
+            pairs = np.stack([rows, cols], axis=1)
+        elif self.config.algorithm == "greedy":
+            pairs = _greedy(aff if reference else np.where(aff >= thr, aff, -np.inf))
+        else:
+            raise ValueError(f"unknown association algorithm '{self.config.algorithm}'")
+        assigned = np.zeros(n, bool)
+        assigned[pairs[:, 0]] = True
+        keep = aff[pairs[:, 0], pairs[:, 1]] >= thr
+        unmatched = np.concatenate([np.flatnonzero(~assigned), pairs[~keep, 0]])
+        return pairs[keep], unmatched
+
+    # -- filter update, birth, output ------------------------------------------------------
+    def _correct(self, matches: np.ndarray, det_boxes: np.ndarray, dets: FrameDetections) -> None:
+        t = self.tracks
+        d_idx, t_idx = matches[:, 0], matches[:, 1]
+        x, P = t.x[t_idx], t.P[t_idx]
+        z = det_boxes[d_idx]
+        x[:, 3] = orientation_correction(x[:, 3], z[:, 3])
+        z[:, 3] = wrap_angle(z[:, 3])
+        S = P[:, :MEAS_DIM, :MEAS_DIM] + self._R
+        K = P[:, :, :MEAS_DIM] @ np.linalg.inv(S)
+        x = x + np.einsum("mij,mj->mi", K, z - x[:, :MEAS_DIM])
+        I_KH = np.broadcast_to(np.eye(STATE_DIM), P.shape).copy()
+        I_KH[:, :, :MEAS_DIM] -= K
+        P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ self._R @ K.transpose(0, 2, 1)
+        x[:, 3] = wrap_angle(x[:, 3])
+        t.x[t_idx], t.P[t_idx] = x, P
+        t.tsu[t_idx] = 0
+        t.hits[t_idx] += 1
+        t.scores[t_idx] = dets.scores[d_idx]
+        t.extras[t_idx] = dets.extras[d_idx]
+
+    def _birth(self, meas: np.ndarray, scores: np.ndarray, extras: np.ndarray) -> None:
+        k = len(meas)
+        x = np.zeros((k, STATE_DIM))
+        x[:, :MEAS_DIM] = meas
+        ids = np.fromiter((next(self.id_source) for _ in range(k)), np.int64, k)
+        born = _Tracks(x, np.repeat(self._P0[None], k, axis=0), ids, np.ones(k, np.int64), np.zeros(k, np.int64),
+                       np.zeros(k, np.int64), scores.copy(), extras.copy())
+        self.tracks = self.tracks.extend(born)
+
+    def _output_and_prune(self) -> TrackSet:
+        t, cfg = self.tracks, self.config
+        shown = (t.tsu < cfg.max_age) & ((t.hits >= cfg.min_hits) | (self.frame_count <= cfg.min_hits))
+        idx = np.flatnonzero(shown)[::-1]
+        out = TrackSet(t.ids[idx], _state_to_box(t.x[idx]), t.x[idx, 7:].copy(), t.scores[idx], t.extras[idx],
+                       t.hits[idx], t.tsu[idx], t.age[idx])
+        alive = t.tsu < cfg.max_age
+        if not alive.all():
+            self.tracks = t.select(alive)
+        return out
+
+
+def _greedy(aff: np.ndarray) -> np.ndarray:
+    """AB3DMOT's greedy matching: pairs in order of decreasing affinity, each detection and
+    track used once. Pairs with affinity -inf (gated) are never taken."""
+    n, t = aff.shape
+    order = np.argsort(-aff.reshape(-1))
+    det_used = np.zeros(n, bool)
+    trk_used = np.zeros(t, bool)
+    pairs = []
+    flat = aff.reshape(-1)
+    for k in order:
+        if flat[k] == -np.inf:
+            break
+        d, j = divmod(int(k), t)
+        if not det_used[d] and not trk_used[j]:
+            det_used[d] = trk_used[j] = True
+            pairs.append((d, j))
+            if len(pairs) == min(n, t):
+                break
+    return np.array(pairs, np.int64).reshape(-1, 2)
+
+
+def _state_to_box(x: np.ndarray) -> np.ndarray:
+    """State rows `x y z_bottom yaw l w h ...` -> box rows `x y z l w h yaw` (z = centre)."""
+    boxes = x[:, [0, 1, 2, 4, 5, 6, 3]]
+    boxes[:, 2] += boxes[:, 5] / 2.0
+    return boxes
+
+
+def _box_to_meas(boxes: np.ndarray) -> np.ndarray:
+    """Box rows `x y z l w h yaw` -> measurement rows `x y z_bottom yaw l w h`."""
+    meas = boxes[:, [0, 1, 2, 6, 3, 4, 5]]
+    meas[:, 2] -= meas[:, 6] / 2.0
+    return meas
+
+
+class StreamTracker:
+    """One `Tracker` per category of one stream, with track ids unique across the categories
+    (one shared counter, as in AB3DMOT's result files)."""
+
+    def __init__(self, configs: list[TrackerConfig], extra_dim: int = 0, reference_body_from_ego: np.ndarray | None = None,
+                 first_id: int = 1):
+        ids = itertools.count(first_id)
+        self.trackers = {c.category: Tracker(c, ids, extra_dim, reference_body_from_ego) for c in configs}
+
+    def update(self, detections: dict[str, FrameDetections], ego_pose: np.ndarray | None = None) -> dict[str, TrackSet]:
+        """Advance every category one frame (categories without detections get none)."""
+        return {
+            category: tracker.update(detections.get(category) or FrameDetections.empty(tracker.extra_dim), ego_pose)
+            for category, tracker in self.trackers.items()
+        }

@@ -1,0 +1,98 @@
+"""The KITTI-tracking folder layout mot3d reads and `mot3d synth` writes.
+
+    DIR/label_02/SSSS.txt                      ground truth (KITTI tracking labels)
+    DIR/calib/SSSS.txt                         calibration
+    DIR/detections/<detector>_<Category>/SSSS.txt   AB3DMOT-style detections
+    DIR/poses_orbslam3/SSSS.txt                per-frame camera poses (3x4 row-major)
+    DIR/velodyne/SSSS/NNNNNN.bin               LiDAR scans (optional)
+    DIR/reference/seqmap.train.txt or DIR/seqmap.txt   sequence list with frame counts (optional)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pipeline.errors import InputError
+from pipeline.formats import kitti
+
+CATEGORIES = ("Car", "Pedestrian", "Cyclist")
+POSE_SOURCES = {"orbslam3": "poses_orbslam3"}
+
+
+@dataclass(frozen=True)
+class KittiLayout:
+    root: Path
+
+    def __init__(self, root) -> None:
+        object.__setattr__(self, "root", Path(root))
+        if not self.root.is_dir():
+            raise InputError("dataset folder does not exist", str(self.root))
+
+    def label_path(self, seq: str) -> Path:
+        return self.root / "label_02" / f"{seq}.txt"
+
+    def calib_path(self, seq: str) -> Path:
+        return self.root / "calib" / f"{seq}.txt"
+
+    def detection_path(self, detector: str, category: str, seq: str) -> Path:
+        return self.root / "detections" / f"{detector}_{category}" / f"{seq}.txt"
+
+    def pose_path(self, source: str, seq: str) -> Path:
+        if source not in POSE_SOURCES:
+            raise InputError(f"unknown pose source '{source}' (known: {', '.join(POSE_SOURCES)})")
+        return self.root / POSE_SOURCES[source] / f"{seq}.txt"
+
+    def velodyne_dir(self, seq: str) -> Path:
+        return self.root / "velodyne" / seq
+
+    def seqmap_path(self) -> Path | None:
+        for candidate in (self.root / "seqmap.txt", self.root / "reference" / "seqmap.train.txt"):
+            if candidate.is_file():
+                return candidate
+        return None
+
+    def sequences(self) -> list[str]:
+        """All sequences that have ground truth, sorted."""
+        return sorted(p.stem for p in (self.root / "label_02").glob("*.txt"))
+
+    def frame_counts(self) -> dict[str, int]:
+        """Frames per sequence: from the seqmap if there is one, else from labels, detections and poses."""
+        path = self.seqmap_path()
+        if path is not None:
+            return kitti.read_seqmap(path)
+        return {seq: self.count_frames(seq) for seq in self.sequences()}
+
+    def count_frames(self, seq: str) -> int:
+        counts = [0]
+        pose = self.root / "poses_orbslam3" / f"{seq}.txt"
+        if pose.is_file():
+            counts.append(sum(1 for line in pose.read_text().splitlines() if line.strip()))
+        if self.label_path(seq).is_file():
+            frames = kitti.read_tracking_file(self.label_path(seq), results=False).frame
+            if len(frames):
+                counts.append(int(frames.max()) + 1)
+        return max(counts)
+
+    def resolve_sequences(self, seqs: str | None) -> list[str]:
+        """`--seqs 0000,0002` (or None for all) -> validated list."""
+        available = self.sequences()
+        if not seqs:
+            if not available:
+                raise InputError("no sequences found (label_02/*.txt is empty or missing)", str(self.root))
+            return available
+        wanted = [s.strip() for s in seqs.split(",") if s.strip()]
+        missing = [s for s in wanted if s not in available]
+        if missing:
+            raise InputError(f"sequence(s) {', '.join(missing)} not found in {self.root / 'label_02'}")
+        return wanted
+
+
+def parse_categories(text: str) -> list[str]:
+    cats = [c.strip() for c in text.split(",") if c.strip()]
+    lookup = {c.lower(): c for c in CATEGORIES}
+    out = []
+    for c in cats:
+        if c.lower() not in lookup:
+            raise InputError(f"unknown category '{c}' (known: {', '.join(CATEGORIES)})")
+        out.append(lookup[c.lower()])
+    return out
