@@ -71,16 +71,16 @@ def track_sequence(inp: SequenceInput, categories: list[str], mode: str, first_i
 
 
 def format_results(outputs: list[dict[str, TrackSet]], categories: list[str]) -> tuple[str, int, int]:
-    """KITTI result text of a sequence (per frame, categories in the given order)."""
-    chunks, n_rows, ids = [], 0, set()
-    for f, per_cat in enumerate(outputs):
-        for category in categories:
-            ts = per_cat[category]
-            if not len(ts):
-                continue
-            hwl, xyz, ry = kitti.ego_to_kitti_boxes(ts.boxes)
-            chunks.append(kitti.format_tracking_rows(
-                np.full(len(ts), f), ts.ids, [category] * len(ts), ts.extras[:, 0], ts.extras[:, 1:5], hwl, xyz, ry, ts.scores))
-            n_rows += len(ts)
-            ids.update(ts.ids.tolist())
-    return "".join(chunks), n_rows, len(ids)
+    """KITTI result text of a sequence (per frame, categories in the given order); rows, ids."""
+    parts = [(f, c, per_cat[c]) for f, per_cat in enumerate(outputs) for c in categories if len(per_cat[c])]
+    if not parts:
+        return "", 0, 0
+    frames = np.concatenate([np.full(len(ts), f) for f, _, ts in parts])
+    types = [c for _, c, ts in parts for _ in range(len(ts))]
+    ids = np.concatenate([ts.ids for *_, ts in parts])
+    boxes = np.concatenate([ts.boxes for *_, ts in parts])
+    extras = np.concatenate([ts.extras for *_, ts in parts])
+    scores = np.concatenate([ts.scores for *_, ts in parts])
+    hwl, xyz, ry = kitti.ego_to_kitti_boxes(boxes)
+    text = kitti.format_tracking_rows(frames, ids, types, extras[:, 0], extras[:, 1:5], hwl, xyz, ry, scores)
+    return text, len(ids), len(np.unique(ids))

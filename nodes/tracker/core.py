@@ -27,13 +27,14 @@ from typing import Iterator, Literal
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from nodes.tracker import kalman
+from nodes.tracker.kalman import MEAS_DIM, STATE_DIM
 from pipeline import geometry
 
 Metric = Literal["iou_3d", "giou_3d", "iou_bev", "giou_bev", "dist_3d", "dist_2d", "m_dis"]
 Algorithm = Literal["hungar", "greedy"]
 Mode = Literal["default", "reference"]
 
-STATE_DIM, MEAS_DIM = 10, 7
 _FORBIDDEN = 1e6  # cost of a gated pair in the default mode's assignment
 
 
@@ -111,48 +112,10 @@ class TrackSet:
         return len(self.ids)
 
 
-@dataclass
-class _Tracks:
-    """Struct of arrays of all live tracks, in creation order."""
-
-    x: np.ndarray  # (T, 10)
-    P: np.ndarray  # (T, 10, 10)
-    ids: np.ndarray
-    hits: np.ndarray
-    tsu: np.ndarray
-    age: np.ndarray
-    scores: np.ndarray
-    extras: np.ndarray
-
-    @classmethod
-    def empty(cls, extra_dim: int) -> "_Tracks":
-        return cls(np.zeros((0, STATE_DIM)), np.zeros((0, STATE_DIM, STATE_DIM)), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                   np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, extra_dim)))
-
-    def select(self, keep: np.ndarray) -> "_Tracks":
-        return _Tracks(*(getattr(self, f)[keep] for f in _TRACK_FIELDS))
-
-    def extend(self, other: "_Tracks") -> "_Tracks":
-        return _Tracks(*(np.concatenate([getattr(self, f), getattr(other, f)]) for f in _TRACK_FIELDS))
-
-
-_TRACK_FIELDS = ("x", "P", "ids", "hits", "tsu", "age", "scores", "extras")
-
-
-def wrap_angle(a):
-    """[-pi, pi), as AB3DMOT's within_range for angles within one turn of that range."""
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def orientation_correction(theta_pre: np.ndarray, theta_obs: np.ndarray) -> np.ndarray:
-    """Return the track yaw moved by pi and/or 2 pi so that it is within 90 deg of the
-    detection's yaw (both wrapped first), as AB3DMOT does before an update."""
-    pre, obs = wrap_angle(theta_pre), wrap_angle(theta_obs)
-    diff = np.abs(obs - pre)
-    flip = (diff > np.pi / 2) & (diff < 3 * np.pi / 2)
-    pre = np.where(flip, wrap_angle(pre + np.pi), pre)
-    far = np.abs(obs - pre) >= 3 * np.pi / 2
-    return np.where(far, np.where(obs > 0, pre + 2 * np.pi, pre - 2 * np.pi), pre)
+def _track_dtype(extra_dim: int) -> np.dtype:
+    """One record per live track; kept in creation order. Covariances are kept beside it."""
+    return np.dtype([("x", np.float64, STATE_DIM), ("id", np.int64), ("hits", np.int64), ("tsu", np.int64),
+                     ("age", np.int64), ("score", np.float64), ("extras", np.float64, (extra_dim,))])
 
 
 class Tracker:
@@ -165,7 +128,8 @@ class Tracker:
         self.extra_dim = extra_dim
         self.body_from_ego = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
         self.frame_count = 0
-        self.tracks = _Tracks.empty(extra_dim)
+        self.tracks = np.zeros(0, _track_dtype(extra_dim))  # time_since_update is "tsu"
+        self.P = np.zeros((0, STATE_DIM, STATE_DIM))
         self._last_pose: np.ndarray | None = None
         self._F = np.eye(STATE_DIM)
         self._F[:3, 7:] = np.eye(3)
@@ -174,67 +138,73 @@ class Tracker:
         self._P0 = np.eye(STATE_DIM) * config.initial_covariance
         self._P0[7:, 7:] *= config.initial_velocity_covariance_factor
         self._R = np.eye(MEAS_DIM) * config.measurement_noise
+        e = self.tracks
+        self._no_tracks = TrackSet(e["id"], np.zeros((0, 7)), np.zeros((0, 3)), e["score"], e["extras"], e["hits"], e["tsu"], e["age"])
 
     # -- per frame -------------------------------------------------------------------------
     def update(self, detections: FrameDetections, ego_pose: np.ndarray | None = None) -> TrackSet:
         """Advance one frame with this frame's detections; return the tracks to output."""
         self.frame_count += 1
         dets = self._checked(detections)
-        if len(self.tracks.ids):
+        if len(self.tracks):
             self._predict()
             if ego_pose is not None and self._last_pose is not None:
                 self._compensate_ego(np.asarray(ego_pose, float))
         if ego_pose is not None:
             self._last_pose = np.asarray(ego_pose, float)
-        det_boxes = _box_to_meas(dets.boxes)
-        matches, unmatched = self._associate(dets)
-        if len(matches):
-            self._correct(matches, det_boxes, dets)
-        if len(unmatched):
-            self._birth(det_boxes[unmatched], dets.scores[unmatched], dets.extras[unmatched])
+        if len(dets):
+            det_meas = kalman.measurements_from_boxes(dets.boxes)
+            matches, unmatched = self._associate(dets)
+            if len(matches):
+                self._correct(matches, det_meas, dets)
+            if len(unmatched):
+                self._birth(det_meas[unmatched], dets.scores[unmatched], dets.extras[unmatched])
+        if not len(self.tracks):
+            return self._no_tracks
         return self._output_and_prune()
 
     def _checked(self, d: FrameDetections) -> FrameDetections:
-        boxes = np.asarray(d.boxes, float).reshape(-1, 7)
-        scores = np.asarray(d.scores, float).reshape(-1)
-        extras = np.zeros((len(boxes), self.extra_dim)) if d.extras is None else np.asarray(d.extras, float).reshape(len(boxes), self.extra_dim)
-        if len(scores) != len(boxes) or extras.shape[1] != self.extra_dim:
-            raise ValueError(f"detections: {len(boxes)} boxes, {len(scores)} scores, extras {extras.shape} (expected width {self.extra_dim})")
-        return FrameDetections(boxes, scores, extras)
+        boxes, scores, extras = d.boxes, d.scores, d.extras
+        if extras is None:
+            extras = np.zeros((len(boxes), self.extra_dim))
+        shapes_ok = (isinstance(boxes, np.ndarray) and boxes.ndim == 2 and boxes.shape[1] == 7 and isinstance(scores, np.ndarray)
+                     and scores.shape == (len(boxes),) and isinstance(extras, np.ndarray) and extras.shape == (len(boxes), self.extra_dim))
+        if not shapes_ok:
+            raise ValueError(f"detections need boxes (N, 7), scores (N,) and extras (N, {self.extra_dim}) arrays; got "
+                             f"{np.shape(boxes)}, {np.shape(scores)}, {np.shape(extras)}")
+        return FrameDetections(boxes.astype(float, copy=False), scores.astype(float, copy=False), extras.astype(float, copy=False))
 
     def _predict(self) -> None:
         t = self.tracks
-        t.x[:, :3] += t.x[:, 7:]
-        t.x[:, 3] = wrap_angle(t.x[:, 3])
-        t.P = self._F @ t.P @ self._F.T + self._Q
-        t.tsu += 1
-        t.age += 1
+        kalman.predict(t["x"], self.P, self._Q)
+        t["tsu"] += 1
+        t["age"] += 1
 
     def _compensate_ego(self, pose: np.ndarray) -> None:
-        t = self.tracks
+        x = self.tracks["x"]
         if self.config.mode == "reference":
             B, Binv = self.body_from_ego, np.linalg.inv(self.body_from_ego)
             prev, cur = B @ self._last_pose @ Binv, B @ pose @ Binv
             R_prev, t_prev, R_cur, t_cur = prev[:3, :3], prev[:3, 3], cur[:3, :3], cur[:3, 3]
-            p = t.x[:, :3] @ B[:3, :3].T + B[:3, 3]
+            p = x[:, :3] @ B[:3, :3].T + B[:3, 3]
             p = p @ (R_prev @ R_cur.T).T + R_cur.T @ (t_prev - t_cur)
-            t.x[:, :3] = p @ Binv[:3, :3].T + Binv[:3, 3]
+            x[:, :3] = p @ Binv[:3, :3].T + Binv[:3, 3]
             return
         delta = np.linalg.solve(pose, self._last_pose)  # ego_{k-1} -> ego_k
         R, tr = delta[:3, :3], delta[:3, 3]
-        t.x[:, :3] = t.x[:, :3] @ R.T + tr
-        t.x[:, 7:] = t.x[:, 7:] @ R.T
-        heading = np.stack([np.cos(t.x[:, 3]), np.sin(t.x[:, 3]), np.zeros(len(t.x))], axis=1) @ R.T
-        t.x[:, 3] = np.arctan2(heading[:, 1], heading[:, 0])
+        x[:, :3] = x[:, :3] @ R.T + tr
+        x[:, 7:] = x[:, 7:] @ R.T
+        heading = np.stack([np.cos(x[:, 3]), np.sin(x[:, 3]), np.zeros(len(x))], axis=1) @ R.T
+        x[:, 3] = np.arctan2(heading[:, 1], heading[:, 0])
         J = np.eye(STATE_DIM)
         J[:3, :3] = R
         J[7:, 7:] = R
-        t.P = J @ t.P @ J.T
+        self.P = J @ self.P @ J.T
 
     # -- association -----------------------------------------------------------------------
     def affinity(self, det_boxes: np.ndarray) -> np.ndarray:
         """Affinity (N detections, T tracks) of the configured metric (higher is better)."""
-        trk_boxes = _state_to_box(self.tracks.x)
+        trk_boxes = kalman.boxes_from_states(self.tracks["x"])
         metric = self.config.metric
         if metric == "giou_3d":
             aff = geometry.boxes_giou3d(det_boxes, trk_boxes)
@@ -255,7 +225,7 @@ class Tracker:
         return aff.astype(np.float32) if self.config.mode == "reference" else aff
 
     def _mahalanobis(self, det_boxes: np.ndarray) -> np.ndarray:
-        diff = _box_to_meas(det_boxes)[:, None, :] - self.tracks.x[None, :, :MEAS_DIM]
+        diff = kalman.measurements_from_boxes(det_boxes)[:, None, :] - self.tracks["x"][None, :, :MEAS_DIM]
         yaw = diff[..., 3]
         if self.config.mode == "reference":
             yaw = np.where(yaw > np.pi / 2, yaw - np.pi, yaw)
@@ -263,13 +233,13 @@ class Tracker:
         else:
             yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
         diff[..., 3] = yaw
-        S_inv = np.linalg.inv(self.tracks.P[:, :MEAS_DIM, :MEAS_DIM] + self._R)
+        S_inv = np.linalg.inv(self.P[:, :MEAS_DIM, :MEAS_DIM] + self._R)
         return np.sqrt(np.maximum(np.einsum("ntk,tkl,ntl->nt", diff, S_inv, diff), 0.0))
 
     def _associate(self, dets: FrameDetections) -> tuple[np.ndarray, np.ndarray]:
         """Return matched (detection, track) pairs (M, 2) and unmatched detection indices, the
         latter in AB3DMOT's order (unassigned first, then those dropped by the threshold)."""
-        n, t = len(dets), len(self.tracks.ids)
+        n, t = len(dets), len(self.tracks)
         if n == 0 or t == 0:
             return np.zeros((0, 2), np.int64), np.arange(n)
         aff = self.affinity(dets.boxes)
@@ -290,45 +260,40 @@ class Tracker:
         return pairs[keep], unmatched
 
     # -- filter update, birth, output ------------------------------------------------------
-    def _correct(self, matches: np.ndarray, det_boxes: np.ndarray, dets: FrameDetections) -> None:
+    def _correct(self, matches: np.ndarray, det_meas: np.ndarray, dets: FrameDetections) -> None:
         t = self.tracks
         d_idx, t_idx = matches[:, 0], matches[:, 1]
-        x, P = t.x[t_idx], t.P[t_idx]
-        z = det_boxes[d_idx]
-        x[:, 3] = orientation_correction(x[:, 3], z[:, 3])
-        z[:, 3] = wrap_angle(z[:, 3])
-        S = P[:, :MEAS_DIM, :MEAS_DIM] + self._R
-        K = P[:, :, :MEAS_DIM] @ np.linalg.inv(S)
-        x = x + np.einsum("mij,mj->mi", K, z - x[:, :MEAS_DIM])
-        I_KH = np.broadcast_to(np.eye(STATE_DIM), P.shape).copy()
-        I_KH[:, :, :MEAS_DIM] -= K
-        P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ self._R @ K.transpose(0, 2, 1)
-        x[:, 3] = wrap_angle(x[:, 3])
-        t.x[t_idx], t.P[t_idx] = x, P
-        t.tsu[t_idx] = 0
-        t.hits[t_idx] += 1
-        t.scores[t_idx] = dets.scores[d_idx]
-        t.extras[t_idx] = dets.extras[d_idx]
+        kalman.update(t["x"], self.P, np.ascontiguousarray(t_idx), np.ascontiguousarray(det_meas[d_idx]), self._R)
+        t["tsu"][t_idx] = 0
+        t["hits"][t_idx] += 1
+        t["score"][t_idx] = dets.scores[d_idx]
+        t["extras"][t_idx] = dets.extras[d_idx]
 
     def _birth(self, meas: np.ndarray, scores: np.ndarray, extras: np.ndarray) -> None:
         k = len(meas)
-        x = np.zeros((k, STATE_DIM))
-        x[:, :MEAS_DIM] = meas
-        ids = np.fromiter((next(self.id_source) for _ in range(k)), np.int64, k)
-        born = _Tracks(x, np.repeat(self._P0[None], k, axis=0), ids, np.ones(k, np.int64), np.zeros(k, np.int64),
-                       np.zeros(k, np.int64), scores.copy(), extras.copy())
-        self.tracks = self.tracks.extend(born)
+        born = np.zeros(k, self.tracks.dtype)
+        born["x"][:, :MEAS_DIM] = meas
+        born["id"] = [next(self.id_source) for _ in range(k)]
+        born["hits"] = 1
+        born["score"] = scores
+        born["extras"] = extras
+        n = len(self.tracks)
+        tracks, P = np.empty(n + k, self.tracks.dtype), np.empty((n + k, STATE_DIM, STATE_DIM))
+        tracks[:n], tracks[n:] = self.tracks, born
+        P[:n], P[n:] = self.P, self._P0
+        self.tracks, self.P = tracks, P
 
     def _output_and_prune(self) -> TrackSet:
         t, cfg = self.tracks, self.config
-        shown = (t.tsu < cfg.max_age) & ((t.hits >= cfg.min_hits) | (self.frame_count <= cfg.min_hits))
-        idx = np.flatnonzero(shown)[::-1]
-        out = TrackSet(t.ids[idx], _state_to_box(t.x[idx]), t.x[idx, 7:].copy(), t.scores[idx], t.extras[idx],
-                       t.hits[idx], t.tsu[idx], t.age[idx])
-        alive = t.tsu < cfg.max_age
+        tsu = t["tsu"]
+        shown = (tsu < cfg.max_age) & ((t["hits"] >= cfg.min_hits) | (self.frame_count <= cfg.min_hits))
+        out = t[np.flatnonzero(shown)[::-1]]
+        x = out["x"]
+        result = TrackSet(out["id"], kalman.boxes_from_states(x), x[:, 7:], out["score"], out["extras"], out["hits"], out["tsu"], out["age"])
+        alive = tsu < cfg.max_age
         if not alive.all():
-            self.tracks = t.select(alive)
-        return out
+            self.tracks, self.P = t[alive], self.P[alive]
+        return result
 
 
 def _greedy(aff: np.ndarray) -> np.ndarray:
@@ -350,20 +315,6 @@ def _greedy(aff: np.ndarray) -> np.ndarray:
             if len(pairs) == min(n, t):
                 break
     return np.array(pairs, np.int64).reshape(-1, 2)
-
-
-def _state_to_box(x: np.ndarray) -> np.ndarray:
-    """State rows `x y z_bottom yaw l w h ...` -> box rows `x y z l w h yaw` (z = centre)."""
-    boxes = x[:, [0, 1, 2, 4, 5, 6, 3]]
-    boxes[:, 2] += boxes[:, 5] / 2.0
-    return boxes
-
-
-def _box_to_meas(boxes: np.ndarray) -> np.ndarray:
-    """Box rows `x y z l w h yaw` -> measurement rows `x y z_bottom yaw l w h`."""
-    meas = boxes[:, [0, 1, 2, 6, 3, 4, 5]]
-    meas[:, 2] -= meas[:, 6] / 2.0
-    return meas
 
 
 class StreamTracker:

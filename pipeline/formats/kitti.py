@@ -143,14 +143,9 @@ def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
 
 def format_tracking_rows(frame, track_id, obj_type, alpha, bbox2d, hwl, xyz, ry, score) -> str:
     """KITTI tracking result rows (truncation and occlusion written as 0, as AB3DMOT does)."""
-    rows = []
-    for i in range(len(frame)):
-        b, d, p = bbox2d[i], hwl[i], xyz[i]
-        rows.append(
-            "%d %d %s 0 0 %f %f %f %f %f %f %f %f %f %f %f %f %f\n"
-            % (frame[i], track_id[i], obj_type[i], alpha[i], b[0], b[1], b[2], b[3], d[0], d[1], d[2], p[0], p[1], p[2], ry[i], score[i])
-        )
-    return "".join(rows)
+    numbers = np.column_stack([alpha, bbox2d, hwl, xyz, ry, score]).tolist()
+    row = "%d %d %s 0 0 %f %f %f %f %f %f %f %f %f %f %f %f %f\n"
+    return "".join(row % (f, i, t, *v) for f, i, t, v in zip(np.asarray(frame).tolist(), np.asarray(track_id).tolist(), obj_type, numbers))
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:

@@ -1,0 +1,101 @@
+"""Compiled constant-velocity Kalman filter steps over all tracks of a tracker at once.
+
+State `x y z yaw l w h vx vy vz` (velocities per frame), measurement the first 7 entries.
+The arithmetic is filterpy's (`KalmanFilter.predict` / `update` with the Joseph-form covariance
+update), as AB3DMOT uses it, so estimates agree with it to rounding error.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+STATE_DIM, MEAS_DIM = 10, 7
+
+
+@njit(cache=True)
+def wrap(a: float) -> float:
+    """[-pi, pi) for angles within one turn of that range (AB3DMOT's within_range)."""
+    if a >= math.pi:
+        a -= 2.0 * math.pi
+    if a < -math.pi:
+        a += 2.0 * math.pi
+    return a
+
+
+@njit(cache=True)
+def correct_orientation(theta_pre: float, theta_obs: float) -> tuple:
+    """Move the track yaw by pi and/or 2 pi to within 90 deg of the detection's yaw."""
+    pre, obs = wrap(theta_pre), wrap(theta_obs)
+    diff = abs(obs - pre)
+    if math.pi / 2.0 < diff < math.pi * 3.0 / 2.0:
+        pre = wrap(pre + math.pi)
+    if abs(obs - pre) >= math.pi * 3.0 / 2.0:
+        pre = pre + 2.0 * math.pi if obs > 0 else pre - 2.0 * math.pi
+    return pre, obs
+
+
+@njit(cache=True)
+def predict(x, P, Q):
+    """x <- F x, P <- F P F^T + Q for the constant-velocity F, in place, yaw wrapped."""
+    n = x.shape[0]
+    for t in range(n):
+        for k in range(3):
+            x[t, k] += x[t, 7 + k]
+        x[t, 3] = wrap(x[t, 3])
+        p = P[t]
+        # F P F^T with F = I + E, E[k, 7 + k] = 1 for k < 3
+        for i in range(3):
+            for j in range(STATE_DIM):
+                p[i, j] += p[i + 7, j]
+        for i in range(STATE_DIM):
+            for j in range(3):
+                p[i, j] += p[i, j + 7]
+        for i in range(STATE_DIM):
+            for j in range(STATE_DIM):
+                p[i, j] += Q[i, j]
+
+
+@njit(cache=True)
+def update(x, P, rows, z, R):
+    """Kalman update of tracks `rows` with measurements `z` (one row each), in place, with
+    AB3DMOT's orientation correction before and the yaw wrapped after."""
+    eye = np.eye(STATE_DIM)
+    for m in range(rows.shape[0]):
+        t = rows[m]
+        pre, obs = correct_orientation(x[t, 3], z[m, 3])
+        x[t, 3] = pre
+        p = np.ascontiguousarray(P[t])
+        S = p[:MEAS_DIM, :MEAS_DIM] + R
+        PHt = np.ascontiguousarray(p[:, :MEAS_DIM])
+        K = PHt @ np.linalg.inv(S)
+        y = np.empty(MEAS_DIM)
+        for k in range(MEAS_DIM):
+            y[k] = z[m, k] - x[t, k]
+        y[3] = obs - x[t, 3]
+        x[t] += K @ y
+        I_KH = eye.copy()
+        I_KH[:, :MEAS_DIM] -= K
+        P[t] = I_KH @ p @ I_KH.T + K @ R @ K.T
+        x[t, 3] = wrap(x[t, 3])
+
+
+@njit(cache=True)
+def boxes_from_states(x):
+    """State rows `x y z_bottom yaw l w h ...` -> box rows `x y z l w h yaw` (z = centre)."""
+    out = np.empty((x.shape[0], 7))
+    for i in range(x.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = x[i, 0], x[i, 1], x[i, 2] + x[i, 6] / 2.0
+        out[i, 3], out[i, 4], out[i, 5], out[i, 6] = x[i, 4], x[i, 5], x[i, 6], x[i, 3]
+    return out
+
+
+@njit(cache=True)
+def measurements_from_boxes(boxes):
+    """Box rows `x y z l w h yaw` -> measurement rows `x y z_bottom yaw l w h`."""
+    out = np.empty((boxes.shape[0], MEAS_DIM))
+    for i in range(boxes.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = boxes[i, 0], boxes[i, 1], boxes[i, 2] - boxes[i, 5] / 2.0
+        out[i, 3], out[i, 4], out[i, 5], out[i, 6] = boxes[i, 6], boxes[i, 3], boxes[i, 4], boxes[i, 5]
+    return out

@@ -1,0 +1,110 @@
+import numpy as np
+import pytest
+from shapely.geometry import Polygon
+
+from pipeline import geometry as g
+
+
+def random_boxes(rng, n, spread=3.0):
+    b = np.empty((n, 7))
+    b[:, :2] = rng.uniform(-spread, spread, (n, 2))
+    b[:, 2] = rng.uniform(-1, 1, n)
+    b[:, 3:6] = rng.uniform(0.3, 4.0, (n, 3))
+    b[:, 6] = rng.uniform(-np.pi, np.pi, n)
+    return b
+
+
+def exact_overlaps(a, b):
+    """Independent computation with shapely: 3D IoU and GIoU, BEV IoU and GIoU."""
+    pa, pb = Polygon(g.box_corners_bev(a[None])[0]), Polygon(g.box_corners_bev(b[None])[0])
+    inter = pa.intersection(pb).area
+    hull = pa.union(pb).convex_hull.area
+    union2 = pa.area + pb.area - inter
+    lo, hi = max(a[2] - a[5] / 2, b[2] - b[5] / 2), min(a[2] + a[5] / 2, b[2] + b[5] / 2)
+    span = max(a[2] + a[5] / 2, b[2] + b[5] / 2) - min(a[2] - a[5] / 2, b[2] - b[5] / 2)
+    inter3 = inter * max(0.0, hi - lo)
+    union3 = pa.area * a[5] + pb.area * b[5] - inter3
+    return {
+        "iou3d": inter3 / union3,
+        "giou3d": inter3 / union3 - (hull * span - union3) / (hull * span),
+        "iou_bev": inter / union2,
+        "giou_bev": inter / union2 - (hull - union2) / hull,
+    }
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_agrees_with_exact_polygon_computation(seed):
+    rng = np.random.default_rng(seed)
+    a, b = random_boxes(rng, 25), random_boxes(rng, 30)
+    ours = {"iou3d": g.boxes_iou3d(a, b), "giou3d": g.boxes_giou3d(a, b), "iou_bev": g.boxes_iou_bev(a, b), "giou_bev": g.boxes_giou_bev(a, b)}
+    overlapping = 0
+    for i in range(len(a)):
+        for j in range(len(b)):
+            exact = exact_overlaps(a[i], b[j])
+            for name, value in exact.items():
+                assert ours[name][i, j] == pytest.approx(value, abs=1e-9), (name, i, j)
+            overlapping += exact["iou_bev"] > 0
+    assert overlapping > 50  # the test exercises real intersections, not only disjoint pairs
+
+
+def test_symmetry_self_overlap_and_bounds():
+    rng = np.random.default_rng(7)
+    a = random_boxes(rng, 40, spread=2.0)
+    for fn in (g.boxes_iou3d, g.boxes_giou3d, g.boxes_iou_bev, g.boxes_giou_bev):
+        m = fn(a, a)
+        np.testing.assert_allclose(m, m.T, atol=1e-12)
+        np.testing.assert_allclose(np.diag(m), 1.0, atol=1e-9)
+    iou, giou = g.boxes_iou3d(a, a), g.boxes_giou3d(a, a)
+    assert iou.min() >= 0 and iou.max() <= 1 + 1e-12
+    assert giou.min() >= -1 and giou.max() <= 1 + 1e-12
+    assert np.all(giou <= iou + 1e-12)
+
+
+def test_aligned_and_touching_boxes():
+    unit = np.array([[0, 0, 0, 2, 2, 2, 0.0]])
+    shifted = np.array([[1, 0, 0, 2, 2, 2, 0.0]])  # half overlap along x: edges collinear
+    assert g.boxes_iou3d(unit, shifted)[0, 0] == pytest.approx(1 / 3)
+    touching = np.array([[2, 0, 0, 2, 2, 2, 0.0]])
+    assert g.boxes_iou3d(unit, touching)[0, 0] == pytest.approx(0.0, abs=1e-12)
+    # hull of two touching cubes is 4 x 2, union is 8 m^3 of 16 m^3 hull volume
+    assert g.boxes_giou3d(unit, touching)[0, 0] == pytest.approx(0.0 - (16 - 16) / 16, abs=1e-12)
+    above = np.array([[0, 0, 1, 2, 2, 2, 0.0]])  # half overlap vertically
+    assert g.boxes_iou3d(unit, above)[0, 0] == pytest.approx(4 / 12)
+    rotated = np.array([[0, 0, 0, 2, 2, 2, np.pi / 2]])  # a square turned by 90 deg is itself
+    assert g.boxes_iou3d(unit, rotated)[0, 0] == pytest.approx(1.0)
+
+
+def test_rigid_motion_invariance():
+    rng = np.random.default_rng(3)
+    a, b = random_boxes(rng, 10), random_boxes(rng, 12)
+    theta, shift = 0.7, np.array([5.0, -3.0, 0.5])
+    c, s = np.cos(theta), np.sin(theta)
+
+    def move(boxes):
+        out = boxes.copy()
+        out[:, 0] = c * boxes[:, 0] - s * boxes[:, 1] + shift[0]
+        out[:, 1] = s * boxes[:, 0] + c * boxes[:, 1] + shift[1]
+        out[:, 2] += shift[2]
+        out[:, 6] += theta
+        return out
+
+    np.testing.assert_allclose(g.boxes_giou3d(move(a), move(b)), g.boxes_giou3d(a, b), atol=1e-9)
+    np.testing.assert_allclose(g.boxes_center_distance(move(a), move(b)), g.boxes_center_distance(a, b), atol=1e-9)
+
+
+def test_distances_and_empty_inputs():
+    a = np.array([[0, 0, 0, 1, 1, 1, 0.0]])
+    b = np.array([[3, 4, 12, 1, 1, 1, 0.0], [0, 0, 1, 1, 1, 1, 0.0]])
+    np.testing.assert_allclose(g.boxes_center_distance(a, b), [[13.0, 1.0]])
+    np.testing.assert_allclose(g.boxes_ground_distance(a, b), [[5.0, 0.0]])
+    assert g.boxes_iou3d(np.zeros((0, 7)), b).shape == (0, 2)
+    assert g.boxes_giou3d(a, np.zeros((0, 7))).shape == (1, 0)
+    with pytest.raises(ValueError, match=r"\(N, 7\)"):
+        g.boxes_iou3d(np.zeros((2, 6)), b)
+
+
+def test_image_box_overlaps():
+    a = np.array([[0, 0, 10, 10]])
+    b = np.array([[5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 5, 5]])
+    np.testing.assert_allclose(g.image_boxes_iou(a, b), [[50 / 150, 0.0, 25 / 100]])
+    np.testing.assert_allclose(g.image_boxes_overlap_of_first(a, b), [[0.5, 0.0, 0.25]])

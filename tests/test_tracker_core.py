@@ -1,0 +1,159 @@
+"""The tracking core on small hand-made scenes (ego frame: x forward, y left, z up)."""
+import numpy as np
+import pytest
+
+from nodes.tracker.core import FrameDetections, StreamTracker, Tracker, TrackerConfig
+
+
+def box(x, y, yaw=0.0, z=0.8, l=4.0, w=1.8, h=1.6):
+    return [x, y, z, l, w, h, yaw]
+
+
+def dets(*boxes, scores=None):
+    b = np.array(boxes, float).reshape(-1, 7)
+    return FrameDetections(b, np.ones(len(b)) if scores is None else np.asarray(scores, float))
+
+
+def point_config(algorithm, mode):
+    """Distance affinity (gate 2 m) so that the association cases are easy to construct."""
+    return TrackerConfig("Cyclist", "dist_3d", algorithm, -2.0, min_hits=1, max_age=3, mode=mode)
+
+
+def test_constant_velocity_object_keeps_its_id_and_velocity_converges():
+    tracker = Tracker(TrackerConfig.for_category("Car"))
+    ids = set()
+    for k in range(30):
+        out = tracker.update(dets(box(5.0 + 0.5 * k, 2.0, yaw=0.0)))
+        assert len(out) == 1
+        ids.add(int(out.ids[0]))
+    assert ids == {1}
+    np.testing.assert_allclose(out.velocities[0], [0.5, 0.0, 0.0], atol=0.02)
+    np.testing.assert_allclose(out.boxes[0], box(5.0 + 0.5 * 29, 2.0), atol=0.02)
+
+
+def test_min_hits_and_max_age_life_cycle():
+    tracker = Tracker(TrackerConfig.for_category("Car"))  # min_hits 3, max_age 2
+    a, b = box(10, 0), box(10, 8)
+    shown = []
+    for k in range(8):
+        boxes = [a] + ([b] if k >= 4 else [])
+        shown.append(sorted(tracker.update(dets(*boxes)).ids.tolist()))
+    # the first min_hits frames show every track at once; a later track needs 3 hits (frames 4, 5, 6)
+    assert shown == [[1], [1], [1], [1], [1], [1], [1, 2], [1, 2]]
+    out = tracker.update(dets(b))  # a missed once: output once more, as its prediction
+    assert sorted(out.ids.tolist()) == [1, 2] and out.time_since_update[out.ids == 1][0] == 1
+    out = tracker.update(dets(b))  # missed twice: deleted (time_since_update reaches max_age)
+    assert out.ids.tolist() == [2]
+    out = tracker.update(dets(a, b))  # comes back: a new track, not yet confirmed
+    assert out.ids.tolist() == [2] and len(tracker.tracks) == 2 and tracker.tracks["id"].tolist() == [2, 3]
+
+
+def test_orientation_correction_ignores_flipped_detections():
+    tracker = Tracker(TrackerConfig.for_category("Car"))
+    for k in range(5):
+        tracker.update(dets(box(10 + k, 0, yaw=0.3)))
+    out = tracker.update(dets(box(15, 0, yaw=0.3 + np.pi - 0.02)))  # detector flipped the heading
+    assert len(out) == 1 and out.ids[0] == 1
+    # the track's yaw is turned by pi to meet the detection (a box is symmetric under a half
+    # turn) instead of being averaged half-way round to 0.3 + pi/2
+    off_axis = (out.boxes[0, 6] - 0.3) % np.pi
+    assert min(off_axis, np.pi - off_axis) < 0.03
+
+
+def test_gating_before_assignment_differs_from_reference():
+    """Tracks A=(0,0), B=(2,0). Detection d1 is 0.1 m from A and 1.9 m from B; d2 is 1.9 m
+    from A and 2.5 m from B (beyond the 2 m gate). Solving first picks {d1-A, d2-B} (2.6 m in total against
+    3.8 m) and then drops d2-B; gating first keeps both pairs."""
+    d2 = (0.34, np.sqrt(3.61 - 0.34**2))
+    results = {}
+    for mode in ("reference", "default"):
+        tracker = Tracker(point_config("hungar", mode))
+        tracker.update(dets(box(0, 0), box(2, 0)))
+        out = tracker.update(dets(box(0.1, 0), box(*d2)))
+        results[mode] = {int(i): tuple(np.round(b[:2], 2)) for i, b in zip(out.ids, out.boxes)}
+    # reference: A follows d1, B coasts, d2 starts track 3
+    assert set(results["reference"]) == {1, 2, 3}
+    assert results["reference"][2] == (2.0, 0.0)
+    # default: both detections are associated, no new track
+    assert set(results["default"]) == {1, 2}
+
+
+@pytest.mark.parametrize("algorithm, expected", [("greedy", {1: 0.1, 2: -0.36}), ("hungar", {1: -0.36, 2: 0.1})])
+def test_greedy_and_hungarian_association(algorithm, expected):
+    """A=(0,0), B=(1.1,0); d1 0.1 m from A, 1.0 m from B; d2 0.5 m from A, 1.5 m from B.
+    Greedy takes d1-A (closest pair) first, leaving d2-B; Hungarian minimises the total
+    (d1-B + d2-A = 1.5 m < 1.6 m)."""
+    tracker = Tracker(point_config(algorithm, "reference"))
+    tracker.update(dets(box(0, 0), box(1.1, 0)))
+    d2 = (-0.359, np.sqrt(0.25 - 0.359**2))
+    out = tracker.update(dets(box(0.1, 0), box(*d2)))
+    # a second observation of a new track has a gain of ~1 (predicted variance 10 011 vs R = 1)
+    got = {int(i): float(b[0]) for i, b in zip(out.ids, out.boxes)}
+    assert got == pytest.approx(expected, abs=0.01)
+
+
+def yaw_pose(x, y, yaw):
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = [x, y]
+    return T
+
+
+def test_default_mode_ego_compensation_keeps_static_objects_static():
+    """The ego drives a left curve past a parked car; in the ego frame the car sweeps round.
+    With the poses, the filter sees a static object (velocity ~ 0, one id)."""
+    world_car = np.array([30.0, 10.0, 0.8])
+    results = {}
+    for use_poses in (True, False):
+        tracker = Tracker(TrackerConfig.for_category("Car"))
+        ids = set()
+        for k in range(25):
+            pose = yaw_pose(1.2 * k, 0.02 * k * k, 0.04 * k)
+            local = np.linalg.solve(pose, np.append(world_car, 1.0))[:3]
+            out = tracker.update(dets(box(local[0], local[1], yaw=0.5 - 0.04 * k)), pose if use_poses else None)
+            ids.update(out.ids.tolist())
+        results[use_poses] = (ids, np.linalg.norm(out.velocities[0]), out.boxes[0])
+    ids, speed, final_box = results[True]
+    assert ids == {1}
+    assert speed < 0.02
+    assert final_box[6] == pytest.approx(0.5 - 0.04 * 24, abs=0.01)
+    assert results[False][1] > 0.5  # without compensation the parked car appears to move
+
+
+def test_reference_centre_only_compensation_equals_exact_for_planar_yaw():
+    """For poses that only rotate about the vertical axis, R_{k-1} R_k^T = R_k^T R_{k-1}, so the
+    reference's centre transform equals the exact one."""
+    outs = {}
+    for mode in ("reference", "default"):
+        tracker = Tracker(TrackerConfig.for_category("Car", mode=mode))
+        tracker.update(dets(box(20, 3)), yaw_pose(0, 0, 0))
+        tracker.update(FrameDetections.empty(), yaw_pose(1.0, 0.2, 0.1))
+        outs[mode] = tracker.tracks["x"][0, :3].copy()
+    np.testing.assert_allclose(outs["reference"], outs["default"], atol=1e-12)
+
+
+def test_default_mode_rotates_the_covariance():
+    tracker = Tracker(TrackerConfig.for_category("Car"))
+    tracker.update(dets(box(20, 3)), np.eye(4))
+    tracker.P[0, 0, 0], tracker.P[0, 1, 1] = 9.0, 1.0  # anisotropic position uncertainty
+    tracker.update(FrameDetections.empty(), yaw_pose(0, 0, np.pi / 2))
+    P = tracker.P[0]
+    # prediction adds Q (+1) and the velocity block (10 000 + 0.01) to the position variances, then
+    # the 90 deg turn swaps x and y
+    assert P[0, 0] == pytest.approx(1.0 + 10000.01 + 1.0) and P[1, 1] == pytest.approx(9.0 + 10000.01 + 1.0)
+    np.testing.assert_allclose(P, P.T, atol=1e-9)
+
+
+def test_stream_tracker_ids_are_unique_across_categories():
+    tracker = StreamTracker([TrackerConfig.for_category(c) for c in ("Car", "Pedestrian")])
+    out = tracker.update({"Car": dets(box(10, 0)), "Pedestrian": dets(box(5, 2, l=0.8, w=0.6, h=1.7), box(6, -2, l=0.8, w=0.6, h=1.7))})
+    assert out["Car"].ids.tolist() == [1] and sorted(out["Pedestrian"].ids.tolist()) == [2, 3]
+    out = tracker.update({"Car": dets(box(10.5, 0))})
+    assert out["Car"].ids.tolist() == [1] and len(out["Pedestrian"]) == 2  # pedestrians coast (max_age 4)
+
+
+def test_bad_detection_arrays_are_rejected():
+    tracker = Tracker(TrackerConfig.for_category("Car"))
+    with pytest.raises(ValueError, match=r"boxes \(N, 7\)"):
+        tracker.update(FrameDetections(np.zeros((2, 6)), np.zeros(2)))
