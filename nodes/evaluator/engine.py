@@ -1,0 +1,378 @@
+"""The KITTI / AB3DMOT 3D MOT evaluation engine, usable offline and online (frame by frame).
+
+API (what the online evaluator node calls)::
+
+    from nodes.evaluator.config import EvalConfig
+    from nodes.evaluator.engine import IncrementalEvaluator
+    from nodes.evaluator.objects import Objects
+
+    ev = IncrementalEvaluator(EvalConfig.for_iou("3d", 0.25), categories=("car", "pedestrian", "cyclist"))
+    ev.add_frame("0001", frame, gt=Objects.of_frame(frame, ids, types, bbox2d, ego_boxes,
+                                                    truncated=..., occluded=...),
+                 results=Objects.of_frame(frame, ids, types, bbox2d, ego_boxes, score=scores))
+    ev.metrics()                 # -> Evaluation of every frame added so far
+    ev.metrics().metrics["car"]  # {"sAMOTA": ..., "MOTA": ..., "TP": ..., ...} (keys of the reference JSON)
+
+* `add_frame(seq, frame, gt, results)` adds one frame of one sequence (stream); frames of a
+  sequence must come in increasing order; sequences may interleave. `gt` holds all ground-truth
+  rows of the frame (DontCare regions included), `results` all tracker rows (every category).
+  `add_sequence(seq, n_frames, gt, results)` adds frames 0..n_frames-1 at once (offline).
+* `metrics()` returns the evaluation of exactly the frames added so far, identical to an offline
+  evaluation of those frames (track mean scores are means over those frames). It costs one set of
+  passes over the accumulated arrays: the per-frame IoU matrices, pair graphs and DontCare tests
+  are computed once in add_frame, and assignments are cached across passes and calls.
+* Bad input (duplicate track id in a frame, frames out of order) raises pipeline.errors.InputError.
+
+Per class, an evaluation is a sequence of passes of the same counting with different kept result
+tracks: pass 1 keeps all and collects the (mean) scores of the true positives; they give up to 40
+score thresholds (recall targets 1/40 ... 1); one pass per threshold gives sMOTA / MOTA / MOTP at
+that recall; a final pass at the best-MOTA threshold gives the reported CLEAR MOT numbers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nodes.evaluator.config import CLASS_SPECS, DONTCARE, KITTI_TYPES, EvalConfig
+from nodes.evaluator.matching import Matcher, PairGraph
+from nodes.evaluator.objects import Objects, dontcare_covered, iou_pairs
+from nodes.evaluator.scores import TrackMeans, recall_thresholds
+from nodes.evaluator.trajectories import TrajectoryLayout
+from pipeline.errors import InputError
+
+NO_THRESHOLD = -10000.0  # the script's "keep every track" threshold
+
+
+@dataclass
+class Evaluation:
+    """Per class (lower-case key): `metrics` with the keys of the reference JSON (fractions 0..1,
+    counts as int; None where undefined in default mode) and `curves`, one record per recall threshold."""
+
+    metrics: dict = field(default_factory=dict)
+    curves: dict = field(default_factory=dict)
+
+
+class _ClassData:
+    """Everything one class has accumulated: rows (global indices), the pair graph, trajectory and track ids."""
+
+    def __init__(self):
+        self.gt_frame, self.gt_traj, self.gt_ignored = [], [], []
+        self.res_frame, self.res_track, self.res_ignorable = [], [], []
+        self.graph = PairGraph()
+        self.trajectories: dict = {}
+        self.tracks: dict = {}
+        self.track_scores: list[list[float]] = []
+        self.n_gt = 0
+        self.n_res = 0
+        self.assignment_cache: dict = {}
+        self._arrays = None
+
+    def add(self, frame_index, gt_key_ids, gt_ignored, res_key_ids, res_scores, res_ignorable, seq, pairs):
+        traj = _index_of(self.trajectories, seq, gt_key_ids)
+        n_tracks = len(self.tracks)
+        tracks = _index_of(self.tracks, seq, res_key_ids)
+        self.track_scores.extend([] for _ in range(len(self.tracks) - n_tracks))
+        order = np.argsort(tracks, kind="stable")
+        sorted_tracks = tracks[order]
+        starts = np.flatnonzero(np.r_[True, sorted_tracks[1:] != sorted_tracks[:-1]]) if len(order) else np.zeros(0, np.int64)
+        for t, chunk in zip(sorted_tracks[starts].tolist(), np.split(res_scores[order], starts[1:])):
+            self.track_scores[t].extend(chunk.tolist())
+        gt_rows, res_rows, cost = pairs
+        self.graph.add(gt_rows, res_rows, cost, self.n_gt, self.n_res)
+        self.gt_frame.append(frame_index[0])
+        self.gt_traj.append(traj)
+        self.gt_ignored.append(gt_ignored)
+        self.res_frame.append(frame_index[1])
+        self.res_track.append(tracks)
+        self.res_ignorable.append(res_ignorable)
+        self.n_gt += len(traj)
+        self.n_res += len(tracks)
+        self._arrays = None
+
+    def arrays(self):
+        if self._arrays is None:
+            cat = lambda chunks, dt: np.concatenate(chunks).astype(dt, copy=False) if chunks else np.zeros(0, dt)  # noqa: E731
+            gt_traj, gt_ignored = cat(self.gt_traj, np.int64), cat(self.gt_ignored, bool)
+            self._arrays = dict(
+                gt_frame=cat(self.gt_frame, np.int64),
+                gt_ignored=gt_ignored,
+                res_frame=cat(self.res_frame, np.int64),
+                res_track=cat(self.res_track, np.int64),
+                res_ignorable=cat(self.res_ignorable, bool),
+                layout=TrajectoryLayout(gt_traj, gt_ignored),
+            )
+        return self._arrays
+
+
+class IncrementalEvaluator:
+    """Evaluation fed frame by frame or sequence by sequence; see the module docstring."""
+
+    def __init__(self, config: EvalConfig | None = None, categories=("car", "pedestrian", "cyclist")):
+        self.config = config or EvalConfig()
+        self.categories = [c.lower() for c in categories]
+        for c in self.categories:
+            if c not in CLASS_SPECS:
+                raise InputError(f"unknown category '{c}' (known: {', '.join(CLASS_SPECS)})")
+        self._data = {c: _ClassData() for c in self.categories}
+        self._type_codes = _codes({t for c in self.categories for t in CLASS_SPECS[c].types})
+        self._next_frame: dict = {}
+        self.n_frames = 0
+
+    def add_frame(self, seq: str, frame: int, gt: Objects, results: Objects) -> None:
+        frame = int(frame)
+        if frame < self._next_frame.get(seq, 0):
+            raise InputError(f"sequence {seq}: frame {frame} added after frame {self._next_frame[seq] - 1}")
+        for name, objs in (("ground truth", gt), ("results", results)):
+            if len(objs) and np.any(objs.frame != frame):
+                raise InputError(f"sequence {seq} frame {frame}: {name} rows carry other frame numbers")
+        self._add(seq, [frame], gt, results)
+        self._next_frame[seq] = frame + 1
+
+    def add_sequence(self, seq: str, n_frames: int, gt: Objects, results: Objects) -> None:
+        """Frames 0..n_frames-1 of a sequence not added before (rows sorted by frame)."""
+        if seq in self._next_frame:
+            raise InputError(f"sequence {seq} was already added")
+        for name, objs in (("ground truth", gt), ("results", results)):
+            if len(objs) and (objs.frame.max() >= n_frames or objs.frame.min() < 0):
+                raise InputError(f"sequence {seq}: {name} has frame {int(objs.frame.max())} outside 0..{n_frames - 1}")
+        self._add(seq, range(n_frames), gt, results)
+        self._next_frame[seq] = n_frames
+        if self.config.seqmap_extra_frame:
+            self.n_frames += 1
+
+    def _add(self, seq: str, frames, gt: Objects, results: Objects) -> None:
+        cfg = self.config
+        frame_offset = self.n_frames - (frames[0] if len(frames) else 0)
+        gt_type, res_type = _type_codes(gt.obj_type), _type_codes(results.obj_type)
+        dontcare = gt.select(gt_type == KITTI_TYPES.index(DONTCARE))
+        keep_gt = np.isin(gt_type, self._type_codes) & (gt.track_id != -1)
+        keep_res = np.isin(res_type, self._type_codes) & (results.track_id != -1)
+        gt, gt_type = gt.select(keep_gt), gt_type[keep_gt]
+        results, res_type = results.select(keep_res), res_type[keep_res]
+        iou_gt, iou_res, iou = iou_pairs(gt, results, cfg.iou)
+        cost = 1.0 - iou
+        allowed = cost <= 1.0 - cfg.min_overlap
+        iou_gt, iou_res, cost = iou_gt[allowed], iou_res[allowed], cost[allowed]
+        covered = dontcare_covered(results, dontcare, cfg.dontcare_overlap)
+        small = np.abs(results.bbox2d[:, 1] - results.bbox2d[:, 3]) <= cfg.min_height
+        for c in self.categories:
+            spec = CLASS_SPECS[c]
+            in_gt = np.isin(gt_type, _codes(spec.types))
+            in_res = np.isin(res_type, _codes(spec.types))
+            _check_unique_ids(seq, results.frame[in_res], results.track_id[in_res], c)
+            gt_local = np.cumsum(in_gt) - 1
+            res_local = np.cumsum(in_res) - 1
+            keep = in_gt[iou_gt] & in_res[iou_res]
+            gt_ignored = (gt.occluded[in_gt] > cfg.max_occlusion) | (gt.truncated[in_gt] > cfg.max_truncation) | np.isin(gt_type[in_gt], _codes(spec.neighbours))
+            res_ignorable = np.isin(res_type[in_res], _codes(spec.neighbours)) | small[in_res] | covered[in_res]
+            self._data[c].add(
+                (gt.frame[in_gt] + frame_offset, results.frame[in_res] + frame_offset),
+                gt.track_id[in_gt], gt_ignored,
+                results.track_id[in_res], results.score[in_res], res_ignorable,
+                seq,
+                (gt_local[iou_gt[keep]], res_local[iou_res[keep]], cost[keep]),
+            )
+        self.n_frames += len(frames)
+
+    def metrics(self) -> Evaluation:
+        out = Evaluation()
+        for c in self.categories:
+            data = self._data[c]
+            if self.config.skip_class_without_results and not data.tracks:
+                continue
+            out.metrics[c], out.curves[c] = _evaluate_class(data, self.config, self.n_frames)
+        return out
+
+
+def _codes(types) -> np.ndarray:
+    return np.array(sorted(KITTI_TYPES.index(t) for t in types), dtype=np.int64)
+
+
+def _type_codes(obj_type: np.ndarray) -> np.ndarray:
+    """Lower-case type names -> index in KITTI_TYPES (-1 for anything else)."""
+    if len(obj_type) == 0:
+        return np.zeros(0, np.int64)
+    unique, inverse = np.unique(obj_type.astype(str), return_inverse=True)
+    lookup = np.array([KITTI_TYPES.index(u) if u in KITTI_TYPES else -1 for u in unique.tolist()], dtype=np.int64)
+    return lookup[inverse].reshape(-1)
+
+
+def _index_of(index: dict, seq, ids: np.ndarray) -> np.ndarray:
+    """Dense indices of (seq, id) keys, numbering new keys in order of first appearance."""
+    if len(ids) == 0:
+        return np.zeros(0, np.int64)
+    unique, inverse = np.unique(ids, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    first = np.full(len(unique), len(ids))
+    np.minimum.at(first, inverse, np.arange(len(ids)))
+    codes = np.empty(len(unique), dtype=np.int64)
+    for k in np.argsort(first, kind="stable").tolist():
+        codes[k] = index.setdefault((seq, int(unique[k])), len(index))
+    return codes[inverse]
+
+
+def _check_unique_ids(seq, frame, track_id, category) -> None:
+    order = np.lexsort((track_id, frame))
+    f, t = frame[order], track_id[order]
+    dup = np.flatnonzero((f[1:] == f[:-1]) & (t[1:] == t[:-1]))
+    if len(dup):
+        i = order[dup[0]]
+        raise InputError(f"sequence {seq}: track id {int(track_id[i])} occurs twice in frame {int(frame[i])} ({category})")
+
+
+# ----------------------------------------------------------------------------------------------
+# one class: the passes
+
+
+@dataclass
+class _PassCounts:
+    tp: int  # matched ground truth, ignored ones included
+    itp: int  # matched ignored ground truth
+    fp: int
+    fn: int
+    n_gt: int  # not-ignored ground truth
+    n_igt: int
+    n_tr: int  # kept result boxes
+    n_itr: int  # ignored result boxes
+    cost_all: float  # sum of IoU (1 - cost) over all matches
+    cost_counted: float  # ... over matches of not-ignored ground truth
+    modp_sum: float
+    traj: object  # TrajectoryCounts
+    tp_scores: np.ndarray  # track mean score of each match (ignored included) ...
+    tp_scores_counted: np.ndarray  # ... and of not-ignored ground truth only
+
+
+class _Passes:
+    def __init__(self, data: _ClassData, config: EvalConfig, n_frames: int):
+        a = data.arrays()
+        self.config = config
+        self.n_frames = n_frames
+        self.gt_frame, self.gt_ignored = a["gt_frame"], a["gt_ignored"]
+        self.res_track, self.res_ignorable = a["res_track"], a["res_ignorable"]
+        self.layout = a["layout"]
+        self.matcher = Matcher(data.graph, len(self.gt_frame), data.assignment_cache)
+        self.means = TrackMeans(data.track_scores, config.reaverage_scores)
+        self.ever_matched = np.zeros(len(self.res_track), dtype=bool)
+        self._first = True
+
+    def run(self, threshold: float) -> _PassCounts:
+        means = self.means.current() if self._first else self.means.next_pass()
+        self._first = False
+        box_mean = means[self.res_track]
+        kept = ~(box_mean < threshold)
+        match, cost = self.matcher.match(kept)
+        matched = match >= 0
+        res_matched = np.zeros(len(kept), dtype=bool)
+        res_matched[match[matched]] = True
+        self.ever_matched |= res_matched
+        valid = self.ever_matched if self.config.sticky_matched else res_matched
+        ignored_res = kept & ~valid & self.res_ignorable
+        counted = matched & ~self.gt_ignored
+        overlap = 1.0 - cost
+        tp, itp = int(matched.sum()), int((matched & self.gt_ignored).sum())
+        n_tr, n_itr = int(kept.sum()), int(ignored_res.sum())
+        frames_tp = np.bincount(self.gt_frame[counted], minlength=self.n_frames)
+        frames_cost = np.bincount(self.gt_frame[counted], weights=overlap[counted], minlength=self.n_frames)
+        modp = np.where(frames_tp > 0, frames_cost / np.maximum(frames_tp, 1), 1.0)
+        track_of_gt = np.where(matched, self.res_track[np.maximum(match, 0)], -1)
+        return _PassCounts(
+            tp=tp, itp=itp, fp=n_tr - tp - n_itr, fn=int((~matched & ~self.gt_ignored).sum()),
+            n_gt=int((~self.gt_ignored).sum()), n_igt=int(self.gt_ignored.sum()), n_tr=n_tr, n_itr=n_itr,
+            cost_all=float(overlap[matched].sum()), cost_counted=float(overlap[counted].sum()), modp_sum=float(modp.sum()),
+            traj=self.layout.counts(track_of_gt),
+            tp_scores=box_mean[match[matched]], tp_scores_counted=box_mean[match[counted]],
+        )
+
+
+def _ratio(num, den, undefined):
+    return num / float(den) if den else undefined
+
+
+def _clear(p: _PassCounts, config: EvalConfig, recall_target: float, n_frames: int) -> dict:
+    """CLEAR MOT numbers of one pass (the script's formulas; see nodes/evaluator/README.md for default mode)."""
+    ref = config.ignored_tp_counted
+    undefined = 0.0 if ref else None
+    tp = p.tp if ref else p.tp - p.itp
+    recall = _ratio(tp, tp + p.fn, undefined)
+    precision = _ratio(tp, tp + p.fp, undefined)
+    if ref and (p.fp + tp == 0 or tp + p.fn == 0):
+        recall = precision = 0.0
+    if recall is None or precision is None:
+        f1 = None
+    else:
+        f1 = 2.0 * (precision * recall) / (precision + recall) if precision + recall else 0.0
+    no_gt = -float("inf") if config.undefined_as_minus_inf else None
+    errors = p.fn + p.fp + p.traj.id_switches
+    if p.n_gt:
+        mota = 1 - errors / float(p.n_gt)
+        moda = 1 - (p.fn + p.fp) / float(p.n_gt)
+        smota = min(1, max(0, 1 - (errors - (1 - recall_target) * p.n_gt) / float(recall_target * p.n_gt)))
+    else:
+        mota = moda = smota = no_gt
+    motp = _ratio(p.cost_all if ref else p.cost_counted, tp, undefined)
+    den = p.traj.counted
+    return {
+        "sMOTA": smota, "MOTA": mota, "MOTP": motp, "MODA": moda,
+        "MODP": _ratio(p.modp_sum, n_frames, undefined),
+        "recall": recall, "precision": precision, "F1": f1,
+        "FAR": _ratio(p.fp, n_frames, undefined),
+        "MT": _ratio(p.traj.mostly_tracked, den, 0.0 if ref else None),
+        "PT": _ratio(p.traj.partly_tracked, den, 0.0 if ref else None),
+        "ML": _ratio(p.traj.mostly_lost, den, 0.0 if ref else None),
+        "TP": tp, "FP": p.fp, "FN": p.fn, "IDS": p.traj.id_switches, "FRAG": p.traj.fragmentations,
+    }
+
+
+CURVE_KEYS = ("threshold", "recall_target", "sMOTA", "MOTA", "MOTP", "MODA", "MT", "PT", "ML", "IDS", "FRAG",
+              "F1", "precision", "recall", "FAR", "TP", "FP", "FN")
+
+
+def _evaluate_class(data: _ClassData, config: EvalConfig, n_frames: int) -> tuple[dict, list[dict]]:
+    passes = _Passes(data, config, n_frames)
+    first = passes.run(NO_THRESHOLD)
+    if config.ignored_tp_counted:
+        scores, num_gt = first.tp_scores, first.tp + first.fn
+    else:
+        scores, num_gt = first.tp_scores_counted, first.n_gt
+    thresholds, targets = recall_thresholds(scores, num_gt, config.recall_points, config.accumulated_recall_targets)
+    curve, best = [], None
+    best_mota = 0
+    for threshold, target in zip(thresholds, targets):
+        counts = passes.run(threshold)
+        m = _clear(counts, config, target, n_frames)
+        curve.append({"threshold": threshold, "recall_target": target, **{k: m[k] for k in CURVE_KEYS[2:]}})
+        if m["MOTA"] is not None and m["MOTA"] > best_mota:
+            best, best_mota = (threshold, target, m["sMOTA"], counts), m["MOTA"]
+    if config.sticky_matched:
+        final = passes.run(best[0] if best else NO_THRESHOLD)
+    else:  # without sticky flags a pass depends only on its threshold
+        final = best[3] if best else first
+    m = _clear(final, config, 1.0, n_frames)
+    points = float(config.recall_points)
+    summary = {k: m[k] for k in ("MOTA", "MOTP", "MODA", "recall", "precision", "F1", "MT", "PT", "ML", "TP", "FP", "FN", "IDS", "FRAG")}
+    summary.update(
+        GT_total=final.n_gt + final.n_igt, GT_ignored=final.n_igt, GT_traj=len(data.trajectories),
+        TR_total=final.n_tr, TR_ignored=final.n_itr, TR_traj=len(data.tracks),
+    )
+    if first.n_gt or config.undefined_as_minus_inf:
+        summary.update(
+            sAMOTA=_sum(r["sMOTA"] for r in curve) / points,
+            AMOTA=_sum(r["MOTA"] for r in curve) / points,
+            AMOTP=_sum(r["MOTP"] for r in curve) / points,
+        )
+    else:
+        summary.update(sAMOTA=None, AMOTA=None, AMOTP=None)
+    summary["n_thresholds"] = len(curve)
+    if best is not None:
+        summary.update(best_thr=float(best[0]), best_thr_recall=best[1], best_sMOTA=best[2])
+    return summary, curve
+
+
+def _sum(values) -> float:
+    """Sequential sum as the script accumulates; an undefined value (None) adds nothing."""
+    total = 0
+    for v in values:
+        if v is not None:
+            total += v
+    return total

@@ -1,0 +1,57 @@
+"""Reading and checking ground truth and tracker results for the evaluation (errors name file and line)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from nodes.evaluator.config import CLASS_SPECS, DONTCARE, KITTI_TYPES
+from nodes.evaluator.objects import Objects
+from pipeline.errors import InputError
+from pipeline.formats.kitti import TrackingTable, read_tracking_file
+
+
+def load_ground_truth(path: Path, n_frames: int) -> Objects:
+    table = read_tracking_file(path, results=False)
+    _check_frames(table, n_frames)
+    return Objects.from_table(table)
+
+
+def load_results(path: Path, n_frames: int) -> Objects:
+    """A KITTI tracking result file (18 fields). Rejects unknown or DontCare types, negative ids other
+    than -1 (rows with id -1 are skipped, as KITTI does), frames outside the sequence and a (frame, id)
+    pair that occurs twice within one evaluated class."""
+    if not path.is_file():
+        raise InputError("results file for this sequence is missing", str(path))
+    table = read_tracking_file(path, results=True)
+    types = np.array([t.lower() for t in table.obj_type], dtype=object)
+    for i, t in enumerate(types.tolist()):
+        if t not in KITTI_TYPES or t == DONTCARE:
+            known = ", ".join(k for k in KITTI_TYPES if k != DONTCARE)
+            raise InputError(f"unknown object type '{table.obj_type[i]}' in a result row (known: {known}; case-insensitive)", table.path, int(table.line[i]))
+    bad = np.flatnonzero(table.track_id < -1)
+    if len(bad):
+        raise InputError(f"negative track id {int(table.track_id[bad[0]])}", table.path, int(table.line[bad[0]]))
+    _check_frames(table, n_frames)
+    for spec in CLASS_SPECS.values():
+        _check_unique_ids(table, np.isin(types, spec.types) & (table.track_id != -1))
+    return Objects.from_table(table)
+
+
+def _check_frames(table: TrackingTable, n_frames: int) -> None:
+    bad = np.flatnonzero(table.frame >= n_frames)
+    if len(bad):
+        raise InputError(f"frame {int(table.frame[bad[0]])} is beyond the sequence's {n_frames} frames (seqmap)", table.path, int(table.line[bad[0]]))
+
+
+def _check_unique_ids(table: TrackingTable, rows: np.ndarray) -> None:
+    idx = np.flatnonzero(rows)
+    order = idx[np.lexsort((table.line[idx], table.track_id[idx], table.frame[idx]))]
+    f, t = table.frame[order], table.track_id[order]
+    dup = np.flatnonzero((f[1:] == f[:-1]) & (t[1:] == t[:-1]))
+    if len(dup):
+        first, second = order[dup[0]], order[dup[0] + 1]
+        raise InputError(
+            f"track id {int(t[dup[0]])} occurs twice in frame {int(f[dup[0]])} (also on line {int(table.line[first])})",
+            table.path, int(table.line[second]),
+        )
