@@ -1,7 +1,21 @@
 """`mot3d track`: offline AB3DMOT tracking of a KITTI-layout dataset."""
 from __future__ import annotations
 
+import contextlib
+import functools
+import os
 import time
+
+_INPUTS: list = []  # sequences loaded before the worker processes fork
+
+
+def _track_one(index: int, categories: list[str], mode: str) -> tuple[str, str, int, int, float]:
+    from pipeline.kitti_tracking import format_results, track_sequence
+
+    inp = _INPUTS[index]
+    outputs, seconds = track_sequence(inp, categories, mode)
+    text, n_rows, n_tracks = format_results(outputs, categories)
+    return inp.seq, text, n_rows, n_tracks, seconds
 
 
 def add_parser(sub) -> None:
@@ -15,6 +29,8 @@ def add_parser(sub) -> None:
     p.add_argument("--ego", default="none", choices=["none", "orbslam3"], help="ego-motion compensation source (default: none)")
     p.add_argument("--mode", default="default", choices=["default", "reference"], help="default (fixed) or reference (AB3DMOT-exact)")
     p.add_argument("--out", required=True, help="output folder; results go to OUT/data_0/")
+    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                   help="sequences tracked in parallel worker processes (default: min(2, cores))")
     p.set_defaults(func=run)
 
 
@@ -26,7 +42,7 @@ def run(args) -> int:
 
     from pipeline.formats import kitti
     from pipeline.formats.dataset import KittiLayout, parse_categories
-    from pipeline.kitti_tracking import format_results, load_sequence, track_sequence
+    from pipeline.kitti_tracking import load_sequence
 
     wall = time.perf_counter()
     console = Console(stderr=True)
@@ -36,22 +52,38 @@ def run(args) -> int:
     counts = layout.frame_counts()
     inputs = [load_sequence(layout, s, args.detector, categories, args.ego, counts.get(s) or layout.count_frames(s)) for s in seqs]
 
-    texts, frames, tracks, rows, loop_seconds = {}, 0, 0, 0, 0.0
-    columns = (TextColumn("tracking {task.fields[seq]}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=True) as progress:
-        task = progress.add_task("track", total=sum(i.n_frames for i in inputs), seq="")
-        for inp in inputs:
-            progress.update(task, seq=inp.seq)
-            outputs, seconds = track_sequence(inp, categories, args.mode)
-            texts[inp.seq], n_rows, n_tracks = format_results(outputs, categories)
-            frames, rows, tracks, loop_seconds = frames + inp.n_frames, rows + n_rows, tracks + n_tracks, loop_seconds + seconds
-            progress.advance(task, inp.n_frames)
+    _INPUTS[:] = inputs
+    work = functools.partial(_track_one, categories=categories, mode=args.mode)
+    texts, tracks, rows, loop_seconds = {}, 0, 0, 0.0
+    columns = (TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TextColumn("frames"), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True) as progress, _pool(args.jobs, len(inputs)) as pool:
+        task = progress.add_task("track", total=sum(i.n_frames for i in inputs))
+        largest_first = sorted(range(len(inputs)), key=lambda i: -inputs[i].n_frames)
+        results = pool.imap_unordered(work, largest_first) if pool else map(work, largest_first)
+        for seq, text, n_rows, n_tracks, seconds in results:
+            texts[seq] = text
+            rows, tracks, loop_seconds = rows + n_rows, tracks + n_tracks, loop_seconds + seconds
+            progress.advance(task, next(i.n_frames for i in inputs if i.seq == seq))
+    frames = sum(i.n_frames for i in inputs)
 
     out_dir = Path(args.out) / "data_0"
-    for seq, text in texts.items():
+    for seq, text in sorted(texts.items()):
         kitti.write_text_atomic(out_dir / f"{seq}.txt", text)
     fps = frames / loop_seconds if loop_seconds > 0 else float("inf")
     print(f"tracked {len(seqs)} sequence(s), {frames} frames, {', '.join(categories)} ({args.mode} mode, ego {args.ego}): "
           f"{tracks} tracks, {rows} rows -> {out_dir}")
-    print(f"tracking loop: {loop_seconds:.3f} s, {fps:,.0f} frames/s (all categories per frame); wall {time.perf_counter() - wall:.2f} s")
+    print(f"tracking loop: {loop_seconds:.3f} s, {fps:,.0f} frames/s (all categories per frame, summed over {args.jobs} "
+          f"worker(s)); wall {time.perf_counter() - wall:.2f} s")
     return 0
+
+
+@contextlib.contextmanager
+def _pool(jobs: int, n_tasks: int):
+    """A fork-based process pool (workers inherit the loaded inputs), or None for one job."""
+    if jobs <= 1 or n_tasks <= 1:
+        yield None
+        return
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(min(jobs, n_tasks)) as pool:
+        yield pool
