@@ -3,7 +3,8 @@
 set -euo pipefail
 missing=()
 # open3d's wheel links libusb-1.0 (and libgomp); kiss-icp/open3d need them at import time.
-for pkg in libusb-1.0-0 libgomp1; do
+# `readelf -d open3d/libOpen3D.so` (open3d 0.20) also needs libEGL, libGL, libX11, libudev, libidn2.
+for pkg in libusb-1.0-0 libgomp1 libegl1 libgl1 libx11-6 libudev1 libidn2-0; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 if [ ${#missing[@]} -eq 0 ]; then
