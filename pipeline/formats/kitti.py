@@ -97,29 +97,31 @@ def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
     """Read a KITTI tracking label file (`results=False`) or a result file with a score column."""
     path = str(path)
     want = RESULT_FIELDS if results else LABEL_FIELDS
-    lines, types, numbers = [], [], []
     try:
         with open(path) as f:
             text = f.read()
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror}", path) from None
-    for number, raw in enumerate(text.splitlines(), start=1):
-        fields = raw.split()
-        if not fields:
-            continue
-        if len(fields) != want and not (not results and len(fields) == RESULT_FIELDS):
-            kind = "result" if results else "label"
-            raise InputError(f"expected {want} fields in a KITTI tracking {kind} row, found {len(fields)}", path, number)
+    numbered = [(number, raw) for number, raw in enumerate(text.splitlines(), start=1) if raw.strip()]
+    fields = [raw.split() for _, raw in numbered]
+    lines = [number for number, _ in numbered]
+    types = [f[2] if len(f) > 2 else "" for f in fields]
+    counts = {len(f) for f in fields}
+    arr = None
+    if len(counts) == 1 and counts <= {want}:  # uniform rows: parse all numbers in one call
         try:
-            values = [float(v) for v in fields[:2]] + [float(v) for v in fields[3:]]
+            arr = np.loadtxt([raw for _, raw in numbered], dtype=float, comments=None, ndmin=2,
+                             usecols=[0, 1] + list(range(3, want)))
         except ValueError:
-            raise InputError("non-numeric field in a KITTI tracking row", path, number) from None
-        if not all(math.isfinite(v) for v in values):
-            raise InputError("NaN or infinite value", path, number)
-        lines.append(number)
-        types.append(fields[2])
-        numbers.append(values if len(values) == RESULT_FIELDS - 1 else values + [math.nan])
-    arr = np.array(numbers, dtype=float).reshape(-1, RESULT_FIELDS - 1)
+            arr = None  # parsed again row by row, which names the offending line
+    if arr is None:
+        arr = _parse_rows_checked(path, lines, fields, results, want)
+    else:
+        not_finite = ~np.isfinite(arr).all(axis=1)
+        if np.any(not_finite):
+            raise InputError("NaN or infinite value", path, lines[int(np.flatnonzero(not_finite)[0])])
+        if want == LABEL_FIELDS:
+            arr = np.concatenate([arr, np.full((len(arr), 1), math.nan)], axis=1)
     frame = arr[:, 0].astype(np.int64)
     if np.any(frame != arr[:, 0]) or np.any(frame < 0):
         bad = int(np.flatnonzero((frame != arr[:, 0]) | (frame < 0))[0])
@@ -139,6 +141,23 @@ def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
         ry=arr[:, 15],
         score=arr[:, 16],
     )
+
+
+def _parse_rows_checked(path: str, lines: list[int], fields: list[list[str]], results: bool, want: int) -> np.ndarray:
+    """Row-by-row parse with a precise error; label rows may carry a score (18 fields) or not."""
+    numbers = []
+    for number, f in zip(lines, fields):
+        if len(f) != want and not (not results and len(f) == RESULT_FIELDS):
+            kind = "result" if results else "label"
+            raise InputError(f"expected {want} fields in a KITTI tracking {kind} row, found {len(f)}", path, number)
+        try:
+            values = list(map(float, f[:2])) + list(map(float, f[3:]))
+        except ValueError:
+            raise InputError("non-numeric field in a KITTI tracking row", path, number) from None
+        if not all(math.isfinite(v) for v in values):
+            raise InputError("NaN or infinite value", path, number)
+        numbers.append(values if len(values) == RESULT_FIELDS - 1 else values + [math.nan])
+    return np.array(numbers, dtype=float).reshape(-1, RESULT_FIELDS - 1)
 
 
 def format_tracking_rows(frame, track_id, obj_type, alpha, bbox2d, hwl, xyz, ry, score) -> str:
