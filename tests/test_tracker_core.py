@@ -157,3 +157,13 @@ def test_bad_detection_arrays_are_rejected():
     tracker = Tracker(TrackerConfig.for_category("Car"))
     with pytest.raises(ValueError, match=r"boxes \(N, 7\)"):
         tracker.update(FrameDetections(np.zeros((2, 6)), np.zeros(2)))
+
+
+def test_coasted_tracks_score_lower_in_default_mode_only():
+    scores = {}
+    for mode in ("reference", "default"):
+        tracker = Tracker(TrackerConfig.for_category("Pedestrian", mode=mode))  # max_age 4, penalty 2 per frame
+        tracker.update(dets(box(5, 2, l=0.8, w=0.6, h=1.7), scores=[3.0]))
+        scores[mode] = [float(tracker.update(FrameDetections.empty()).scores[0]) for _ in range(3)]
+    assert scores["reference"] == [3.0, 3.0, 3.0]  # AB3DMOT repeats the last detection's score
+    assert scores["default"] == [1.0, -1.0, -3.0]

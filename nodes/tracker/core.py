@@ -53,6 +53,11 @@ class TrackerConfig:
     min_hits: int = 3
     max_age: int = 2
     mode: Mode = "default"
+    # Default mode only: a coasted track (output as its prediction, no detection this frame) is
+    # given the last detection's score minus this per frame since its last update. AB3DMOT
+    # repeats the last score, so unsupported predictions rank like confirmed boxes when the
+    # evaluation thresholds by score. Units of the detector's score (PointRCNN: logits).
+    coast_score_penalty: float = 0.0
     # Kalman filter noise, as AB3DMOT: P0 = 10 I with the velocity block x1000, Q = I with the
     # velocity block x0.01, R = I.
     initial_covariance: float = 10.0
@@ -63,18 +68,21 @@ class TrackerConfig:
 
     @classmethod
     def for_category(cls, category: str, mode: Mode = "default", **overrides) -> "TrackerConfig":
-        """AB3DMOT's settings tuned for PointRCNN detections on KITTI."""
+        """AB3DMOT's settings tuned for PointRCNN detections on KITTI (the coast penalty tuned on
+        the KITTI train split; the reference mode has none)."""
         try:
             base = POINTRCNN_SETTINGS[category]
         except KeyError:
             raise ValueError(f"no tracker settings for category '{category}' (known: {', '.join(POINTRCNN_SETTINGS)})") from None
+        if mode == "reference":
+            base = replace(base, coast_score_penalty=0.0)
         return replace(base, mode=mode, **overrides)
 
 
 POINTRCNN_SETTINGS = {
-    "Car": TrackerConfig("Car", "giou_3d", "hungar", -0.2, min_hits=3, max_age=2),
-    "Pedestrian": TrackerConfig("Pedestrian", "giou_3d", "greedy", -0.4, min_hits=1, max_age=4),
-    "Cyclist": TrackerConfig("Cyclist", "dist_3d", "hungar", -2.0, min_hits=3, max_age=4),
+    "Car": TrackerConfig("Car", "giou_3d", "hungar", -0.2, min_hits=3, max_age=2, coast_score_penalty=1.0),
+    "Pedestrian": TrackerConfig("Pedestrian", "giou_3d", "greedy", -0.4, min_hits=1, max_age=4, coast_score_penalty=2.0),
+    "Cyclist": TrackerConfig("Cyclist", "dist_3d", "hungar", -2.0, min_hits=3, max_age=4, coast_score_penalty=2.0),
 }
 
 
@@ -289,7 +297,8 @@ class Tracker:
         shown = (tsu < cfg.max_age) & ((t["hits"] >= cfg.min_hits) | (self.frame_count <= cfg.min_hits))
         out = t[np.flatnonzero(shown)[::-1]]
         x = out["x"]
-        result = TrackSet(out["id"], kalman.boxes_from_states(x), x[:, 7:], out["score"], out["extras"], out["hits"], out["tsu"], out["age"])
+        scores = out["score"] - cfg.coast_score_penalty * out["tsu"] if cfg.mode == "default" else out["score"]
+        result = TrackSet(out["id"], kalman.boxes_from_states(x), x[:, 7:], scores, out["extras"], out["hits"], out["tsu"], out["age"])
         alive = tsu < cfg.max_age
         if not alive.all():
             self.tracks, self.P = t[alive], self.P[alive]
