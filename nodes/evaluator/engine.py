@@ -275,7 +275,8 @@ class _Passes:
         frames_tp = np.bincount(self.gt_frame[counted], minlength=self.n_frames)
         frames_cost = np.bincount(self.gt_frame[counted], weights=overlap[counted], minlength=self.n_frames)
         modp = np.where(frames_tp > 0, frames_cost / np.maximum(frames_tp, 1), 1.0)
-        track_of_gt = np.where(matched, self.res_track[np.maximum(match, 0)], -1)
+        track_of_gt = np.full(len(match), -1, dtype=np.int64)
+        track_of_gt[matched] = self.res_track[match[matched]]
         return _PassCounts(
             tp=tp, itp=itp, fp=n_tr - tp - n_itr, fn=int((~matched & ~self.gt_ignored).sum()),
             n_gt=int((~self.gt_ignored).sum()), n_igt=int(self.gt_ignored.sum()), n_tr=n_tr, n_itr=n_itr,
