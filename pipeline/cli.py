@@ -14,6 +14,7 @@ COMMANDS = {
     "track": "track",
     "eval": "eval",
     "bench": "bench",
+    "demo": "demo",
 }
 
 
