@@ -167,6 +167,15 @@ def format_tracking_rows(frame, track_id, obj_type, alpha, bbox2d, hwl, xyz, ry,
     return "".join(row % (f, i, t, *v) for f, i, t, v in zip(np.asarray(frame).tolist(), np.asarray(track_id).tolist(), obj_type, numbers))
 
 
+def format_label_rows(frame, track_id, obj_type, truncated, occluded, alpha, bbox2d, hwl, xyz, ry) -> str:
+    """KITTI tracking ground-truth rows (17 fields) with integer truncation and occlusion levels."""
+    ints = np.column_stack([frame, track_id]).astype(np.int64).tolist()
+    levels = np.column_stack([truncated, occluded]).astype(np.int64).tolist()
+    numbers = np.column_stack([alpha, bbox2d, hwl, xyz, ry]).tolist()
+    row = "%d %d %s %d %d %f %f %f %f %f %f %f %f %f %f %f %f\n"
+    return "".join(row % (f, i, t, tr, oc, *v) for (f, i), t, (tr, oc), v in zip(ints, obj_type, levels, numbers))
+
+
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     """Write a file whole or not at all (temporary file in the same folder, then rename)."""
     path = Path(path)
