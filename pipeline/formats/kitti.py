@@ -61,6 +61,15 @@ def ego_to_kitti_boxes(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return hwl, xyz, ry
 
 
+def read_text(path: str) -> str:
+    """A whole text file; an unreadable one is an InputError naming it."""
+    try:
+        with open(path) as f:
+            return f.read()
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", path) from None
+
+
 # ----------------------------------------------------------------------------------------------
 # Tracking labels and results
 
@@ -97,11 +106,7 @@ def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
     """Read a KITTI tracking label file (`results=False`) or a result file with a score column."""
     path = str(path)
     want = RESULT_FIELDS if results else LABEL_FIELDS
-    try:
-        with open(path) as f:
-            text = f.read()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    text = read_text(path)
     numbered = [(number, raw) for number, raw in enumerate(text.splitlines(), start=1) if raw.strip()]
     fields = [raw.split() for _, raw in numbered]
     lines = [number for number, _ in numbered]
@@ -236,11 +241,7 @@ def _detection_row_problem(fields: list[str]) -> str | None:
 def read_detections(path: str | os.PathLike) -> Detections:
     """Read an AB3DMOT detection file. Validates every row; errors name file:line and column."""
     path = str(path)
-    try:
-        with open(path) as f:
-            text = f.read()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    text = read_text(path)
     rows = []
     for number, raw in enumerate(text.splitlines(), start=1):
         raw = raw.strip()
@@ -310,11 +311,7 @@ class Calib:
 def read_calib(path: str | os.PathLike) -> Calib:
     path = str(path)
     matrices: dict[str, np.ndarray] = {}
-    try:
-        with open(path) as f:
-            text = f.read()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    text = read_text(path)
     for number, raw in enumerate(text.splitlines(), start=1):
         raw = raw.strip()
         if not raw:
@@ -358,11 +355,7 @@ def read_poses(path: str | os.PathLike) -> np.ndarray:
     """A pose file (one 3x4 row-major [R|t] per line) -> (N, 4, 4)."""
     path = str(path)
     rows = []
-    try:
-        with open(path) as f:
-            text = f.read()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    text = read_text(path)
     for number, raw in enumerate(text.splitlines(), start=1):
         fields = raw.split()
         if not fields:
@@ -389,14 +382,13 @@ def read_seqmap(path: str | os.PathLike) -> dict[str, int]:
     """`SSSS empty 000000 NNNNNN` lines -> {sequence: number of frames}."""
     path = str(path)
     seqs: dict[str, int] = {}
-    with open(path) as f:
-        for number, raw in enumerate(f, start=1):
-            fields = raw.split()
-            if not fields:
-                continue
-            if len(fields) != 4 or not fields[3].isdigit():
-                raise InputError("expected 'SSSS empty 000000 NNNNNN'", path, number)
-            seqs[fields[0]] = int(fields[3])
+    for number, raw in enumerate(read_text(path).splitlines(), start=1):
+        fields = raw.split()
+        if not fields:
+            continue
+        if len(fields) != 4 or not fields[3].isdigit():
+            raise InputError("expected 'SSSS empty 000000 NNNNNN'", path, number)
+        seqs[fields[0]] = int(fields[3])
     return seqs
 
 
