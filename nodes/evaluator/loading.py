@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from nodes.evaluator.config import CLASS_SPECS, DONTCARE, KITTI_TYPES
-from nodes.evaluator.objects import Objects
+from nodes.evaluator.objects import Objects, lower_case
 from pipeline.errors import InputError
 from pipeline.formats.kitti import TrackingTable, read_tracking_file
 
@@ -24,11 +24,12 @@ def load_results(path: Path, n_frames: int) -> Objects:
     if not path.is_file():
         raise InputError("results file for this sequence is missing", str(path))
     table = read_tracking_file(path, results=True)
-    types = np.array([t.lower() for t in table.obj_type], dtype=object)
-    for i, t in enumerate(types.tolist()):
-        if t not in KITTI_TYPES or t == DONTCARE:
-            known = ", ".join(k for k in KITTI_TYPES if k != DONTCARE)
-            raise InputError(f"unknown object type '{table.obj_type[i]}' in a result row (known: {known}; case-insensitive)", table.path, int(table.line[i]))
+    types = lower_case(table.obj_type)
+    unknown = ~np.isin(types.astype(str), [t for t in KITTI_TYPES if t != DONTCARE])
+    if np.any(unknown):
+        i = int(np.flatnonzero(unknown)[0])
+        known = ", ".join(k for k in KITTI_TYPES if k != DONTCARE)
+        raise InputError(f"unknown object type '{table.obj_type[i]}' in a result row (known: {known}; case-insensitive)", table.path, int(table.line[i]))
     bad = np.flatnonzero(table.track_id < -1)
     if len(bad):
         raise InputError(f"negative track id {int(table.track_id[bad[0]])}", table.path, int(table.line[bad[0]]))

@@ -39,12 +39,11 @@ class Objects:
     @staticmethod
     def from_table(table: TrackingTable) -> "Objects":
         """A KITTI tracking label / result table -> Objects (stable-sorted by frame)."""
-        order = np.argsort(table.frame, kind="stable")
-        t = table.select(order)
+        t = table if np.all(table.frame[1:] >= table.frame[:-1]) else table.select(np.argsort(table.frame, kind="stable"))
         return Objects(
             frame=t.frame.astype(np.int64),
             track_id=t.track_id.astype(np.int64),
-            obj_type=np.array([s.lower() for s in t.obj_type], dtype=object),
+            obj_type=lower_case(t.obj_type),
             bbox2d=np.asarray(t.bbox2d, dtype=float).reshape(-1, 4),
             boxes=kitti_to_ego_boxes(t.hwl, t.xyz, t.ry),
             truncated=np.trunc(t.truncated).astype(np.int64),  # the script reads levels with int(float(.))
@@ -77,19 +76,33 @@ class Objects:
         return Objects.of_frame(0, [], [], np.zeros((0, 4)), np.zeros((0, 7)))
 
 
+IMAGE_BLOCK_ROWS = 64  # the 2D box functions are a few numpy calls: batch frames up to this many rows a call
+
+def lower_case(names: np.ndarray) -> np.ndarray:
+    """Lower-cased copy of an array of strings (one .lower() per distinct name)."""
+    if len(names) == 0:
+        return np.zeros(0, dtype=object)
+    unique, inverse = np.unique(np.asarray(names, dtype=str), return_inverse=True)
+    return np.array([u.lower() for u in unique.tolist()], dtype=object)[inverse.reshape(-1)]
+
+
 _FIELDS = ("frame", "track_id", "obj_type", "bbox2d", "boxes", "truncated", "occluded", "score")
 
 
-def same_frame_pairs(frame_a: np.ndarray, values_a: np.ndarray, frame_b: np.ndarray, values_b: np.ndarray, pair_fn):
-    """All (i, j) with frame_a[i] == frame_b[j] and their value pair_fn(a_frame, b_frame)[i, j].
+def same_frame_pairs(frame_a: np.ndarray, values_a: np.ndarray, frame_b: np.ndarray, values_b: np.ndarray, pair_fn, block_rows: int = 0):
+    """All (i, j) with frame_a[i] == frame_b[j] and their value pair_fn(a rows, b rows)[i, j].
 
-    Both inputs sorted by frame. One pair_fn call per frame that has rows on both sides; the index
-    arithmetic is vectorised. Returns (i, j, value) arrays in frame, then row-major order."""
+    Both inputs sorted by frame. pair_fn is called once per frame that has rows on both sides, or,
+    with `block_rows` > 0, once per run of consecutive frames with up to that many rows on a side
+    (for cheap pair functions whose cost is the call, not the pairs). Returns (i, j, value) arrays
+    in frame order, row-major within a frame."""
     frames = np.intersect1d(frame_a, frame_b)
     if len(frames) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     a0, a1 = np.searchsorted(frame_a, frames, "left"), np.searchsorted(frame_a, frames, "right")
     b0, b1 = np.searchsorted(frame_b, frames, "left"), np.searchsorted(frame_b, frames, "right")
+    if block_rows > 0:
+        return _blocked_pairs(frame_a, values_a, frame_b, values_b, pair_fn, (a0, a1, b0, b1), block_rows)
     blocks = [pair_fn(values_a[s:e], values_b[u:w]).ravel() for s, e, u, w in zip(a0.tolist(), a1.tolist(), b0.tolist(), b1.tolist())]
     na, nb = a1 - a0, b1 - b0
     sizes = na * nb
@@ -101,16 +114,35 @@ def same_frame_pairs(frame_a: np.ndarray, values_a: np.ndarray, frame_b: np.ndar
     return i, j, np.concatenate(blocks)
 
 
+def _blocked_pairs(frame_a, values_a, frame_b, values_b, pair_fn, bounds, block_rows):
+    a0, a1, b0, b1 = (x.tolist() for x in bounds)
+    out_i, out_j, out_v = [], [], []
+    k, n = 0, len(a0)
+    while k < n:
+        end = k + 1
+        while end < n and a1[end] - a0[k] <= block_rows and b1[end] - b0[k] <= block_rows:
+            end += 1
+        s, e, u, w = a0[k], a1[end - 1], b0[k], b1[end - 1]
+        same = frame_a[s:e, None] == frame_b[None, u:w]
+        i, j = np.nonzero(same)
+        out_v.append(pair_fn(values_a[s:e], values_b[u:w])[i, j])
+        out_i.append(i + s)
+        out_j.append(j + u)
+        k = end
+    return np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_v)
+
+
 def iou_pairs(gt: Objects, results: Objects, kind: str):
     """Same-frame (gt row, result row, IoU) triples: 3D IoU of the boxes or IoU of the 2D boxes."""
     if kind == "3d":
         return same_frame_pairs(gt.frame, gt.boxes, results.frame, results.boxes, boxes_iou3d)
-    return same_frame_pairs(gt.frame, gt.bbox2d, results.frame, results.bbox2d, image_boxes_iou)
+    return same_frame_pairs(gt.frame, gt.bbox2d, results.frame, results.bbox2d, image_boxes_iou, block_rows=IMAGE_BLOCK_ROWS)
 
 
 def dontcare_covered(results: Objects, dontcare: Objects, min_fraction: float) -> np.ndarray:
     """Per result row: does a DontCare region of its frame cover more than `min_fraction` of its 2D box?"""
     covered = np.zeros(len(results), dtype=bool)
-    i, _, fraction = same_frame_pairs(results.frame, results.bbox2d, dontcare.frame, dontcare.bbox2d, image_boxes_overlap_of_first)
+    i, _, fraction = same_frame_pairs(results.frame, results.bbox2d, dontcare.frame, dontcare.bbox2d, image_boxes_overlap_of_first,
+                                      block_rows=IMAGE_BLOCK_ROWS)
     covered[i[fraction > min_fraction]] = True
     return covered
