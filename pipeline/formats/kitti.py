@@ -107,16 +107,18 @@ def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
     path = str(path)
     want = RESULT_FIELDS if results else LABEL_FIELDS
     text = read_text(path)
-    numbered = [(number, raw) for number, raw in enumerate(text.splitlines(), start=1) if raw.strip()]
-    fields = [raw.split() for _, raw in numbered]
-    lines = [number for number, _ in numbered]
+    raw_lines = text.splitlines()
+    fields = [raw.split() for raw in raw_lines]
+    lines = [number for number, f in enumerate(fields, start=1) if f]
+    if len(lines) < len(fields):
+        raw_lines = [raw_lines[n - 1] for n in lines]
+        fields = [f for f in fields if f]
     types = [f[2] if len(f) > 2 else "" for f in fields]
     counts = {len(f) for f in fields}
     arr = None
     if len(counts) == 1 and counts <= {want}:  # uniform rows: parse all numbers in one call
         try:
-            arr = np.loadtxt([raw for _, raw in numbered], dtype=float, comments=None, ndmin=2,
-                             usecols=[0, 1] + list(range(3, want)))
+            arr = np.loadtxt(raw_lines, dtype=float, comments=None, ndmin=2, usecols=[0, 1] + list(range(3, want)))
         except ValueError:
             arr = None  # parsed again row by row, which names the offending line
     if arr is None:
