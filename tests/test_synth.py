@@ -212,6 +212,30 @@ def test_scene_actors_never_overlap_each_other_or_the_ego(sequence):
         assert boxes_iou_bev(scene.ego_box(t)[None], boxes).max() == 0.0, t
 
 
+def test_static_geometry_stays_clear_of_every_road_user(sequence):
+    scene = sequence.scene
+    ground = np.isin(scene.static_kinds, ("building", "wall", "pole", "tree_trunk", "island"))
+    static = scene.static_boxes[ground]
+    assert len(static) > 50
+    moving = np.array([not a.parked for a in scene.actors])
+    for t in np.arange(0.0, 40.0, 0.5):
+        boxes = np.concatenate([scene.actor_boxes(t)[moving], scene.ego_box(t)[None]])
+        assert boxes_iou_bev(boxes, static).max() == 0.0, t
+
+
+def test_corridor_scene_is_a_straight_road_beside_one_wall():
+    from nodes.detector_replay.synth.scene import build_scene, corridor_config
+
+    scene = build_scene(corridor_config(duration=20.0), seed=1)
+    assert set(scene.static_kinds.tolist()) == {"wall"}
+    walls = scene.static_boxes
+    assert np.all(walls[:, 1] > 10.0)  # all on the left of the road (which runs along +x)
+    assert all(a.role != "ambient" for a in scene.actors)
+    poses = scene.ego_pose(np.arange(0.0, 20.0, 0.1))
+    np.testing.assert_allclose(poses[:, 1, 3], -5.25)  # right lane, straight ahead
+    np.testing.assert_allclose(poses[:, :3, :3], np.tile(np.eye(3), (200, 1, 1)), atol=1e-12)
+
+
 def test_scene_exposes_ego_poses_static_geometry_and_scripted_situations(sequence):
     scene = sequence.scene
     times = np.arange(0.0, 40.0, 0.1)
@@ -264,3 +288,5 @@ def test_cli_writes_sequences_and_reports(tmp_path, capsys):
     assert kitti.read_seqmap(tmp_path / "seqmap.txt") == {"0000": 30, "0001": 30}
     assert (tmp_path / "label_02" / "0000.txt").read_text() != (tmp_path / "label_02" / "0001.txt").read_text()
     assert main(["synth", "--out", str(tmp_path), "--frames", "0"]) == 2
+    assert main(["synth", "--out", str(tmp_path / "corridor"), "--frames", "20", "--scene", "corridor"]) == 0
+    assert kitti.read_seqmap(tmp_path / "corridor" / "seqmap.txt") == {"0000": 20}

@@ -15,19 +15,25 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed of sequence 0000; sequence i uses seed + i (default: 0)")
     p.add_argument("--frames", type=int, default=None, help="frames per sequence at 10 Hz (default: 400)")
     p.add_argument("--sequences", type=int, default=1, help="number of sequences 0000, 0001, ... (default: 1)")
+    p.add_argument("--scene", default="default", choices=["default", "corridor"],
+                   help="default: the town drive; corridor: a straight road between one long wall and empty space, "
+                        "scripted road users only (a degenerate case for LiDAR odometry)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from dataclasses import replace
 
+    from nodes.detector_replay.synth.scene import SCENES
     from nodes.detector_replay.synth.writer import SynthConfig, write_dataset
 
     if args.frames is not None and args.frames < 1:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
     if args.sequences < 1:
         raise InputError(f"--sequences must be at least 1, got {args.sequences}")
-    config = SynthConfig() if args.frames is None else replace(SynthConfig(), frames=args.frames)
+    config = SynthConfig(scene=SCENES[args.scene]())
+    if args.frames is not None:
+        config = replace(config, frames=args.frames)
     start = time.perf_counter()
     summaries = write_dataset(args.out, config, seed=args.seed, sequences=args.sequences)
     for s in summaries:

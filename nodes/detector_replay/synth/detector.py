@@ -112,13 +112,16 @@ class DetectorModel:
 
     def detect(self, view: FrameView, world_from_lidar: np.ndarray) -> dict:
         """Detections of one frame per detector class: dict name -> columns for format_detections."""
-        out = {}
+        names, boxes, scores = [], [], []
         for name, cls in self.config.classes.items():
-            boxes, scores = self._true_positives(view, name, cls)
-            clutter_boxes, clutter_scores = self._clutter(view, name, cls, world_from_lidar)
-            out[name] = self._rows(view.frame, name, np.concatenate([boxes, clutter_boxes]),
-                                   np.concatenate([scores, clutter_scores]))
-        return out
+            found, found_scores = self._true_positives(view, name, cls)
+            clutter, clutter_scores = self._clutter(view, name, cls, world_from_lidar)
+            names += [name] * (len(found) + len(clutter))
+            boxes += [found, clutter]
+            scores += [found_scores, clutter_scores]
+        rows = self._rows(view.frame, np.array(names, dtype=object), np.concatenate(boxes), np.concatenate(scores))
+        return {name: {key: column[rows["name"] == name] for key, column in rows.items() if key != "name"}
+                for name in self.config.classes}
 
     def _true_positives(self, view: FrameView, name: str, cls: ClassDetectorConfig):
         cfg, rng = self.config, self.rng
@@ -165,13 +168,15 @@ class DetectorModel:
         scores = -1.0 + np.exp(rng.normal(cls.fp_score_log_mean, cls.fp_score_log_std, len(boxes)))
         return boxes, np.minimum(scores, cls.score_max)
 
-    def _rows(self, frame: int, name: str, boxes_lidar: np.ndarray, scores: np.ndarray) -> dict:
+    def _rows(self, frame: int, names: np.ndarray, boxes_lidar: np.ndarray, scores: np.ndarray) -> dict:
+        """Detection columns of the boxes that show in the image, with the detector class in "name"."""
         _, clipped, valid = self.rig.image_boxes(self.rig.camera_corners(boxes_lidar))
-        boxes_lidar, scores, clipped = boxes_lidar[valid], scores[valid], clipped[valid]
+        names, boxes_lidar, scores, clipped = names[valid], boxes_lidar[valid], scores[valid], clipped[valid]
         hwl, xyz, ry = self.rig.lidar_to_camera_boxes(boxes_lidar)
         return {
+            "name": names,
             "frame": np.full(len(scores), frame),
-            "type_id": np.full(len(scores), DETECTION_TYPE_IDS[name]),
+            "type_id": np.array([DETECTION_TYPE_IDS[n] for n in names], dtype=np.int64),
             "bbox2d": clipped,
             "score": scores,
             "hwl": hwl,

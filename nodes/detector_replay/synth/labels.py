@@ -55,31 +55,37 @@ class CameraLabeller:
         lidar_from_world = np.linalg.inv(self.scene.ego_pose(t))
         actors = transform_boxes(lidar_from_world, self.scene.actor_boxes(t))
         static = transform_boxes(lidar_from_world, self._static_world)
-        every = np.concatenate([actors, static])
-        corners = rig.camera_corners(every)
-        full, clipped, valid = rig.image_boxes(corners)
-        n = len(actors)
-        distance = np.hypot(actors[:, 0], actors[:, 1])
-        full_area = _area(full[:n])
-        truncation = 1.0 - _area(clipped[:n]) / np.maximum(full_area, 1e-9)
-        in_view = valid[:n] & (distance <= cfg.max_range) & (truncation <= cfg.max_truncation)
-        visible = _visible_share(rig, every, clipped, valid, np.flatnonzero(in_view), cfg.occlusion_grid)
-        idx = np.flatnonzero(in_view)
-        height = clipped[idx, 3] - clipped[idx, 1]
+        nearby = np.flatnonzero(self._may_be_seen(actors))
+        every = np.concatenate([actors[nearby], static[self._may_be_seen(static)]])
+        full, clipped, valid = rig.image_boxes(rig.camera_corners(every))
+        n = len(nearby)
+        distance = np.hypot(actors[nearby, 0], actors[nearby, 1])
+        truncation = 1.0 - _area(clipped[:n]) / np.maximum(_area(full[:n]), 1e-9)
+        in_view = np.flatnonzero(valid[:n] & (distance <= cfg.max_range) & (truncation <= cfg.max_truncation))
+        visible = _visible_share(rig, every, clipped, valid, in_view, cfg.occlusion_grid)
+        idx = nearby[in_view]
+        height = clipped[in_view, 3] - clipped[in_view, 1]
         label = np.where(height < cfg.min_height_px, "DontCare", self.scene.actor_types[idx]).astype(object)
         label[visible < cfg.min_visible] = ""
         return FrameView(
             frame=frame,
             actor_index=idx,
             boxes=actors[idx],
-            distance=distance[idx],
-            bbox2d=clipped[idx],
+            distance=distance[in_view],
+            bbox2d=clipped[in_view],
             visible=visible,
-            truncation=truncation[idx],
+            truncation=truncation[in_view],
             label=label,
             occluded_level=np.searchsorted(np.array(cfg.occlusion_levels), 1.0 - visible, side="right"),
-            truncated_level=np.searchsorted(np.array(cfg.truncation_levels), truncation[idx], side="right"),
+            truncated_level=np.searchsorted(np.array(cfg.truncation_levels), truncation[in_view], side="right"),
         )
+
+    def _may_be_seen(self, boxes: np.ndarray) -> np.ndarray:
+        """Boxes (LiDAR frame) that may reach in front of the camera within range: the rest cannot be
+        seen nor hide anything in range."""
+        reach = 0.5 * np.hypot(boxes[:, 3], boxes[:, 4])
+        ahead = boxes[:, 0] + reach > self.rig.config.camera_in_lidar[0]
+        return ahead & (np.hypot(boxes[:, 0], boxes[:, 1]) - reach <= self.config.max_range)
 
     def label_rows(self, view: FrameView) -> dict:
         """Columns of the label rows of one frame: objects by track id, then DontCare regions."""

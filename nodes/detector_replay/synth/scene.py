@@ -67,11 +67,19 @@ class SceneConfig:
     pedestrian_gap: tuple[float, float] = (4.0, 14.0)  # spacing of pedestrians on each sidewalk
     standing_pedestrian_fraction: float = 0.15
     cyclist_gap: tuple[float, float] = (25.0, 60.0)  # spacing of cyclists in each bike lane
+    ambient_traffic: bool = True  # parked and moving vehicles, pedestrians and cyclists besides the scripted ones
+    building_sides: tuple[int, ...] = (-1, +1)  # sides of the road with buildings (-1 right, +1 left)
+    wall_side: int = 0  # +1 / -1: one unbroken wall along that side instead of buildings (0: none)
+    street_furniture: bool = True  # poles and trees along the sidewalks
     building_frontage: tuple[float, float] = (8.0, 25.0)
     building_gap: tuple[float, float] = (2.0, 14.0)
     pole_spacing: float = 25.0
     tree_spacing: float = 15.0
-    collision_margin: float = 0.3  # footprints are grown by this before the overlap test
+    collision_margin: float = 0.3  # moving footprints are grown by this before the overlap test
+    static_margin: float = 0.1  # the same for static objects against actors
+
+    # cross-section, |d| from the centreline: 2 lanes, a bike lane, a parking lane, then a sidewalk
+    # with street lights at its kerb, a walking band and trees at its back, then the buildings
 
     @property
     def bike_lane_d(self) -> float:
@@ -82,14 +90,35 @@ class SceneConfig:
         return 2.0 * self.lane_width + 1.5 + 1.1
 
     @property
+    def kerb_d(self) -> float:
+        return 2.0 * self.lane_width + 1.5 + 2.2
+
+    @property
+    def pole_d(self) -> float:
+        return self.kerb_d + 0.5
+
+    @property
     def sidewalk(self) -> tuple[float, float]:
         """Lateral range (|d|) where pedestrians walk."""
-        inner = 2.0 * self.lane_width + 1.5 + 2.2
-        return inner + 0.5, inner + 2.3
+        return self.kerb_d + 1.2, self.kerb_d + 2.5
+
+    @property
+    def tree_d(self) -> float:
+        return self.kerb_d + 3.25
 
     @property
     def building_setback(self) -> float:
-        return 2.0 * self.lane_width + 1.5 + 2.2 + 3.5
+        return self.kerb_d + 4.0
+
+
+def corridor_config(**overrides) -> SceneConfig:
+    """A degenerate world for ego-motion tests: a straight road between one long wall (left) and
+    empty space, with only the scripted road users."""
+    settings = dict(road=(RoadSegment(1500.0),), ambient_traffic=False, building_sides=(), wall_side=+1, street_furniture=False)
+    return SceneConfig(**{**settings, **overrides})
+
+
+SCENES = {"default": SceneConfig, "corridor": corridor_config}
 
 
 @dataclass(frozen=True)
@@ -106,7 +135,7 @@ class Actor:
 class StaticPrimitive:
     """An upright box of static geometry in the world frame (`x y z l w h yaw`, geometric centre)."""
 
-    kind: str  # building, pole, tree_trunk, tree_crown, island, parked_vehicle
+    kind: str  # building, wall, pole, tree_trunk, tree_crown, island, parked_vehicle
     box: tuple[float, float, float, float, float, float, float]
     actor_id: int = -1  # the actor for parked vehicles
 
@@ -221,6 +250,14 @@ class _Planner:
         self.actors.append(Actor(len(self.actors), obj_type, size, trajectory, parked, role))
         return True
 
+    def clear_of_actors(self, box) -> bool:
+        """Does a static box stay clear of the ego and of every accepted actor at all times?"""
+        footprint = np.array([[[box[0], box[1], box[3], box[4], box[6]]]])
+        reach = 0.5 * math.hypot(box[3], box[4]) + self.config.static_margin
+        low, high = np.array(box[:2]) - reach, np.array(box[:2]) + reach
+        nearby = np.all((self._bounds[:, 0] <= high) & (self._bounds[:, 1] >= low), axis=1)
+        return not _footprints_overlap(footprint, self._footprints[nearby], self.config.static_margin)
+
     def road_user(self, s_start, direction, lateral, style, **kw) -> Trajectory:
         return follow_road(self.road, self.times, s_start, direction, lateral, style, **kw)
 
@@ -275,10 +312,11 @@ def build_scene(config: SceneConfig = SceneConfig(), seed: int = 0) -> Scene:
     span = (-30.0, planner.ego_s(config.duration) + 90.0)
     _add_crossing(planner)
     _add_overtakes(planner)
-    _add_parked(planner, span)
-    _add_traffic(planner, span)
-    _add_pedestrians(planner, span)
-    _add_cyclists(planner, span)
+    if config.ambient_traffic:
+        _add_parked(planner, span)
+        _add_traffic(planner, span)
+        _add_pedestrians(planner, span)
+        _add_cyclists(planner, span)
     static = _static_world(planner, span)
     return Scene(config, planner.road, planner.ego, tuple(planner.actors), tuple(static))
 
@@ -388,58 +426,76 @@ def _add_cyclists(p: _Planner, span) -> None:
 
 
 def _static_world(p: _Planner, span) -> list[StaticPrimitive]:
-    c, rng, road = p.config, p.rng, p.road
-    centreline = cKDTree(road.sample(span[0] - 200.0, span[1] + 200.0, 0.5))
-    out: list[StaticPrimitive] = []
-    placed: list[np.ndarray] = []
+    """Buildings (or a wall), poles, trees, the island and the parked vehicles, clear of every actor."""
+    c = p.config
+    centreline = cKDTree(p.road.sample(span[0] - 200.0, span[1] + 200.0, 0.5))
+    placed: list[StaticPrimitive] = []
 
-    def clear_of_road(box, clearance):
-        corners = _footprint_points(box)
-        return bool(np.all(centreline.query(corners)[0] >= clearance))
+    def place(kind: str, box, clearance: float, overlap_margin: float | None = 0.5, overhead: bool = False) -> bool:
+        """Add `box` if it keeps `clearance` from the centreline and, unless it is `overhead` (above
+        the actors' heads), overlaps no actor (nor, with a margin given, any other placed primitive)."""
+        if not np.all(centreline.query(_footprint_points(box))[0] >= clearance):
+            return False
+        if not overhead and not p.clear_of_actors(box):
+            return False
+        if overlap_margin is not None and placed:
+            others = np.array([[q.box[0], q.box[1], q.box[3], q.box[4], q.box[6]] for q in placed])
+            if _footprints_overlap(np.array([[box[0], box[1], box[3], box[4], box[6]]]), others, overlap_margin):
+                return False
+        placed.append(StaticPrimitive(kind, tuple(float(v) for v in box)))
+        return True
 
-    def free(box):
-        fp = np.array([[box[0], box[1], box[3], box[4], box[6]]])
-        return not placed or not _footprints_overlap(fp, np.concatenate(placed), 0.5)
-
-    for side in (-1, +1):
-        s = span[0]
-        while s < span[1]:
-            frontage = rng.uniform(*c.building_frontage)
-            depth, height = rng.uniform(8.0, 16.0), rng.uniform(5.0, 18.0)
-            centre = s + frontage / 2
-            x, y = road.frenet_to_world(centre, side * (c.building_setback + depth / 2 + rng.uniform(0.0, 2.0)))
-            box = (float(x), float(y), height / 2, frontage, depth, height, float(road.heading(centre)))
-            if clear_of_road(box, c.building_setback - 0.3) and free(box):
-                out.append(StaticPrimitive("building", box))
-                placed.append(np.array([[box[0], box[1], box[3], box[4], box[6]]]))
-            s += frontage + rng.uniform(*c.building_gap)
-    kerb = c.sidewalk[0] - 0.3
-    for s in np.arange(span[0], span[1], c.pole_spacing):
-        for side in (-1, +1):
-            if abs(s - c.crosswalk_s) < 4.0:
-                continue
-            x, y = road.frenet_to_world(s + side * 3.0, side * kerb)
-            box = (float(x), float(y), 3.5, 0.25, 0.25, 7.0, float(road.heading(s)))
-            if clear_of_road(box, kerb - 0.2):
-                out.append(StaticPrimitive("pole", box))
-    tree_d = c.sidewalk[1] + 0.6
-    for s in np.arange(span[0] + c.tree_spacing / 2, span[1], c.tree_spacing):
-        for side in (-1, +1):
-            s_tree = s + rng.uniform(-2.0, 2.0)
-            x, y = road.frenet_to_world(s_tree, side * tree_d)
-            trunk = (float(x), float(y), 1.25, 0.35, 0.35, 2.5, 0.0)
-            if abs(s_tree - c.crosswalk_s) < 4.0 or not clear_of_road(trunk, tree_d - 0.3) or not free(trunk):
-                continue
-            crown = rng.uniform(2.0, 3.5)
-            out.append(StaticPrimitive("tree_trunk", trunk))
-            out.append(StaticPrimitive("tree_crown", (float(x), float(y), 2.5 + crown / 2, crown, crown, crown, 0.0)))
-    out += _roundabout_island(p)
+    for side in c.building_sides:
+        _add_buildings(p, span, side, place)
+    if c.wall_side:
+        _add_wall(p, span, c.wall_side, place)
+    if c.street_furniture:
+        _add_street_furniture(p, span, place)
+    placed += _roundabout_island(p)
     for actor in p.actors:
         if actor.parked:
             x, y, yaw = actor.trajectory.state(0.0)
             l, w, h = actor.size
-            out.append(StaticPrimitive("parked_vehicle", (float(x), float(y), h / 2, l, w, h, float(yaw)), actor.actor_id))
-    return out
+            placed.append(StaticPrimitive("parked_vehicle", (float(x), float(y), h / 2, l, w, h, float(yaw)), actor.actor_id))
+    return placed
+
+
+def _add_buildings(p: _Planner, span, side: int, place) -> None:
+    c, rng, road = p.config, p.rng, p.road
+    s = span[0]
+    while s < span[1]:
+        frontage = rng.uniform(*c.building_frontage)
+        depth, height = rng.uniform(8.0, 16.0), rng.uniform(5.0, 18.0)
+        centre = s + frontage / 2
+        x, y = road.frenet_to_world(centre, side * (c.building_setback + depth / 2 + rng.uniform(0.0, 2.0)))
+        place("building", (x, y, height / 2, frontage, depth, height, road.heading(centre)), c.building_setback - 0.3)
+        s += frontage + rng.uniform(*c.building_gap)
+
+
+def _add_wall(p: _Planner, span, side: int, place) -> None:
+    """An unbroken 4 m wall at the building line, in 10 m panels (they follow curves)."""
+    c, road = p.config, p.road
+    for s in np.arange(span[0] - 100.0, span[1] + 200.0, 10.0):
+        x, y = road.frenet_to_world(s + 5.0, side * (c.building_setback + 0.25))
+        place("wall", (x, y, 2.0, 10.0, 0.5, 4.0, road.heading(s + 5.0)), c.building_setback - 0.3, overlap_margin=None)
+
+
+def _add_street_furniture(p: _Planner, span, place) -> None:
+    """Street lights at the kerb and trees at the back of the sidewalks (none on the crosswalk)."""
+    c, rng, road = p.config, p.rng, p.road
+    for s in np.arange(span[0], span[1], c.pole_spacing):
+        for side in (-1, +1):
+            if abs(s + side * 3.0 - c.crosswalk_s) >= 4.0:
+                x, y = road.frenet_to_world(s + side * 3.0, side * c.pole_d)
+                place("pole", (x, y, 3.5, 0.25, 0.25, 7.0, road.heading(s)), c.pole_d - 0.2)
+    tree_d = c.tree_d
+    for s in np.arange(span[0] + c.tree_spacing / 2, span[1], c.tree_spacing):
+        for side in (-1, +1):
+            s_tree = s + rng.uniform(-2.0, 2.0)
+            crown = rng.uniform(2.0, 3.5)
+            x, y = road.frenet_to_world(s_tree, side * tree_d)
+            if abs(s_tree - c.crosswalk_s) >= 4.0 and place("tree_trunk", (x, y, 1.25, 0.35, 0.35, 2.5, 0.0), tree_d - 0.3):
+                place("tree_crown", (x, y, 2.5 + crown / 2, crown, crown, crown, 0.0), 0.0, overlap_margin=None, overhead=True)
 
 
 def _roundabout_island(p: _Planner) -> list[StaticPrimitive]:
