@@ -18,7 +18,7 @@ is accepted only if its footprint never overlaps the ego's or an accepted actor'
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -58,9 +58,11 @@ class SceneConfig:
     lidar_height: float = 1.73  # ego frame origin above the ground (KITTI's Velodyne mount)
     ego_size: tuple[float, float, float] = (4.5, 1.8, 1.6)  # l w h of the ego car, centred on the LiDAR in x/y
     ego_cruise_speed: float = 11.0
-    ego_lateral_accel: float = 3.0  # sets the slow-down in curves
+    ego_lateral_accel: float = 3.0  # m/s^2, sets the slow-down in curves
+    ego_accel: float = 2.0  # m/s^2
     crosswalk_s: float = 100.0  # arc length of the pedestrian crossing where the ego waits
     ego_wait: float = 4.0  # seconds the ego stands at the crossing
+    ego_stop_before_crosswalk: float = 5.5  # LiDAR to crosswalk centre when waiting (front bumper ~2.3 m ahead)
     parking_fill: float = 0.5  # chance that a parking slot on a straight holds a vehicle
     van_fraction: float = 0.12  # share of vehicles that are vans
     oncoming_gap: tuple[float, float] = (25.0, 70.0)  # spacing of oncoming cars in the fast lane
@@ -148,7 +150,6 @@ class Scene:
     actors: tuple[Actor, ...]
     static: tuple[StaticPrimitive, ...]
     ground_z: float = 0.0
-    _grid: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         self.actor_ids = np.array([a.actor_id for a in self.actors], dtype=np.int64)
@@ -210,18 +211,18 @@ class _Planner:
         self.road = Road(config.road)
         self.times = np.arange(0.0, config.duration + 1.0 + TIME_STEP / 2, TIME_STEP)
         self.check_times = np.arange(0.0, config.duration + 1e-9, 0.1)
-        self.ego_stop = Stop(progress=config.crosswalk_s - 5.5, dwell=config.ego_wait)
-        self.ego_arc, ego_d = plan_arc(self.road, self.times, 0.0, +1, constant_offset(-1.5 * config.lane_width),
-                                       DrivingStyle(config.ego_cruise_speed, config.ego_lateral_accel, accel=2.0), stops=(self.ego_stop,))
+        self.ego_stop = Stop(progress=config.crosswalk_s - config.ego_stop_before_crosswalk, dwell=config.ego_wait)
+        style = DrivingStyle(config.ego_cruise_speed, config.ego_lateral_accel, accel=config.ego_accel)
+        self.ego_arc, ego_d = plan_arc(self.road, self.times, 0.0, +1, constant_offset(-1.5 * config.lane_width), style,
+                                       stops=(self.ego_stop,))
         self.ego = road_trajectory(self.road, self.ego_arc, ego_d, self.road.heading(0.0))
         self.ego_arrival = float(self.times[np.argmax(self.ego_arc >= self.ego_stop.progress - 1e-6)])
         x, y, yaw = self.ego.state(self.check_times)
         l, w, _ = config.ego_size
-        # footprints (actor, time, x y l w yaw) of everything accepted so far, the ego first
+        # footprint tracks (actor, time, x y l w yaw) of everything accepted so far, the ego first,
+        # and their bounds (a cheap prefilter of the overlap test)
         self._footprints = np.stack([x, y, np.full_like(x, l), np.full_like(x, w), yaw], axis=1)[None]
-        # per footprint track: (min xy, max xy) grown by its half diagonal and the margin (prefilter)
-        grow = 0.5 * math.hypot(l, w) + config.collision_margin
-        self._bounds = np.array([[[x.min() - grow, y.min() - grow], [x.max() + grow, y.max() + grow]]])
+        self._bounds = self._track_bounds(self._footprints[0], config.collision_margin)[None]
         self.actors: list[Actor] = []
 
     def ego_s(self, t: float) -> float:
@@ -237,26 +238,33 @@ class _Planner:
 
     def propose(self, obj_type: str, trajectory: Trajectory, parked: bool = False, role: str = "ambient",
                 size=None) -> bool:
+        """Accept the actor unless it would collide with the ego or an accepted actor."""
         size = size or self.size(obj_type)
         x, y, yaw = trajectory.state(self.check_times)
         footprint = np.stack([x, y, np.full_like(x, size[0]), np.full_like(x, size[1]), yaw], axis=1)
-        reach = 0.5 * math.hypot(size[0], size[1]) + self.config.collision_margin
-        low, high = footprint[:, :2].min(axis=0) - reach, footprint[:, :2].max(axis=0) + reach
-        nearby = np.all((self._bounds[:, 0] <= high) & (self._bounds[:, 1] >= low), axis=1)
-        if _footprints_overlap(footprint[None], self._footprints[nearby], self.config.collision_margin):
+        bounds = self._track_bounds(footprint, self.config.collision_margin)
+        if self._collides(footprint, bounds, self.config.collision_margin):
             return False
         self._footprints = np.concatenate([self._footprints, footprint[None]])
-        self._bounds = np.concatenate([self._bounds, [[low, high]]])
+        self._bounds = np.concatenate([self._bounds, bounds[None]])
         self.actors.append(Actor(len(self.actors), obj_type, size, trajectory, parked, role))
         return True
 
     def clear_of_actors(self, box) -> bool:
         """Does a static box stay clear of the ego and of every accepted actor at all times?"""
-        footprint = np.array([[[box[0], box[1], box[3], box[4], box[6]]]])
-        reach = 0.5 * math.hypot(box[3], box[4]) + self.config.static_margin
-        low, high = np.array(box[:2]) - reach, np.array(box[:2]) + reach
-        nearby = np.all((self._bounds[:, 0] <= high) & (self._bounds[:, 1] >= low), axis=1)
-        return not _footprints_overlap(footprint, self._footprints[nearby], self.config.static_margin)
+        footprint = np.array([[box[0], box[1], box[3], box[4], box[6]]])
+        margin = self.config.static_margin
+        return not self._collides(footprint, self._track_bounds(footprint, margin), margin)
+
+    @staticmethod
+    def _track_bounds(footprint: np.ndarray, margin: float) -> np.ndarray:
+        """(min xy, max xy) of a footprint track grown by its half diagonal and the margin."""
+        reach = 0.5 * np.hypot(footprint[0, 2], footprint[0, 3]) + margin
+        return np.stack([footprint[:, :2].min(axis=0) - reach, footprint[:, :2].max(axis=0) + reach])
+
+    def _collides(self, footprint: np.ndarray, bounds: np.ndarray, margin: float) -> bool:
+        nearby = np.all((self._bounds[:, 0] <= bounds[1]) & (self._bounds[:, 1] >= bounds[0]), axis=1)
+        return _footprints_overlap(footprint[None], self._footprints[nearby], margin)
 
     def road_user(self, s_start, direction, lateral, style, **kw) -> Trajectory:
         return follow_road(self.road, self.times, s_start, direction, lateral, style, **kw)
