@@ -48,7 +48,10 @@ class EvalConfig:
 
     @property
     def mode(self) -> str:
-        return "reference" if self == EvalConfig.reference(self.iou, self.min_overlap) else "default"
+        """"reference", "default", or "custom" for any other mix of the flags."""
+        if self == EvalConfig.reference(self.iou, self.min_overlap):
+            return "reference"
+        return "default" if self == EvalConfig.for_iou(self.iou, self.min_overlap) else "custom"
 
     @staticmethod
     def reference(iou: str = "3d", min_overlap: float | None = None) -> "EvalConfig":

@@ -144,6 +144,7 @@ class IncrementalEvaluator:
     def _add(self, seq: str, frames, gt: Objects, results: Objects) -> None:
         cfg = self.config
         frame_offset = self.n_frames - (frames[0] if len(frames) else 0)
+        gt, results = _by_frame(gt), _by_frame(results)
         gt_type, res_type = _type_codes(gt.obj_type), _type_codes(results.obj_type)
         dontcare = gt.select(gt_type == KITTI_TYPES.index(DONTCARE))
         keep_gt = np.isin(gt_type, self._type_codes) & (gt.track_id != -1)
@@ -183,6 +184,11 @@ class IncrementalEvaluator:
                 continue
             out.metrics[c], out.curves[c] = _evaluate_class(data, self.config, self.n_frames)
         return out
+
+
+def _by_frame(objs: Objects) -> Objects:
+    sorted_ = np.all(objs.frame[1:] >= objs.frame[:-1])
+    return objs if sorted_ else objs.select(np.argsort(objs.frame, kind="stable"))
 
 
 def _codes(types) -> np.ndarray:
