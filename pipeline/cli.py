@@ -15,6 +15,8 @@ COMMANDS = {
     "eval": "eval",
     "bench": "bench",
     "demo": "demo",
+    "record": "record",
+    "replay": "replay",
 }
 
 

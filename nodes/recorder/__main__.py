@@ -1,0 +1,5 @@
+import sys
+
+from nodes.recorder.node import main
+
+sys.exit(main())

@@ -1,0 +1,144 @@
+"""recorder: writes every message on the bus to an MCAP file (pipeline/mcap_io.py describes it).
+
+Subscribes to the key expressions of --keys (default: mot/** plus the health and metrics keys,
+which `**` does not match because their `@` chunks are verbatim) and records the raw payloads
+as received, with their receive time. Delivery is reliable and blocking: the subscription
+callback waits while the inbox is full, so a slow disk slows the reliable publishers instead
+of losing messages. The chunk in progress is flushed every --flush-interval seconds, so a
+killed recorder leaves a file readable up to its last flush. SIGTERM or SIGINT stops it: it
+stops listening, writes what is still in the inbox and finishes the file.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import time
+from dataclasses import dataclass
+
+from nodes.recorder.mcap_writer import COMPRESSIONS, RecordingWriter, WriterConfig
+from pipeline import bus
+
+log = logging.getLogger("mot3d.recorder")
+DEFAULT_KEYS = f"mot/**,{bus.HEALTH_PREFIX}/**,{bus.METRICS_PREFIX}/**"
+
+
+@dataclass
+class RecorderConfig:
+    out: str
+    keys: str = DEFAULT_KEYS  # comma-separated key expressions
+    chunk_size: int = WriterConfig.chunk_size
+    compression: str = WriterConfig.compression
+    flush_interval: float = 0.1  # seconds between flushes of the chunk in progress
+    inbox_size: int = 1024  # messages waiting to be written before the subscription blocks
+    name: str = "recorder"
+    endpoint: str = bus.DEFAULT_ENDPOINT
+
+
+class Recorder:
+    """Subscribes on `session` before the node's liveliness token exists, so a node that waits
+    for the recorder's token knows it is listening."""
+
+    def __init__(self, config: RecorderConfig, session):
+        self.config = config
+        self.session = session
+        self.node: bus.BusNode | None = None
+        self.inbox: queue.Queue = queue.Queue(maxsize=config.inbox_size)
+        self.writer = RecordingWriter(config.out, WriterConfig(config.chunk_size, config.compression))
+        self._subscribers = []
+        self._last_seq: dict[str, int] = {}
+
+    def subscribe(self) -> None:
+        inbox = self.inbox
+
+        def on_sample(sample) -> None:
+            inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+        for key_expr in [k.strip() for k in self.config.keys.split(",") if k.strip()]:
+            self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def unsubscribe(self) -> None:
+        for sub in self._subscribers:
+            sub.undeclare()
+        self._subscribers.clear()
+
+    def write_one(self, timeout: float) -> bool:
+        try:
+            key, payload, log_time = self.inbox.get(timeout=timeout)
+        except queue.Empty:
+            return False
+        header = self.writer.write(key, payload, log_time)
+        if header is not None:
+            schema = header["schema"]
+            self.node.received[schema] = self.node.received.get(schema, 0) + 1
+            self._count_sequence(key, header.get("seq"))
+        return True
+
+    def _count_sequence(self, key: str, seq) -> None:
+        if not isinstance(seq, int):
+            return
+        last = self._last_seq.get(key, -1)
+        if seq > last + 1:
+            self.node.gaps[key] = self.node.gaps.get(key, 0) + seq - last - 1
+        elif seq <= last:
+            self.node.publisher_resets[key] = self.node.publisher_resets.get(key, 0) + 1
+        self._last_seq[key] = seq
+
+    def stop(self) -> None:
+        """Stop listening and write what is still queued. The undeclaration runs in a thread
+        because a callback blocked on a full inbox only returns once we take from it."""
+        import threading
+
+        undeclaring = threading.Thread(target=self.unsubscribe)
+        undeclaring.start()
+        while undeclaring.is_alive():
+            self.write_one(timeout=0.01)
+        while self.write_one(timeout=0.0):
+            pass
+
+    def update_health(self) -> None:
+        self.node.extra.update(recorded_messages=self.writer.messages, recorded_bytes=self.writer.bytes,
+                               unreadable_headers=self.writer.unreadable_headers, inbox=self.inbox.qsize())
+        self.node.maybe_publish_health()
+
+
+def run(config: RecorderConfig) -> int:
+    stop = []
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.append(True))
+    session = bus.open_client(config.endpoint)
+    recorder = Recorder(config, session)
+    recorder.subscribe()
+    node = recorder.node = bus.BusNode(config.name, session=session)
+    try:
+        log.info("recording %s to %s", config.keys, config.out)
+        next_flush = time.monotonic() + config.flush_interval
+        while not stop:
+            recorder.write_one(timeout=config.flush_interval)
+            if time.monotonic() >= next_flush:
+                recorder.writer.flush()
+                next_flush = time.monotonic() + config.flush_interval
+            recorder.update_health()
+        recorder.stop()
+    finally:
+        recorder.writer.close()
+        node.close()
+    log.info("recorded %d messages (%.1f MB) to %s", recorder.writer.messages, recorder.writer.bytes / 1e6, config.out)
+    return 0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = RecorderConfig(out="")
+    p.add_argument("--out", required=True, help="MCAP file to write")
+    p.add_argument("--keys", default=d.keys, help=f"comma-separated key expressions to record (default: {d.keys})")
+    p.add_argument("--chunk-size", type=int, default=d.chunk_size, help=f"bytes per chunk (default: {d.chunk_size})")
+    p.add_argument("--compression", default=d.compression, choices=COMPRESSIONS, help=f"chunk compression (default: {d.compression})")
+    p.add_argument("--flush-interval", type=float, default=d.flush_interval, help=f"seconds between flushes (default: {d.flush_interval})")
+    p.add_argument("--inbox-size", type=int, default=d.inbox_size, help=f"messages buffered before delivery blocks (default: {d.inbox_size})")
+    p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
+    p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return bus.node_main("recorder", __doc__, add_arguments, lambda args: run(RecorderConfig(**vars(args))), argv)
