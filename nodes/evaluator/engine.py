@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nodes.evaluator.config import CLASS_SPECS, DONTCARE, KITTI_TYPES, EvalConfig
-from nodes.evaluator.matching import Matcher, PairGraph
+from nodes.evaluator.matching import Matcher, PairGraph, concat_chunks
 from nodes.evaluator.objects import Objects, dontcare_covered, iou_pairs
 from nodes.evaluator.scores import TrackMeans, recall_thresholds
 from nodes.evaluator.trajectories import TrajectoryLayout
@@ -53,54 +53,66 @@ class Evaluation:
     curves: dict = field(default_factory=dict)
 
 
+@dataclass
+class _ClassBatch:
+    """One class's rows of a batch of whole frames; pair rows index the batch's gt / result rows."""
+
+    seq: str
+    gt_frame: np.ndarray  # global frame index
+    gt_id: np.ndarray
+    gt_ignored: np.ndarray
+    res_id: np.ndarray
+    res_score: np.ndarray
+    res_ignorable: np.ndarray  # neighbouring class, too short, or in a DontCare region
+    pair_gt: np.ndarray  # allowed pairs (IoU >= threshold) and their cost 1 - IoU
+    pair_res: np.ndarray
+    pair_cost: np.ndarray
+
+
 class _ClassData:
     """Everything one class has accumulated: rows (global indices), the pair graph, trajectory and track ids."""
 
     def __init__(self):
         self.gt_frame, self.gt_traj, self.gt_ignored = [], [], []
-        self.res_frame, self.res_track, self.res_ignorable = [], [], []
+        self.res_track, self.res_ignorable = [], []
         self.graph = PairGraph()
-        self.trajectories: dict = {}
-        self.tracks: dict = {}
-        self.track_scores: list[list[float]] = []
+        self.trajectories: dict = {}  # (seq, gt id) -> trajectory index
+        self.tracks: dict = {}  # (seq, result id) -> track index
+        self.track_scores: list[list[float]] = []  # per track, its boxes' scores in frame order
         self.n_gt = 0
         self.n_res = 0
         self.assignment_cache: dict = {}
         self._arrays = None
 
-    def add(self, frame_index, gt_key_ids, gt_ignored, res_key_ids, res_scores, res_ignorable, seq, pairs):
-        traj = _index_of(self.trajectories, seq, gt_key_ids)
+    def add(self, b: _ClassBatch) -> None:
+        traj = _index_of(self.trajectories, b.seq, b.gt_id)
         n_tracks = len(self.tracks)
-        tracks = _index_of(self.tracks, seq, res_key_ids)
+        tracks = _index_of(self.tracks, b.seq, b.res_id)
         self.track_scores.extend([] for _ in range(len(self.tracks) - n_tracks))
         order = np.argsort(tracks, kind="stable")
         sorted_tracks = tracks[order]
         starts = np.flatnonzero(np.r_[True, sorted_tracks[1:] != sorted_tracks[:-1]]) if len(order) else np.zeros(0, np.int64)
-        for t, chunk in zip(sorted_tracks[starts].tolist(), np.split(res_scores[order], starts[1:])):
+        for t, chunk in zip(sorted_tracks[starts].tolist(), np.split(b.res_score[order], starts[1:])):
             self.track_scores[t].extend(chunk.tolist())
-        gt_rows, res_rows, cost = pairs
-        self.graph.add(gt_rows, res_rows, cost, self.n_gt, self.n_res)
-        self.gt_frame.append(frame_index[0])
+        self.graph.add(b.pair_gt, b.pair_res, b.pair_cost, self.n_gt, self.n_res)
+        self.gt_frame.append(b.gt_frame)
         self.gt_traj.append(traj)
-        self.gt_ignored.append(gt_ignored)
-        self.res_frame.append(frame_index[1])
+        self.gt_ignored.append(b.gt_ignored)
         self.res_track.append(tracks)
-        self.res_ignorable.append(res_ignorable)
+        self.res_ignorable.append(b.res_ignorable)
         self.n_gt += len(traj)
         self.n_res += len(tracks)
         self._arrays = None
 
-    def arrays(self):
+    def arrays(self) -> dict:
         if self._arrays is None:
-            cat = lambda chunks, dt: np.concatenate(chunks).astype(dt, copy=False) if chunks else np.zeros(0, dt)  # noqa: E731
-            gt_traj, gt_ignored = cat(self.gt_traj, np.int64), cat(self.gt_ignored, bool)
+            gt_ignored = concat_chunks(self.gt_ignored, bool)
             self._arrays = dict(
-                gt_frame=cat(self.gt_frame, np.int64),
+                gt_frame=concat_chunks(self.gt_frame, np.int64),
                 gt_ignored=gt_ignored,
-                res_frame=cat(self.res_frame, np.int64),
-                res_track=cat(self.res_track, np.int64),
-                res_ignorable=cat(self.res_ignorable, bool),
-                layout=TrajectoryLayout(gt_traj, gt_ignored),
+                res_track=concat_chunks(self.res_track, np.int64),
+                res_ignorable=concat_chunks(self.res_ignorable, bool),
+                layout=TrajectoryLayout(concat_chunks(self.gt_traj, np.int64), gt_ignored),
             )
         return self._arrays
 
@@ -151,10 +163,7 @@ class IncrementalEvaluator:
         keep_res = np.isin(res_type, self._type_codes) & (results.track_id != -1)
         gt, gt_type = gt.select(keep_gt), gt_type[keep_gt]
         results, res_type = results.select(keep_res), res_type[keep_res]
-        iou_gt, iou_res, iou = iou_pairs(gt, results, cfg.iou)
-        cost = 1.0 - iou
-        allowed = cost <= 1.0 - cfg.min_overlap
-        iou_gt, iou_res, cost = iou_gt[allowed], iou_res[allowed], cost[allowed]
+        iou_gt, iou_res, cost = _allowed_pairs(gt, results, cfg)
         covered = dontcare_covered(results, dontcare, cfg.dontcare_overlap)
         small = np.abs(results.bbox2d[:, 1] - results.bbox2d[:, 3]) <= cfg.min_height
         for c in self.categories:
@@ -167,13 +176,13 @@ class IncrementalEvaluator:
             keep = in_gt[iou_gt] & in_res[iou_res]
             gt_ignored = (gt.occluded[in_gt] > cfg.max_occlusion) | (gt.truncated[in_gt] > cfg.max_truncation) | np.isin(gt_type[in_gt], _codes(spec.neighbours))
             res_ignorable = np.isin(res_type[in_res], _codes(spec.neighbours)) | small[in_res] | covered[in_res]
-            self._data[c].add(
-                (gt.frame[in_gt] + frame_offset, results.frame[in_res] + frame_offset),
-                gt.track_id[in_gt], gt_ignored,
-                results.track_id[in_res], results.score[in_res], res_ignorable,
-                seq,
-                (gt_local[iou_gt[keep]], res_local[iou_res[keep]], cost[keep]),
-            )
+            self._data[c].add(_ClassBatch(
+                seq=seq,
+                gt_frame=gt.frame[in_gt] + frame_offset, gt_id=gt.track_id[in_gt], gt_ignored=gt_ignored,
+                res_id=results.track_id[in_res],
+                res_score=results.score[in_res], res_ignorable=res_ignorable,
+                pair_gt=gt_local[iou_gt[keep]], pair_res=res_local[iou_res[keep]], pair_cost=cost[keep],
+            ))
         self.n_frames += len(frames)
 
     def metrics(self) -> Evaluation:
@@ -184,6 +193,14 @@ class IncrementalEvaluator:
                 continue
             out.metrics[c], out.curves[c] = _evaluate_class(data, self.config, self.n_frames)
         return out
+
+
+def _allowed_pairs(gt: Objects, results: Objects, cfg: EvalConfig):
+    """Same-frame (gt row, result row, cost) with cost = 1 - IoU <= 1 - min_overlap, as the script gates."""
+    rows, cols, iou = iou_pairs(gt, results, cfg.iou)
+    cost = 1.0 - iou
+    allowed = cost <= 1.0 - cfg.min_overlap
+    return rows[allowed], cols[allowed], cost[allowed]
 
 
 def _by_frame(objs: Objects) -> Objects:

@@ -90,12 +90,12 @@ class Matcher:
         from scipy.optimize import linear_sum_assignment
 
         self._lsa = linear_sum_assignment
-        self.single_gt = _cat(graph.single_gt, np.int64)
-        self.single_result = _cat(graph.single_result, np.int64)
-        self.single_cost = _cat(graph.single_cost, float)
+        self.single_gt = concat_chunks(graph.single_gt, np.int64)
+        self.single_result = concat_chunks(graph.single_result, np.int64)
+        self.single_cost = concat_chunks(graph.single_cost, float)
         self.components = graph.components
         sizes = np.array([len(c.results) for c in self.components], dtype=np.int64)
-        self.node_result = _cat([c.results for c in self.components], np.int64)
+        self.node_result = concat_chunks([c.results for c in self.components], np.int64)
         self.node_component = np.repeat(np.arange(len(sizes)), sizes)
         self.node_start = np.cumsum(sizes) - sizes
         self.cache = cache
@@ -137,5 +137,6 @@ class Matcher:
         return comp.gt[r], comp.results[cols[c]], sub[r, c]
 
 
-def _cat(chunks: list, dtype) -> np.ndarray:
+def concat_chunks(chunks: list, dtype) -> np.ndarray:
+    """One array of the concatenated chunks (an empty one of `dtype` when there are none)."""
     return np.concatenate(chunks).astype(dtype, copy=False) if chunks else np.zeros(0, dtype=dtype)
