@@ -210,7 +210,9 @@ class _Planner:
         self.rng = rng
         self.road = Road(config.road)
         self.times = np.arange(0.0, config.duration + 1.0 + TIME_STEP / 2, TIME_STEP)
-        self.check_times = np.arange(0.0, config.duration + 1e-9, 0.1)
+        # collision checks every 0.1 s, in blocks of _BLOCK samples (the last time repeated to fill)
+        times = np.arange(0.0, config.duration + 1e-9, 0.1)
+        self.check_times = np.concatenate([times, np.full(-len(times) % _BLOCK, times[-1])])
         self.ego_stop = Stop(progress=config.crosswalk_s - config.ego_stop_before_crosswalk, dwell=config.ego_wait)
         style = DrivingStyle(config.ego_cruise_speed, config.ego_lateral_accel, accel=config.ego_accel)
         self.ego_arc, ego_d = plan_arc(self.road, self.times, 0.0, +1, constant_offset(-1.5 * config.lane_width), style,
@@ -219,10 +221,13 @@ class _Planner:
         self.ego_arrival = float(self.times[np.argmax(self.ego_arc >= self.ego_stop.progress - 1e-6)])
         x, y, yaw = self.ego.state(self.check_times)
         l, w, _ = config.ego_size
-        # footprint tracks (actor, time, x y l w yaw) of everything accepted so far, the ego first,
-        # and their bounds (a cheap prefilter of the overlap test)
-        self._footprints = np.stack([x, y, np.full_like(x, l), np.full_like(x, w), yaw], axis=1)[None]
-        self._bounds = self._track_bounds(self._footprints[0], config.collision_margin)[None]
+        # footprint tracks (actor, block, time, x y l w yaw) of everything accepted so far, the ego
+        # first, and the bounds (min/max xy) of each block: a cheap prefilter of the overlap test
+        ego = _blocks(np.stack([x, y, np.full_like(x, l), np.full_like(x, w), yaw], axis=1))
+        self._tracks = np.empty((64,) + ego.shape)  # grows by doubling; the first _count rows are used
+        self._track_box_bounds = np.empty((64,) + (ego.shape[0], 2, 2))
+        self._count = 0
+        self._remember(ego, self._block_bounds(ego, config.collision_margin))
         self.actors: list[Actor] = []
 
     def ego_s(self, t: float) -> float:
@@ -241,30 +246,40 @@ class _Planner:
         """Accept the actor unless it would collide with the ego or an accepted actor."""
         size = size or self.size(obj_type)
         x, y, yaw = trajectory.state(self.check_times)
-        footprint = np.stack([x, y, np.full_like(x, size[0]), np.full_like(x, size[1]), yaw], axis=1)
-        bounds = self._track_bounds(footprint, self.config.collision_margin)
+        footprint = _blocks(np.stack([x, y, np.full_like(x, size[0]), np.full_like(x, size[1]), yaw], axis=1))
+        bounds = self._block_bounds(footprint, self.config.collision_margin)
         if self._collides(footprint, bounds, self.config.collision_margin):
             return False
-        self._footprints = np.concatenate([self._footprints, footprint[None]])
-        self._bounds = np.concatenate([self._bounds, bounds[None]])
+        self._remember(footprint, bounds)
         self.actors.append(Actor(len(self.actors), obj_type, size, trajectory, parked, role))
         return True
 
+    def _remember(self, footprint: np.ndarray, bounds: np.ndarray) -> None:
+        if self._count == len(self._tracks):
+            self._tracks = np.concatenate([self._tracks, np.empty_like(self._tracks)])
+            self._track_box_bounds = np.concatenate([self._track_box_bounds, np.empty_like(self._track_box_bounds)])
+        self._tracks[self._count] = footprint
+        self._track_box_bounds[self._count] = bounds
+        self._count += 1
+
     def clear_of_actors(self, box) -> bool:
         """Does a static box stay clear of the ego and of every accepted actor at all times?"""
-        footprint = np.array([[box[0], box[1], box[3], box[4], box[6]]])
+        blocks = self._tracks.shape[1]
+        footprint = np.tile([box[0], box[1], box[3], box[4], box[6]], (blocks, _BLOCK, 1))
         margin = self.config.static_margin
-        return not self._collides(footprint, self._track_bounds(footprint, margin), margin)
+        return not self._collides(footprint, self._block_bounds(footprint, margin), margin)
 
     @staticmethod
-    def _track_bounds(footprint: np.ndarray, margin: float) -> np.ndarray:
-        """(min xy, max xy) of a footprint track grown by its half diagonal and the margin."""
-        reach = 0.5 * np.hypot(footprint[0, 2], footprint[0, 3]) + margin
-        return np.stack([footprint[:, :2].min(axis=0) - reach, footprint[:, :2].max(axis=0) + reach])
+    def _block_bounds(footprint: np.ndarray, margin: float) -> np.ndarray:
+        """(block, min/max, xy) of a blocked footprint track, grown by its half diagonal and the margin."""
+        reach = 0.5 * np.hypot(footprint[0, 0, 2], footprint[0, 0, 3]) + margin
+        return np.stack([footprint[..., :2].min(axis=1) - reach, footprint[..., :2].max(axis=1) + reach], axis=1)
 
     def _collides(self, footprint: np.ndarray, bounds: np.ndarray, margin: float) -> bool:
-        nearby = np.all((self._bounds[:, 0] <= bounds[1]) & (self._bounds[:, 1] >= bounds[0]), axis=1)
-        return _footprints_overlap(footprint[None], self._footprints[nearby], margin)
+        known = self._track_box_bounds[: self._count]
+        near = np.all((known[:, :, 0] <= bounds[None, :, 1]) & (known[:, :, 1] >= bounds[None, :, 0]), axis=-1)
+        actor, block = np.nonzero(near)
+        return bool(len(actor)) and _footprints_overlap(footprint[block], self._tracks[actor, block], margin)
 
     def road_user(self, s_start, direction, lateral, style, **kw) -> Trajectory:
         return follow_road(self.road, self.times, s_start, direction, lateral, style, **kw)
@@ -285,20 +300,27 @@ class _Planner:
         return float(s[np.argmin(np.hypot(cx - x, cy - y))])
 
 
+_BLOCK = 20  # collision-check samples per block (2 s)
+
+
+def _blocks(track: np.ndarray) -> np.ndarray:
+    """(T, 5) footprint track -> (T / _BLOCK, _BLOCK, 5)."""
+    return track.reshape(-1, _BLOCK, track.shape[-1])
+
+
 def _footprints_overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
     """Does any footprint of `a` overlap the one of `b` at the same index (separating axes)?
 
     Footprints are `x y l w yaw` rows in arrays that broadcast against each other, e.g. one
     candidate's track (1, T, 5) against all accepted tracks (A, T, 5).
     """
-    a, b = np.broadcast_arrays(a, b)
-    a, b = a.reshape(-1, 5), b.reshape(-1, 5)
-    centre = b[:, :2] - a[:, :2]
-    reach = 0.5 * (np.hypot(a[:, 2], a[:, 3]) + np.hypot(b[:, 2], b[:, 3])) + margin
-    near = np.einsum("ij,ij->i", centre, centre) < reach ** 2
-    if not near.any():
+    shape = np.broadcast_shapes(a.shape, b.shape)
+    offset = b[..., :2] - a[..., :2]
+    reach = 0.5 * (np.hypot(a[..., 2], a[..., 3]) + np.hypot(b[..., 2], b[..., 3])) + margin
+    near = np.nonzero(offset[..., 0] ** 2 + offset[..., 1] ** 2 < reach ** 2)  # cheap test first
+    if len(near[0]) == 0:
         return False
-    a, b, centre = a[near], b[near], centre[near]
+    a, b, centre = np.broadcast_to(a, shape)[near], np.broadcast_to(b, shape)[near], offset[near]
     separated = np.zeros(len(a), dtype=bool)
     for box in (a, b):
         for axis_angle in (box[:, 4], box[:, 4] + math.pi / 2):
