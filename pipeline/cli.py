@@ -17,6 +17,9 @@ COMMANDS = {
     "demo": "demo",
     "record": "record",
     "replay": "replay",
+    "launch": "launch",
+    "run": "run",
+    "node": "node",
 }
 
 

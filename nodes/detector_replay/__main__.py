@@ -1,0 +1,5 @@
+import sys
+
+from nodes.detector_replay.node import main
+
+sys.exit(main())

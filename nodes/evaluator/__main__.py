@@ -1,0 +1,5 @@
+import sys
+
+from nodes.evaluator.node import main
+
+sys.exit(main())

@@ -1,0 +1,215 @@
+"""evaluator: the incremental KITTI 3D MOT evaluation (nodes/evaluator/engine.py) over the bus.
+
+Subscribes to mot/*/groundtruth (from the replay), mot/*/tracks and the tracker's end of
+stream (mot/*/eos/<tracks_from>), plus the replay's end of stream (mot/*/eos/<eos_from>) as a
+fallback. Frame f of a stream is evaluated once its ground truth is in and either its tracks
+arrived or the tracker has moved past it (a later frame's tracks or its end of stream arrived):
+frames the tracker never answered are evaluated without tracks and counted in
+`frames_without_tracks`. Running metrics go to mot/@metrics/<name> every --period seconds, the
+final ones (final=true) once every stream has ended; then the node exits.
+
+Tracks are evaluated at the precision of a KITTI result file (each written value rounded as
+"%f" does), so the streamed metrics equal `mot3d eval` of the result files `mot3d run` writes.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nodes.evaluator.config import EvalConfig
+from nodes.evaluator.engine import IncrementalEvaluator
+from nodes.evaluator.objects import Objects
+from nodes.evaluator.report import json_ready
+from pipeline import bus, codecs
+from pipeline.formats import kitti
+from pipeline.formats.dataset import parse_categories
+
+log = logging.getLogger("mot3d.evaluator")
+
+
+@dataclass
+class EvaluatorNodeConfig:
+    categories: str = "Car,Pedestrian,Cyclist"
+    iou: str = "3d"
+    threshold: float | None = None  # None: 0.25 in 3D, 0.5 in 2D
+    mode: str = "default"
+    period: float = 1.0  # seconds between running metrics messages
+    tracks_from: str = "tracker"  # node publishing the tracks and their end of stream
+    eos_from: str = "detector_replay"  # node publishing the ground truth and its end of stream
+    end_timeout: float = 5.0  # after the replay ended a stream, wait this long for the tracker's end
+    name: str = "evaluator"
+    endpoint: str = bus.DEFAULT_ENDPOINT
+
+
+@dataclass
+class StreamState:
+    name: str
+    next_frame: int = 0
+    groundtruth: dict = field(default_factory=dict)  # frame -> GroundTruth
+    tracks: dict = field(default_factory=dict)  # frame -> Tracks
+    tracked_up_to: int = -1  # newest frame with tracks (frames before it without tracks never get any)
+    frames: int | None = None  # from an end of stream
+    tracker_ended: bool = False
+    replay_ended_at: float | None = None
+    without_tracks: int = 0
+    done: bool = False
+
+
+def kitti_precision(values: np.ndarray) -> np.ndarray:
+    """Values as a KITTI result file stores them ("%f", then parsed back)."""
+    values = np.asarray(values, dtype=float)
+    return np.char.mod("%f", values).astype(float).reshape(values.shape) if values.size else values
+
+
+def result_objects(frame: int, tracks: codecs.Tracks | None) -> Objects:
+    if tracks is None or not len(tracks.ids):
+        return Objects.of_frame(frame, [], [], np.zeros((0, 4)), np.zeros((0, 7)), score=[])
+    hwl, xyz, ry = kitti.ego_to_kitti_boxes(tracks.boxes)
+    boxes = kitti.kitti_to_ego_boxes(kitti_precision(hwl), kitti_precision(xyz), kitti_precision(ry))
+    return Objects.of_frame(frame, tracks.ids, tracks.classes, kitti_precision(tracks.bbox2d), boxes, score=kitti_precision(tracks.scores))
+
+
+def groundtruth_objects(frame: int, gt: codecs.GroundTruth) -> Objects:
+    n_dontcare = len(gt.dontcare_bbox2d)
+    return Objects.of_frame(
+        frame,
+        np.concatenate([gt.ids, np.full(n_dontcare, -1)]),
+        list(gt.classes) + ["DontCare"] * n_dontcare,
+        np.concatenate([gt.bbox2d, gt.dontcare_bbox2d]),
+        np.concatenate([gt.boxes, np.zeros((n_dontcare, 7))]),
+        truncated=np.concatenate([gt.truncation, np.zeros(n_dontcare)]),
+        occluded=np.concatenate([gt.occlusion, np.zeros(n_dontcare)]),
+    )
+
+
+class EvaluatorNode:
+    def __init__(self, config: EvaluatorNodeConfig, node: bus.BusNode):
+        self.config = config
+        self.node = node
+        self.eval_config = EvalConfig.from_mode(config.mode, config.iou, config.threshold)
+        self.engine = IncrementalEvaluator(self.eval_config, [c.lower() for c in parse_categories(config.categories)])
+        self.streams: dict[str, StreamState] = {}
+        self.expected_streams: list[str] | None = None
+        self.finished = False
+        self._next_metrics = time.monotonic() + config.period
+
+    def subscribe(self) -> None:
+        self.node.subscribe("mot/*/groundtruth", codecs.GroundTruth)
+        self.node.subscribe("mot/*/tracks", codecs.Tracks)
+        self.node.subscribe(f"mot/*/eos/{self.config.tracks_from}", codecs.EndOfStream)
+        self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
+
+    def stream(self, name: str) -> StreamState:
+        if name not in self.streams:
+            self.streams[name] = StreamState(name)
+        return self.streams[name]
+
+    def handle(self, message: codecs.Message) -> None:
+        state = self.stream(message.header.stream)
+        frame = message.header.frame
+        if isinstance(message, codecs.GroundTruth):
+            state.groundtruth[frame] = message
+        elif isinstance(message, codecs.Tracks):
+            if frame >= state.next_frame:
+                state.tracks[frame] = message
+                state.tracked_up_to = max(state.tracked_up_to, frame)
+        elif isinstance(message, codecs.EndOfStream):
+            state.frames = message.frames
+            self.expected_streams = list(message.streams)
+            if message.header.source == self.config.tracks_from:
+                state.tracker_ended = True
+            elif state.replay_ended_at is None:
+                state.replay_ended_at = time.monotonic()
+        self.advance(state)
+
+    def advance(self, state: StreamState) -> None:
+        """Evaluate the frames of `state` that are decided, in order."""
+        while not state.done:
+            f = state.next_frame
+            if state.frames is not None and f >= state.frames:
+                state.done = True
+                log.info("stream %s evaluated: %d frames, %d without tracks", state.name, f, state.without_tracks)
+                break
+            gt = state.groundtruth.get(f)
+            tracks = state.tracks.pop(f, None)
+            if gt is None or (tracks is None and not self.tracker_is_past(state, f)):
+                if tracks is not None:
+                    state.tracks[f] = tracks
+                break
+            if tracks is None:
+                state.without_tracks += 1
+            del state.groundtruth[f]
+            self.engine.add_frame(state.name, f, groundtruth_objects(f, gt), result_objects(f, tracks))
+            state.next_frame = f + 1
+
+    def tracker_is_past(self, state: StreamState, frame: int) -> bool:
+        if state.tracked_up_to > frame or state.tracker_ended:
+            return True
+        return state.replay_ended_at is not None and time.monotonic() - state.replay_ended_at > self.config.end_timeout
+
+    def all_done(self) -> bool:
+        return self.expected_streams is not None and all(s in self.streams and self.streams[s].done for s in self.expected_streams)
+
+    def tick(self) -> None:
+        """Periodic work: time-outs of streams whose tracker never ended, and running metrics."""
+        for state in self.streams.values():
+            if state.replay_ended_at is not None and not state.done:
+                self.advance(state)
+        if time.monotonic() >= self._next_metrics:
+            self.publish_metrics(final=False)
+
+    def publish_metrics(self, final: bool) -> None:
+        evaluation = self.engine.metrics()
+        message = codecs.Metrics(
+            header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1), final=final, iou=self.eval_config.iou,
+            threshold=self.eval_config.min_overlap,
+            frames_evaluated={s.name: s.next_frame for s in self.streams.values()},
+            frames_without_tracks={s.name: s.without_tracks for s in self.streams.values()},
+            classes=json_ready(evaluation))
+        self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}", message)
+        self.node.extra["frames_without_tracks"] = sum(s.without_tracks for s in self.streams.values())
+        self._next_metrics = time.monotonic() + self.config.period
+
+
+def run(config: EvaluatorNodeConfig) -> int:
+    node = bus.BusNode(config.name, config.endpoint)
+    try:
+        evaluator = EvaluatorNode(config, node)
+        evaluator.subscribe()
+        log.info("evaluating %s (%s IoU %.2f, %s mode)", config.categories, evaluator.eval_config.iou, evaluator.eval_config.min_overlap,
+                 config.mode)
+        while not evaluator.all_done():
+            received = node.receive(timeout=min(config.period, 0.25))
+            if received is not None:
+                evaluator.handle(received.message)
+            evaluator.tick()
+        evaluator.publish_metrics(final=True)
+        frames = sum(s.next_frame for s in evaluator.streams.values())
+        log.info("final metrics published: %d stream(s), %d frames, %d without tracks", len(evaluator.streams), frames,
+                 sum(s.without_tracks for s in evaluator.streams.values()))
+    finally:
+        node.close()
+    return 0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = EvaluatorNodeConfig()
+    p.add_argument("--categories", default=d.categories, help=f"comma-separated (default: {d.categories})")
+    p.add_argument("--iou", default=d.iou, choices=["3d", "2d"], help="IoU kind (default: 3d)")
+    p.add_argument("--threshold", type=float, default=d.threshold, help="IoU threshold (default: 0.25 in 3D, 0.5 in 2D)")
+    p.add_argument("--mode", default=d.mode, choices=["default", "reference"], help="evaluation mode (default: default)")
+    p.add_argument("--period", type=float, default=d.period, help=f"seconds between running metrics (default: {d.period})")
+    p.add_argument("--tracks-from", default=d.tracks_from, help=f"node publishing the tracks (default: {d.tracks_from})")
+    p.add_argument("--eos-from", default=d.eos_from, help=f"node publishing the ground truth (default: {d.eos_from})")
+    p.add_argument("--end-timeout", type=float, default=d.end_timeout,
+                   help=f"seconds to wait for the tracker's end of stream after the replay's (default: {d.end_timeout})")
+    p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
+    p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return bus.node_main("evaluator", __doc__, add_arguments, lambda args: run(EvaluatorNodeConfig(**vars(args))), argv)

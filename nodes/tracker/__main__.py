@@ -1,0 +1,5 @@
+import sys
+
+from nodes.tracker.node import main
+
+sys.exit(main())

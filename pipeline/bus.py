@@ -1,0 +1,290 @@
+"""The one place that opens Zenoh sessions and moves mot3d messages over them.
+
+Topology: the launcher runs the hub, a router-mode session listening on `endpoint`
+(default tcp/127.0.0.1:7447); every node is a client session connected to it. Multicast
+scouting is off, so only the configured endpoint is used (set it to reach a hub on another host).
+
+Delivery. `reliable=True` publishers use RELIABLE + BLOCK: nothing is dropped and a publisher
+waits when a subscriber is slow — every subscriber of that key then goes at the pace of the
+slowest one. Reliable subscriptions feed a bounded inbox that blocks when full, which is what
+makes the back-pressure reach the publisher. `reliable=False` publishers use DROP and
+best-effort subscriptions drop what does not fit their inbox (counted in health as
+`dropped`). Every publisher stamps a sequence number; `BusNode.receive` counts gaps (messages a
+sequence number says were missed) and resets (a publisher that restarted) per key.
+
+Logs. Zenoh's own log goes to stdout only when RUST_LOG is set; node stdout is for node logs.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import sys
+import time
+from dataclasses import dataclass, replace
+
+from pipeline import codecs
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+ALIVE_PREFIX = "mot/@alive"
+HEALTH_PREFIX = "mot/@health"
+METRICS_PREFIX = "mot/@metrics"
+RUN_STREAM = "@all"  # header.stream of run-wide messages (health, metrics)
+HEALTH_PERIOD_S = 1.0
+RESTARTS_ENV = "MOT3D_RESTARTS"  # set by the launcher: how many times this node was restarted
+
+log = logging.getLogger("mot3d.bus")
+
+
+def detections_key(stream: str, source: str) -> str:
+    return f"mot/{stream}/detections/{source}"
+
+
+def groundtruth_key(stream: str) -> str:
+    return f"mot/{stream}/groundtruth"
+
+
+def pose_key(stream: str, source: str) -> str:
+    return f"mot/{stream}/pose/{source}"
+
+
+def points_key(stream: str) -> str:
+    return f"mot/{stream}/points"
+
+
+def tracks_key(stream: str) -> str:
+    return f"mot/{stream}/tracks"
+
+
+def eos_key(stream: str, source: str) -> str:
+    return f"mot/{stream}/eos/{source}"
+
+
+def stream_of(key: str) -> str:
+    """`mot/<stream>/...` -> stream."""
+    return key.split("/", 2)[1]
+
+
+def _zenoh():
+    import zenoh
+
+    if os.environ.get("RUST_LOG"):
+        zenoh.try_init_log_from_env()
+    return zenoh
+
+
+def _config(mode: str, endpoint: str):
+    zenoh = _zenoh()
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if mode == "router":
+        config.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    else:
+        config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return config
+
+
+def open_hub(endpoint: str = DEFAULT_ENDPOINT):
+    """The router session every node connects to. Listening when this returns."""
+    return _zenoh().open(_config("router", endpoint))
+
+
+def open_client(endpoint: str = DEFAULT_ENDPOINT):
+    return _zenoh().open(_config("client", endpoint))
+
+
+def free_endpoint() -> str:
+    """A tcp endpoint on 127.0.0.1 with a port that is free right now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+class Publisher:
+    """Publishes messages of one type on one key; stamps the per-publisher sequence number."""
+
+    def __init__(self, session, key: str, reliable: bool):
+        zenoh = _zenoh()
+        self.key = key
+        self.seq = 0
+        if reliable:
+            opts = dict(congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+        else:
+            opts = dict(congestion_control=zenoh.CongestionControl.DROP, reliability=zenoh.Reliability.BEST_EFFORT)
+        self._publisher = session.declare_publisher(key, **opts)
+
+    def put(self, message: codecs.Message) -> bytes:
+        message.header = replace(message.header, seq=self.seq)
+        payload = codecs.encode(message)
+        self._publisher.put(payload)
+        self.seq += 1
+        return payload
+
+    def undeclare(self) -> None:
+        self._publisher.undeclare()
+
+
+@dataclass
+class Received:
+    key: str
+    message: codecs.Message
+    payload_size: int
+
+
+class BusNode:
+    """A node's bus endpoint: one client session, its liveliness token, typed publishers and
+    subscriptions, the health counters, and the periodic health message."""
+
+    def __init__(self, name: str, endpoint: str = DEFAULT_ENDPOINT, inbox_size: int = 256, session=None):
+        self.name = name
+        self.session = session if session is not None else open_client(endpoint)
+        self.started = time.monotonic()
+        self.restarts = int(os.environ.get(RESTARTS_ENV, "0"))
+        self.inbox: queue.Queue = queue.Queue(maxsize=inbox_size)
+        self.received: dict[str, int] = {}
+        self.published: dict[str, int] = {}
+        self.rejected: dict[str, int] = {}
+        self.gaps: dict[str, int] = {}
+        self.publisher_resets: dict[str, int] = {}
+        self.extra: dict[str, float] = {}
+        self._last_seq: dict[str, int] = {}
+        self._publishers: dict[str, Publisher] = {}
+        self._subscribers = []
+        self._next_health = 0.0
+        self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True)
+        self._token = self.session.liveliness().declare_token(f"{ALIVE_PREFIX}/{name}")
+
+    # -- publishing ------------------------------------------------------------------------
+    def header(self, cls: type, stream: str, frame: int, stamp_ns: int | None = None, frame_id: str | None = None) -> codecs.Header:
+        return codecs.Header(cls.SCHEMA, cls.VERSION, stream, frame, time.time_ns() if stamp_ns is None else stamp_ns, 0, self.name,
+                             frame_id or cls.FRAME_ID or "none")
+
+    def publish(self, key: str, message: codecs.Message, reliable: bool = True) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self._publishers[key] = Publisher(self.session, key, reliable)
+        publisher.put(message)
+        self.published[message.SCHEMA] = self.published.get(message.SCHEMA, 0) + 1
+
+    # -- subscribing -----------------------------------------------------------------------
+    def subscribe(self, key_expr: str, cls: type, reliable: bool = True) -> None:
+        """Deliver messages matching `key_expr` to `receive`, decoded as `cls`. A reliable
+        subscription blocks zenoh's delivery while the inbox is full (back-pressure); a
+        best-effort one drops what does not fit."""
+        inbox = self.inbox
+
+        def on_sample(sample) -> None:
+            item = (str(sample.key_expr), cls, sample.payload.to_bytes())
+            if reliable:
+                inbox.put(item)
+                return
+            try:
+                inbox.put_nowait(item)
+            except queue.Full:
+                self.extra["dropped"] = self.extra.get("dropped", 0) + 1
+
+        # indirect=False runs the callback on zenoh's network thread: samples of all our
+        # subscriptions enter the inbox in arrival order (zenoh-python's default gives each
+        # callback its own thread, which reorders messages across key expressions), and a
+        # full inbox stalls the link, which is the back-pressure a BLOCK publisher waits on.
+        handler = _zenoh().handlers.Callback(on_sample, indirect=False)
+        self._subscribers.append(self.session.declare_subscriber(key_expr, handler))
+
+    def receive(self, timeout: float) -> Received | None:
+        """Next valid message, or None after `timeout` seconds without one. Malformed payloads
+        are logged (one line), counted in health and skipped. Publishes health when due."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self.maybe_publish_health()
+            try:
+                key, cls, payload = self.inbox.get(timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S)))
+            except queue.Empty:
+                if time.monotonic() >= deadline:
+                    return None
+                continue
+            try:
+                message = codecs.decode(cls, payload)
+            except codecs.MessageError as exc:
+                self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+                log.warning("rejected a message on %s: %s", key, exc)
+                continue
+            self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
+            self._check_sequence(key, message.header.seq)
+            return Received(key, message, len(payload))
+
+    def _check_sequence(self, key: str, seq: int) -> None:
+        last = self._last_seq.get(key, -1)
+        if seq > last + 1:
+            self.gaps[key] = self.gaps.get(key, 0) + seq - last - 1
+            log.warning("gap on %s: %d message(s) missing before sequence number %d", key, seq - last - 1, seq)
+        elif seq <= last:
+            self.publisher_resets[key] = self.publisher_resets.get(key, 0) + 1
+            log.warning("publisher of %s restarted (sequence number %d after %d)", key, seq, last)
+        self._last_seq[key] = seq
+
+    # -- liveliness ------------------------------------------------------------------------
+    def alive_nodes(self) -> set[str]:
+        replies = self.session.liveliness().get(f"{ALIVE_PREFIX}/*", timeout=1.0)
+        return {str(r.ok.key_expr).rsplit("/", 1)[1] for r in replies if r.ok is not None}
+
+    def wait_for(self, names: list[str], timeout: float) -> None:
+        """Block until every named node announced itself (its subscriptions are declared
+        before its token, so it will receive what is published from now on)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = set(names) - self.alive_nodes()
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"node(s) {', '.join(sorted(missing))} did not come up within {timeout:.0f} s")
+            time.sleep(0.02)
+
+    # -- health ----------------------------------------------------------------------------
+    def health_message(self, state: str = "running") -> codecs.Health:
+        return codecs.Health(
+            header=self.header(codecs.Health, RUN_STREAM, -1), node=self.name, pid=os.getpid(), restarts=self.restarts,
+            uptime_s=time.monotonic() - self.started, state=state, received=dict(self.received), published=dict(self.published),
+            rejected=dict(self.rejected), gaps=dict(self.gaps), publisher_resets=dict(self.publisher_resets), extra=dict(self.extra))
+
+    def maybe_publish_health(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_health:
+            self._next_health = now + HEALTH_PERIOD_S
+            self._health.put(self.health_message())
+
+    def close(self) -> None:
+        """Publish the final health message and leave the bus."""
+        self._health.put(self.health_message("stopping"))
+        self._token.undeclare()
+        for sub in self._subscribers:
+            sub.undeclare()
+        self.session.close()
+
+
+def setup_node_logging() -> None:
+    """Node logs: one line per event on stdout (the launcher prefixes them with the node name)."""
+    logging.basicConfig(stream=sys.stdout, level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", force=True)
+
+
+def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None) -> int:
+    """Entry point of a node process: parse its arguments, set up logging, run; bad input is
+    one error line and exit code 2."""
+    import argparse
+
+    from pipeline.errors import InputError
+
+    parser = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    setup_node_logging()
+    try:
+        return int(run(args) or 0)
+    except InputError as exc:
+        log.error("%s: error: %s", prog, exc)
+        return 2
+    except KeyboardInterrupt:
+        return 130

@@ -1,0 +1,245 @@
+"""The launcher: runs the hub and the nodes of a launch file as child processes.
+
+Launch file (YAML):
+
+    endpoint: tcp/127.0.0.1:7447   # hub endpoint; "auto" = a free port on 127.0.0.1
+    log_dir: runs/logs             # optional: also write each node's output to <log_dir>/<name>.log
+    shutdown_timeout_s: 5          # after Ctrl-C / a failure: seconds before children are killed
+    nodes:
+      - name: tracker              # unique; the node's name on the bus (--name)
+        node: tracker              # runs `python -m nodes.<node>`
+        max_restarts: 2            # a node that exits non-zero is restarted this many times
+        args: {categories: "Car,Pedestrian,Cyclist", mode: default}   # -> --categories ... --mode ...
+
+The hub (a Zenoh router session) lives in the launcher process; nodes connect to it as clients.
+Each node's output lines are printed prefixed with its name. The launch ends when every node
+has exited by itself (nodes stop at the end of their streams), on Ctrl-C, or when a node failed
+more often than it may be restarted; the exit code is non-zero in the last two cases.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from pipeline import bus
+from pipeline.errors import InputError
+
+
+@dataclass
+class NodeSpec:
+    name: str
+    node: str
+    args: dict[str, Any] = field(default_factory=dict)
+    max_restarts: int = 2
+
+    def command(self, endpoint: str) -> list[str]:
+        cmd = [sys.executable, "-m", f"nodes.{self.node}"]
+        for key, value in self.args.items():
+            flag = "--" + key.replace("_", "-")
+            if value is True:
+                cmd.append(flag)
+            elif value is not False and value is not None:
+                cmd += [flag, ",".join(map(str, value)) if isinstance(value, (list, tuple)) else str(value)]
+        return cmd + ["--name", self.name, "--endpoint", endpoint]
+
+
+@dataclass
+class LaunchConfig:
+    nodes: list[NodeSpec]
+    endpoint: str = bus.DEFAULT_ENDPOINT
+    log_dir: str | None = None
+    shutdown_timeout_s: float = 5.0
+
+    def to_dict(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "nodes"}
+        out["nodes"] = [{f.name: getattr(n, f.name) for f in fields(n)} for n in self.nodes]
+        return out
+
+
+def load_launch_file(path: str | os.PathLike) -> LaunchConfig:
+    import yaml
+
+    path = str(path)
+    try:
+        with open(path) as f:
+            raw = yaml.safe_load(f)
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", path) from None
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        raise InputError(f"not valid YAML: {getattr(exc, 'problem', exc)}", path, None if line is None else line + 1) from None
+    return parse_launch_config(raw, path)
+
+
+def parse_launch_config(raw: Any, path: str = "<launch config>") -> LaunchConfig:
+    if not isinstance(raw, dict):
+        raise InputError("a launch file is a mapping with a 'nodes' list", path)
+    _check_keys(raw, {f.name for f in fields(LaunchConfig)}, path, "launch file")
+    if not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
+        raise InputError("'nodes' must be a non-empty list", path)
+    nodes = []
+    for i, entry in enumerate(raw["nodes"]):
+        where = f"nodes[{i}]"
+        if not isinstance(entry, dict) or "node" not in entry:
+            raise InputError(f"{where} must be a mapping with at least 'node'", path)
+        _check_keys(entry, {f.name for f in fields(NodeSpec)}, path, where)
+        if not isinstance(entry.get("args", {}), dict):
+            raise InputError(f"{where}.args must be a mapping of option -> value", path)
+        nodes.append(NodeSpec(name=str(entry.get("name", entry["node"])), node=str(entry["node"]), args=dict(entry.get("args") or {}),
+                              max_restarts=int(entry.get("max_restarts", 2))))
+    names = [n.name for n in nodes]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise InputError(f"node names must be unique: {', '.join(duplicates)}", path)
+    known = available_nodes()
+    unknown = sorted({n.node for n in nodes} - set(known))
+    if unknown:
+        raise InputError(f"unknown node type(s) {', '.join(unknown)} (known: {', '.join(known)})", path)
+    return LaunchConfig(nodes=nodes, endpoint=str(raw.get("endpoint", bus.DEFAULT_ENDPOINT)), log_dir=raw.get("log_dir"),
+                        shutdown_timeout_s=float(raw.get("shutdown_timeout_s", 5.0)))
+
+
+def _check_keys(mapping: dict, allowed: set, path: str, where: str) -> None:
+    unknown = sorted(set(map(str, mapping)) - allowed)
+    if unknown:
+        raise InputError(f"unknown key(s) {', '.join(unknown)} in {where} (allowed: {', '.join(sorted(allowed))})", path)
+
+
+def available_nodes() -> list[str]:
+    """Node types: the folders under nodes/ that have a runnable node module."""
+    root = Path(__file__).resolve().parents[1] / "nodes"
+    return sorted(p.name for p in root.iterdir() if (p / "__main__.py").is_file())
+
+
+@dataclass
+class ChildState:
+    spec: NodeSpec
+    process: subprocess.Popen | None = None
+    restarts: int = 0
+    exit_code: int | None = None
+    failed: bool = False
+
+
+class Launcher:
+    def __init__(self, config: LaunchConfig, hub=None, echo: bool = True):
+        self.config = config
+        self.endpoint = bus.free_endpoint() if config.endpoint == "auto" else config.endpoint
+        self.hub = hub
+        self.echo = echo
+        self.children = {spec.name: ChildState(spec) for spec in config.nodes}
+        self.events: list[str] = []  # what happened, in order (also printed)
+        self._log_files = {}
+        self._pumps: list[threading.Thread] = []
+        self._print_lock = threading.Lock()
+        self._stopping = False
+
+    # -- children --------------------------------------------------------------------------
+    def _start(self, child: ChildState) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{bus.RESTARTS_ENV: str(child.restarts)})
+        child.process = subprocess.Popen(child.spec.command(self.endpoint), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+                                         text=True, bufsize=1, start_new_session=True)
+        child.exit_code = None
+        pump = threading.Thread(target=self._pump, args=(child.spec.name, child.process.stdout), daemon=True)
+        pump.start()
+        self._pumps.append(pump)
+        self._event(f"started {child.spec.name} (pid {child.process.pid}{f', restart {child.restarts}' if child.restarts else ''})")
+
+    def _pump(self, name: str, stream) -> None:
+        for line in stream:
+            self._emit(name, line.rstrip("\n"))
+
+    def _emit(self, name: str, line: str) -> None:
+        with self._print_lock:
+            if self.echo:
+                print(f"[{name}] {line}", flush=True)
+            log = self._log_files.get(name)
+            if log is None and self.config.log_dir:
+                Path(self.config.log_dir).mkdir(parents=True, exist_ok=True)
+                log = self._log_files[name] = open(Path(self.config.log_dir) / f"{name}.log", "a")
+            if log is not None:
+                log.write(line + "\n")
+                log.flush()
+
+    def _event(self, text: str) -> None:
+        self.events.append(text)
+        self._emit("launcher", text)
+
+    # -- running ---------------------------------------------------------------------------
+    def run(self) -> int:
+        """Start everything and supervise until the end; return the exit code."""
+        own_hub = self.hub is None
+        if own_hub:
+            self.hub = bus.open_hub(self.endpoint)
+        self._event(f"hub listening on {self.endpoint}")
+        try:
+            for child in self.children.values():
+                self._start(child)
+            return self._supervise()
+        except KeyboardInterrupt:
+            self._event("interrupted: shutting down")
+            self.shutdown()
+            return 130
+        finally:
+            self.shutdown()
+            if own_hub:
+                self.hub.close()
+            for pump in self._pumps:
+                pump.join(timeout=2.0)
+            for log in self._log_files.values():
+                log.close()
+
+    def _supervise(self) -> int:
+        while True:
+            running = 0
+            for child in self.children.values():
+                if child.process is None or child.exit_code is not None:
+                    continue
+                code = child.process.poll()
+                if code is None:
+                    running += 1
+                    continue
+                child.exit_code = code
+                if code == 0:
+                    self._event(f"{child.spec.name} finished")
+                elif child.restarts < child.spec.max_restarts:
+                    child.restarts += 1
+                    self._event(f"{child.spec.name} exited with code {code}: restarting ({child.restarts}/{child.spec.max_restarts})")
+                    self._start(child)
+                    running += 1
+                else:
+                    child.failed = True
+                    self._event(f"{child.spec.name} failed with code {code} (restarted {child.restarts} time(s)): shutting down")
+                    self.shutdown()
+                    return 1
+            if running == 0:
+                return 0
+            time.sleep(0.05)
+
+    def shutdown(self) -> None:
+        """Ctrl-C to every running child (its session closes cleanly), then kill after the timeout."""
+        if self._stopping:
+            return
+        self._stopping = True
+        live = [c for c in self.children.values() if c.process is not None and c.process.poll() is None]
+        for child in live:
+            os.killpg(child.process.pid, signal.SIGINT)
+        deadline = time.monotonic() + self.config.shutdown_timeout_s
+        for child in live:
+            try:
+                child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(child.process.pid, signal.SIGKILL)
+                child.process.wait()
+                self._event(f"{child.spec.name} did not stop within {self.config.shutdown_timeout_s:.0f} s: killed")
+            child.exit_code = child.process.returncode
+
+    def pid(self, name: str) -> int | None:
+        process = self.children[name].process
+        return None if process is None else process.pid
