@@ -182,3 +182,17 @@ def test_duplicate_track_id_in_a_frame_is_rejected():
     ev = IncrementalEvaluator(DEFAULT, ("car",))
     with pytest.raises(InputError, match="track id 10 occurs twice in frame 0"):
         ev.add_sequence("0000", 1, objects([row(0, 1)]), objects([row(0, 10), row(0, 10, x=30.0)]))
+
+
+def test_frame_by_frame_with_objects_of_frame():
+    ev = IncrementalEvaluator(DEFAULT, ("car",))
+    box = [10.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]
+    for f in range(2):
+        gt = Objects.of_frame(f, [1], ["Car"], [[0, 0, 100, 100]], [box], truncated=[0], occluded=[0])
+        shifted = [box[0] + 1.0] + box[1:]  # 1 m along the 4 m length: IoU 3/5
+        res = Objects.of_frame(f, [7], ["car"], [[0, 0, 100, 100]], [shifted], score=[2.0])
+        ev.add_frame("0005", f, gt, res)
+    m = ev.metrics().metrics["car"]
+    assert (m["TP"], m["FP"], m["FN"], m["MOTA"]) == (2, 0, 0, 1.0)
+    assert m["MOTP"] == pytest.approx(0.6)
+    assert ev.n_frames == 2
