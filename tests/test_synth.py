@@ -212,6 +212,23 @@ def test_scene_actors_never_overlap_each_other_or_the_ego(sequence):
         assert boxes_iou_bev(scene.ego_box(t)[None], boxes).max() == 0.0, t
 
 
+def test_ego_drives_within_its_comfort_limits(sequence):
+    config = sequence.scene.config
+    road, ego = sequence.scene.road, sequence.scene.ego
+    times = np.arange(0.0, 40.0, 0.1)
+    x, y, yaw = ego.state(times)
+    speed = np.hypot(np.gradient(x, 0.1), np.gradient(y, 0.1))
+    yaw_rate = np.gradient(np.unwrap(yaw), 0.1)
+    # within 15%: finite differences, and the curvature steps where arcs meet straights
+    assert np.abs(speed * yaw_rate).max() < config.ego_lateral_accel * 1.15
+    assert np.gradient(speed, 0.1).max() < config.ego_accel * 1.15
+    assert speed.max() <= config.ego_cruise_speed + 1e-6
+    # the ego waits before the crosswalk while the two pedestrians cross in front of it
+    waiting = speed < 0.01
+    stop_xy = road.frenet_to_world(config.crosswalk_s - config.ego_stop_before_crosswalk, -1.5 * config.lane_width)
+    assert np.hypot(x[waiting] - stop_xy[0], y[waiting] - stop_xy[1]).max() < 0.05
+
+
 def test_static_geometry_stays_clear_of_every_road_user(sequence):
     scene = sequence.scene
     ground = np.isin(scene.static_kinds, ("building", "wall", "pole", "tree_trunk", "island"))

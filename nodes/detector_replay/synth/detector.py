@@ -70,6 +70,7 @@ class DetectorModelConfig:
     occlusion_recall: tuple[float, float, float, float] = (1.0, 0.93, 0.8, 0.5)  # factor per occlusion level
     truncation_recall: tuple[float, float, float] = (1.0, 0.95, 0.6)  # factor per truncation level
     van_recall: float = 0.7  # factor for vans seen by the Car detector
+    min_visible: float = 0.1  # actors hidden more than this (behind a building, say) are never found
     score_occlusion_penalty: float = 3.0  # mean score lost when fully occluded (scaled by hidden share)
     score_flat_range: float = 15.0  # m
     range_noise_scale: float = 40.0  # m: position noise grows as (1 + range / this)
@@ -131,7 +132,7 @@ class DetectorModel:
         dist = view.distance[mine]
         p = cls.recall / (1.0 + np.exp((dist - cls.range_50) / cls.range_width))
         p = p * np.array(cfg.occlusion_recall)[view.occluded_level[mine]] * np.array(cfg.truncation_recall)[view.truncated_level[mine]]
-        p = p * np.where(types[mine] == "Van", cfg.van_recall, 1.0)
+        p = p * np.where(types[mine] == "Van", cfg.van_recall, 1.0) * (view.visible[mine] >= cfg.min_visible)
         hit = ndtr(self._miss[actor, view.frame]) < p
         mine, actor, dist = mine[hit], actor[hit], dist[hit]
         boxes = view.boxes[mine].copy()

@@ -66,10 +66,21 @@ def plan_progress(road: Road, s_start: float, direction: int, offset: float, sty
     t_of_p = start_time + np.concatenate([[0.0], np.cumsum(dt)])
     for stop in sorted(stops, key=lambda stop: -stop.progress):
         i = int(round(stop.progress / step))
-        if 0 < i < len(p) - 1:  # stand at p[i] from its arrival time for the dwell
+        if 0 < i < len(p) - 1:  # stand at p[i] from its arrival time for the dwell: a node of no motion
             t_of_p = np.concatenate([t_of_p[: i + 1], [t_of_p[i] + stop.dwell], t_of_p[i + 1:] + stop.dwell])
-            p = np.concatenate([p[: i + 1], [p[i]], p[i + 1:]])
-    return np.interp(times, t_of_p, p, left=0.0, right=p[-1])
+            p, lane, v = (np.concatenate([a[: i + 1], [a[i]], a[i + 1:]]) for a in (p, lane, v))
+    return _constant_acceleration_progress(times, t_of_p, p, lane, v)
+
+
+def _constant_acceleration_progress(times, t_nodes, p, lane, v) -> np.ndarray:
+    """Progress at `times` moving with constant acceleration between consecutive nodes."""
+    i = np.clip(np.searchsorted(t_nodes, times, side="right") - 1, 0, len(t_nodes) - 2)
+    tau = np.clip(times - t_nodes[i], 0.0, t_nodes[i + 1] - t_nodes[i])
+    seg = lane[i + 1] - lane[i]
+    moving = seg > 0.0
+    accel = np.where(moving, (v[i + 1] ** 2 - v[i] ** 2) / (2.0 * np.where(moving, seg, 1.0)), 0.0)
+    along = np.clip(v[i] * tau + 0.5 * accel * tau * tau, 0.0, seg)
+    return p[i] + np.where(moving, (p[i + 1] - p[i]) * along / np.where(moving, seg, 1.0), 0.0)
 
 
 @dataclass(frozen=True)
