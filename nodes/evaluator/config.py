@@ -43,7 +43,7 @@ class EvalConfig:
     ignored_tp_counted: bool = False  # TP (precision, recall, MOTP, recall grid) includes matched ignored ground truth
     accumulated_recall_targets: bool = False  # recall targets built by adding 1/40 repeatedly (float drift)
     skip_class_without_results: bool = False  # a class with no result track is left out of the output
-    undefined_as_minus_inf: bool = False  # MOTA/MODA/sMOTA with no ground truth are -inf (else None: undefined)
+    undefined_as_script: bool = False  # 0/0 ratios are 0 and MOTA/MODA/sMOTA without ground truth -inf (else None: undefined)
     seqmap_extra_frame: bool = False  # a sequence of N frames counts N + 1 frames in FAR and MODP (seqmap read as last index)
 
     @property
@@ -63,7 +63,7 @@ class EvalConfig:
             ignored_tp_counted=True,
             accumulated_recall_targets=True,
             skip_class_without_results=True,
-            undefined_as_minus_inf=True,
+            undefined_as_script=True,
             seqmap_extra_frame=True,
         )
 

@@ -38,7 +38,7 @@ from nodes.evaluator.config import CLASS_SPECS, DONTCARE, KITTI_TYPES, EvalConfi
 from nodes.evaluator.matching import Matcher, PairGraph, concat_chunks
 from nodes.evaluator.objects import Objects, dontcare_covered, iou_pairs
 from nodes.evaluator.scores import TrackMeans, recall_thresholds
-from nodes.evaluator.trajectories import TrajectoryLayout
+from nodes.evaluator.trajectories import TrajectoryCounts, TrajectoryLayout
 from pipeline.errors import InputError
 
 NO_THRESHOLD = -10000.0  # the script's "keep every track" threshold
@@ -250,6 +250,8 @@ def _check_unique_ids(seq, frame, track_id, category) -> None:
 
 @dataclass
 class _PassCounts:
+    """The raw counts of one evaluation pass (one score threshold)."""
+
     tp: int  # matched ground truth, ignored ones included
     itp: int  # matched ignored ground truth
     fp: int
@@ -261,7 +263,7 @@ class _PassCounts:
     cost_all: float  # sum of IoU (1 - cost) over all matches
     cost_counted: float  # ... over matches of not-ignored ground truth
     modp_sum: float
-    traj: object  # TrajectoryCounts
+    traj: TrajectoryCounts
     tp_scores: np.ndarray  # track mean score of each match (ignored included) ...
     tp_scores_counted: np.ndarray  # ... and of not-ignored ground truth only
 
@@ -315,18 +317,17 @@ def _ratio(num, den, undefined):
 
 def _clear(p: _PassCounts, config: EvalConfig, recall_target: float, n_frames: int) -> dict:
     """CLEAR MOT numbers of one pass (the script's formulas; see nodes/evaluator/README.md for default mode)."""
-    ref = config.ignored_tp_counted
-    undefined = 0.0 if ref else None
-    tp = p.tp if ref else p.tp - p.itp
-    recall = _ratio(tp, tp + p.fn, undefined)
-    precision = _ratio(tp, tp + p.fp, undefined)
-    if ref and (p.fp + tp == 0 or tp + p.fn == 0):
-        recall = precision = 0.0
+    undefined = 0.0 if config.undefined_as_script else None
+    tp = p.tp if config.ignored_tp_counted else p.tp - p.itp
+    if config.undefined_as_script and (p.fp + tp == 0 or tp + p.fn == 0):
+        recall = precision = 0.0  # the script zeroes both when either is undefined
+    else:
+        recall, precision = _ratio(tp, tp + p.fn, undefined), _ratio(tp, tp + p.fp, undefined)
     if recall is None or precision is None:
         f1 = None
     else:
         f1 = 2.0 * (precision * recall) / (precision + recall) if precision + recall else 0.0
-    no_gt = -float("inf") if config.undefined_as_minus_inf else None
+    no_gt = -float("inf") if config.undefined_as_script else None
     errors = p.fn + p.fp + p.traj.id_switches
     if p.n_gt:
         mota = 1 - errors / float(p.n_gt)
@@ -334,16 +335,16 @@ def _clear(p: _PassCounts, config: EvalConfig, recall_target: float, n_frames: i
         smota = min(1, max(0, 1 - (errors - (1 - recall_target) * p.n_gt) / float(recall_target * p.n_gt)))
     else:
         mota = moda = smota = no_gt
-    motp = _ratio(p.cost_all if ref else p.cost_counted, tp, undefined)
+    motp = _ratio(p.cost_all if config.ignored_tp_counted else p.cost_counted, tp, undefined)
     den = p.traj.counted
     return {
         "sMOTA": smota, "MOTA": mota, "MOTP": motp, "MODA": moda,
         "MODP": _ratio(p.modp_sum, n_frames, undefined),
         "recall": recall, "precision": precision, "F1": f1,
         "FAR": _ratio(p.fp, n_frames, undefined),
-        "MT": _ratio(p.traj.mostly_tracked, den, 0.0 if ref else None),
-        "PT": _ratio(p.traj.partly_tracked, den, 0.0 if ref else None),
-        "ML": _ratio(p.traj.mostly_lost, den, 0.0 if ref else None),
+        "MT": _ratio(p.traj.mostly_tracked, den, undefined),
+        "PT": _ratio(p.traj.partly_tracked, den, undefined),
+        "ML": _ratio(p.traj.mostly_lost, den, undefined),
         "TP": tp, "FP": p.fp, "FN": p.fn, "IDS": p.traj.id_switches, "FRAG": p.traj.fragmentations,
     }
 
@@ -379,7 +380,7 @@ def _evaluate_class(data: _ClassData, config: EvalConfig, n_frames: int) -> tupl
         GT_total=final.n_gt + final.n_igt, GT_ignored=final.n_igt, GT_traj=len(data.trajectories),
         TR_total=final.n_tr, TR_ignored=final.n_itr, TR_traj=len(data.tracks),
     )
-    if first.n_gt or config.undefined_as_minus_inf:
+    if first.n_gt or config.undefined_as_script:
         summary.update(
             sAMOTA=_sum(r["sMOTA"] for r in curve) / points,
             AMOTA=_sum(r["MOTA"] for r in curve) / points,
