@@ -24,15 +24,12 @@ class TrackMeans:
 
     def __init__(self, track_scores: list[list[float]], reaverage: bool):
         self._counts = [len(s) for s in track_scores]
-        self._reaverage = reaverage
         if reaverage:
             self._means = [_sequential_sum(s) / float(len(s)) for s in track_scores]
         else:
             self._means = [math.fsum(s) / len(s) for s in track_scores]
         self._unsettled = list(range(len(track_scores))) if reaverage else []
-        self.first = np.array(self._means, dtype=float)
-        self._current = self.first
-        self._passes = 1
+        self._current = np.array(self._means, dtype=float)
 
     def current(self) -> np.ndarray:
         """The means the latest pass used."""
@@ -40,7 +37,6 @@ class TrackMeans:
 
     def next_pass(self) -> np.ndarray:
         """The means of the next pass."""
-        self._passes += 1
         if not self._unsettled:
             return self._current
         means, counts = self._means, self._counts
