@@ -130,7 +130,12 @@ def test_occlusion_truncation_and_dontcare_levels_are_plausible(written):
     height = labels.bbox2d[:, 3] - labels.bbox2d[:, 1]
     assert height[obj].min() >= 25.0
     care = ~obj
-    assert care.sum() > 100 and height[care].max() < 25.0
+    assert care.sum() > 100 and np.mean(height[care] < 25.0) > 0.5
+    # pedestrians and cyclists are annotated up to 40 / 45 m (LiDAR range), DontCare beyond
+    distance = np.hypot(labels.xyz[:, 2] + 0.27, labels.xyz[:, 0])
+    for obj_type, reach in (("Pedestrian", 40.0), ("Cyclist", 45.0)):
+        rows = labels.obj_type == obj_type
+        assert rows.sum() > 100 and distance[rows].max() <= reach + 1e-3, obj_type
     assert np.all(labels.track_id[care] == -1) and np.all(labels.track_id[obj] >= 0)
 
 

@@ -22,6 +22,9 @@ from nodes.detector_replay.synth.scene import Scene
 class LabelModelConfig:
     max_range: float = 80.0  # m, nothing further away is labelled at all
     min_height_px: float = 25.0  # smaller 2D boxes become DontCare regions (KITTI's evaluation ignores them)
+    # beyond these ranges (m) objects become DontCare regions: KITTI was annotated in the LiDAR
+    # point cloud, which has few points on far pedestrians and cyclists
+    type_range: tuple[tuple[str, float], ...] = (("Car", 80.0), ("Van", 80.0), ("Pedestrian", 40.0), ("Cyclist", 45.0))
     min_visible: float = 0.1  # actors with less of their pixels visible are not labelled
     occlusion_levels: tuple[float, float, float] = (0.2, 0.5, 0.8)  # occluded share -> level 0 / 1 / 2 / 3
     truncation_levels: tuple[float, float] = (0.1, 0.5)  # share outside the image -> level 0 / 1 / 2
@@ -65,7 +68,9 @@ class CameraLabeller:
         visible = _visible_share(rig, every, clipped, valid, in_view, cfg.occlusion_grid)
         idx = nearby[in_view]
         height = clipped[in_view, 3] - clipped[in_view, 1]
-        label = np.where(height < cfg.min_height_px, "DontCare", self.scene.actor_types[idx]).astype(object)
+        types = self.scene.actor_types[idx]
+        unsure = (height < cfg.min_height_px) | (distance[in_view] > self._type_range(types))
+        label = np.where(unsure, "DontCare", types).astype(object)
         label[visible < cfg.min_visible] = ""
         return FrameView(
             frame=frame,
@@ -79,6 +84,10 @@ class CameraLabeller:
             occluded_level=np.searchsorted(np.array(cfg.occlusion_levels), 1.0 - visible, side="right"),
             truncated_level=np.searchsorted(np.array(cfg.truncation_levels), truncation[in_view], side="right"),
         )
+
+    def _type_range(self, types: np.ndarray) -> np.ndarray:
+        ranges = dict(self.config.type_range)
+        return np.array([ranges.get(t, self.config.max_range) for t in types], dtype=float)
 
     def _may_be_seen(self, boxes: np.ndarray) -> np.ndarray:
         """Boxes (LiDAR frame) that may reach in front of the camera within range: the rest cannot be

@@ -66,8 +66,11 @@ class SceneConfig:
     parking_fill: float = 0.5  # chance that a parking slot on a straight holds a vehicle
     van_fraction: float = 0.12  # share of vehicles that are vans
     oncoming_gap: tuple[float, float] = (25.0, 70.0)  # spacing of oncoming cars in the fast lane
-    pedestrian_gap: tuple[float, float] = (4.0, 14.0)  # spacing of pedestrians on each sidewalk
+    # spacing of pedestrians on the ego's (right) and the far (left) sidewalk: the far one is only
+    # in the camera's view from ~20 m on, where a LiDAR detector finds few pedestrians
+    pedestrian_gap: tuple[tuple[float, float], tuple[float, float]] = ((3.0, 10.0), (6.0, 20.0))
     standing_pedestrian_fraction: float = 0.15
+    group_fraction: float = 0.3  # walking pedestrians with a companion beside them
     cyclist_gap: tuple[float, float] = (25.0, 60.0)  # spacing of cyclists in each bike lane
     ambient_traffic: bool = True  # parked and moving vehicles, pedestrians and cyclists besides the scripted ones
     building_sides: tuple[int, ...] = (-1, +1)  # sides of the road with buildings (-1 right, +1 left)
@@ -423,10 +426,10 @@ def _add_traffic(p: _Planner, span) -> None:
 
 def _add_pedestrians(p: _Planner, span) -> None:
     c = p.config
-    for side in (-1, +1):
+    for side, gap in zip((-1, +1), c.pedestrian_gap):
         s = span[0]
         while s < span[1]:
-            s += p.rng.uniform(*c.pedestrian_gap)
+            s += p.rng.uniform(*gap)
             d = side * p.rng.uniform(c.sidewalk[0], c.sidewalk[1] - 0.8)
             if p.rng.random() < c.standing_pedestrian_fraction:
                 x, y = p.road.frenet_to_world(s, d)
@@ -436,7 +439,7 @@ def _add_pedestrians(p: _Planner, span) -> None:
             direction = 1 if p.rng.random() < 0.5 else -1
             style = DrivingStyle(p.rng.uniform(1.0, 1.6), lateral_accel=50.0)
             p.propose("Pedestrian", p.road_user(s, direction, constant_offset(d), style))
-            if p.rng.random() < 0.2:  # a companion walking alongside, further from the kerb
+            if p.rng.random() < c.group_fraction:  # a companion walking alongside, further from the kerb
                 p.propose("Pedestrian", p.road_user(s + 0.3, direction, constant_offset(d + side * 0.8), style), role="group")
 
 
