@@ -66,10 +66,13 @@ CLASS_DEFAULTS = {
 
 @dataclass(frozen=True)
 class DetectorModelConfig:
+    """The detector as a whole: per-class behaviour plus what all classes share."""
+
     classes: dict = field(default_factory=lambda: dict(CLASS_DEFAULTS))
     occlusion_recall: tuple[float, float, float, float] = (1.0, 0.93, 0.8, 0.5)  # factor per occlusion level
     truncation_recall: tuple[float, float, float] = (1.0, 0.95, 0.6)  # factor per truncation level
     van_recall: float = 0.7  # factor for vans seen by the Car detector
+    van_score_penalty: float = 1.0  # and their mean score is this much lower
     min_visible: float = 0.1  # actors hidden more than this (behind a building, say) are never found
     score_occlusion_penalty: float = 3.0  # mean score lost when fully occluded (scaled by hidden share)
     score_flat_range: float = 15.0  # m
@@ -145,7 +148,7 @@ class DetectorModel:
         boxes[:, 6] += rng.standard_normal(k) * cls.yaw_std + flip
         mean = cls.score_near - cls.score_slope * np.maximum(dist - cfg.score_flat_range, 0.0)
         mean = mean - cfg.score_occlusion_penalty * (1.0 - view.visible[mine])
-        mean = mean - np.where(self.scene.actor_types[actor] == "Van", 1.0, 0.0)
+        mean = mean - np.where(self.scene.actor_types[actor] == "Van", cfg.van_score_penalty, 0.0)
         scores = np.clip(mean + cls.score_std * self._score[actor, view.frame], -1.0, cls.score_max)
         return boxes, scores
 

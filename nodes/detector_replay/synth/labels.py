@@ -20,6 +20,8 @@ from nodes.detector_replay.synth.scene import Scene
 
 @dataclass(frozen=True)
 class LabelModelConfig:
+    """How the annotator works (ranges in metres from the LiDAR, shares in 0..1)."""
+
     max_range: float = 80.0  # m, nothing further away is labelled at all
     min_height_px: float = 25.0  # smaller 2D boxes become DontCare regions (KITTI's evaluation ignores them)
     # beyond these ranges (m) objects become DontCare regions: KITTI was annotated in the LiDAR
@@ -49,6 +51,8 @@ class FrameView:
 
 
 class CameraLabeller:
+    """Samples the scene with the rig's camera: `view` per frame, then `label_rows` for the file."""
+
     def __init__(self, scene: Scene, rig: Rig, config: LabelModelConfig = LabelModelConfig()):
         self.scene, self.rig, self.config = scene, rig, config
         self._static_world = scene.static_boxes[scene.static_kinds != "parked_vehicle"]
