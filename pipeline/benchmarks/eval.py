@@ -1,6 +1,7 @@
 """Evaluation speed on the shared train split (3 classes, 3D IoU 0.25), next to the original script."""
 from __future__ import annotations
 
+import resource
 import statistics
 import subprocess
 import sys
@@ -42,14 +43,18 @@ def run(args) -> int:
           f"(min {min(times):.3f}, max {max(times):.3f})")
 
     cmd = [sys.executable, "-m", "pipeline.cli", "eval", "--data", args.data, "--results", args.results, "--mode", args.mode]
-    walls = []
+    walls, cpus = [], []
     for _ in range(args.whole_runs):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         walls.append(time.perf_counter() - start)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
     wall = statistics.median(walls)
     print(f"whole `mot3d eval` process (start-up, imports, reading, 3 classes, table): median {wall:.2f} s wall of "
-          f"{args.whole_runs} (min {min(walls):.2f}, max {max(walls):.2f}); budget {WALL_BUDGET_S} s "
+          f"{args.whole_runs} (min {min(walls):.2f}, max {max(walls):.2f}), median {statistics.median(cpus):.2f} s CPU "
+          f"(user + sys; less sensitive to other load on the machine); budget {WALL_BUDGET_S} s wall "
           f"{'met' if wall <= WALL_BUDGET_S else 'MISSED'}")
     print(f"original script: {lo}-{hi} s -> {reference / wall:.0f}x faster (whole process), {reference / median:.0f}x (in-process)")
     _bench_prefix(args, config)
