@@ -1,7 +1,8 @@
 """Rows of ground truth or tracker output, and the per-frame overlaps the evaluation needs.
 
-Every overlap is computed once per frame, with one call per frame of the shared geometry
-functions (pipeline.geometry), and flattened into (row, column, value) pair arrays.
+Every overlap is computed once, with one call of the shared geometry functions (pipeline.geometry)
+per frame (per run of a few frames for the cheap 2D box functions), and flattened into
+(row, column, value) pair arrays.
 """
 from __future__ import annotations
 
