@@ -269,6 +269,9 @@ def test_scene_exposes_ego_poses_static_geometry_and_scripted_situations(sequenc
     assert math.degrees(yaw.max() - yaw.min()) > 200.0  # and the roundabout-like bend
     speed = scene.ego.speed(times)
     assert speed.max() > 10.0 and (speed < 0.05).sum() >= 30  # cruising, and waiting at the crossing
+    # the world already moves before the first frame (a LiDAR sweep around t = 0 needs it)
+    np.testing.assert_allclose(scene.ego.speed(np.array([-0.05, 0.0])), 11.0)
+    np.testing.assert_allclose(scene.ego_pose(-0.05)[:3, 3], scene.ego_pose(0.0)[:3, 3] - [0.55, 0.0, 0.0], atol=1e-9)
     kinds = Counter(scene.static_kinds.tolist())
     for kind in ("building", "pole", "tree_trunk", "tree_crown", "island", "parked_vehicle"):
         assert kinds[kind] > 0, kind

@@ -14,6 +14,7 @@ import numpy as np
 from nodes.detector_replay.synth.road import Road
 
 TIME_STEP = 0.01  # s, planning grid; interpolation error is far below a millimetre
+GRID_START = -1.0  # s, the grid starts before the first frame (t = 0) so a sensor sweeping around it sees motion
 _REST_SPEED = 0.05  # m/s: below this the heading is held (a standing actor keeps facing its way)
 
 
@@ -80,7 +81,10 @@ def _constant_acceleration_progress(times, t_nodes, p, lane, v) -> np.ndarray:
     moving = seg > 0.0
     accel = np.where(moving, (v[i + 1] ** 2 - v[i] ** 2) / (2.0 * np.where(moving, seg, 1.0)), 0.0)
     along = np.clip(v[i] * tau + 0.5 * accel * tau * tau, 0.0, seg)
-    return p[i] + np.where(moving, (p[i + 1] - p[i]) * along / np.where(moving, seg, 1.0), 0.0)
+    progress = p[i] + np.where(moving, (p[i + 1] - p[i]) * along / np.where(moving, seg, 1.0), 0.0)
+    stretch = (lane[1] - lane[0]) / (p[1] - p[0])
+    before = v[0] * np.minimum(times - t_nodes[0], 0.0) / stretch  # arriving at the initial speed
+    return progress + before
 
 
 @dataclass(frozen=True)
@@ -113,13 +117,14 @@ def constant_offset(d: float) -> LateralProfile:
 
 
 class Trajectory:
-    """Planar motion (x, y, yaw) on the ground, sampled every TIME_STEP from t = 0 (axis 0; more
-    columns hold more actors).
+    """Planar motion (x, y, yaw) on the ground, sampled every TIME_STEP from t = `start` (axis 0;
+    more columns hold more actors).
 
     Evaluated anywhere by linear interpolation (yaw unwrapped first); clamped beyond the grid.
     """
 
-    def __init__(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray):
+    def __init__(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, start: float = GRID_START):
+        self.start = start
         self.x = np.asarray(x, dtype=float)
         self.y = np.asarray(y, dtype=float)
         self.yaw = np.unwrap(np.asarray(yaw, dtype=float), axis=0)
@@ -129,7 +134,7 @@ class Trajectory:
         return cls(np.full(samples, x), np.full(samples, y), np.full(samples, yaw))
 
     def _weights(self, t):
-        pos = np.clip(np.asarray(t, dtype=float) / TIME_STEP, 0.0, len(self.x) - 1.0)
+        pos = np.clip((np.asarray(t, dtype=float) - self.start) / TIME_STEP, 0.0, len(self.x) - 1.0)
         i = np.minimum(np.floor(pos).astype(np.int64), len(self.x) - 2)
         return i, pos - i
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from nodes.detector_replay.synth.motion import (TIME_STEP, DrivingStyle, LateralProfile, Stop, Trajectory,
+from nodes.detector_replay.synth.motion import (GRID_START, TIME_STEP, DrivingStyle, LateralProfile, Stop, Trajectory,
                                                 constant_offset, follow_road, plan_arc, road_trajectory)
 from nodes.detector_replay.synth.road import Road, RoadSegment, arc
 
@@ -212,7 +212,7 @@ class _Planner:
         self.config = config
         self.rng = rng
         self.road = Road(config.road)
-        self.times = np.arange(0.0, config.duration + 1.0 + TIME_STEP / 2, TIME_STEP)
+        self.times = GRID_START + TIME_STEP * np.arange(round((config.duration + 1.0 - GRID_START) / TIME_STEP) + 1)
         # collision checks every 0.1 s, in blocks of _BLOCK samples (the last time repeated to fill)
         times = np.arange(0.0, config.duration + 1e-9, 0.1)
         self.check_times = np.concatenate([times, np.full(-len(times) % _BLOCK, times[-1])])
@@ -290,11 +290,9 @@ class _Planner:
     def start_to_meet(self, direction, lateral, style, target_s, target_t, **kw) -> float:
         """Start position such that the road user is at arc length target_s at time target_t."""
         s0 = target_s - direction * style.cruise_speed * target_t
-        i = int(round(target_t / TIME_STEP))
         for _ in range(4):
-            traj = self.road_user(s0, direction, lateral, style, **kw)
-            reached = self._arc_of(traj.x[i], traj.y[i], target_s)
-            s0 += target_s - reached
+            x, y, _ = self.road_user(s0, direction, lateral, style, **kw).state(target_t)
+            s0 += target_s - self._arc_of(x, y, target_s)
         return s0
 
     def _arc_of(self, x, y, near_s):
