@@ -23,7 +23,8 @@ def evaluate_kitti(data_dir, results_dir, seqs=None, categories=("car", "pedestr
     """Evaluate RESULTS_DIR/SSSS.txt against DATA_DIR/label_02/SSSS.txt.
 
     `progress(seq, done, total)` is called after each sequence. Returns an Evaluation whose
-    `.metrics` is the dict `mot3d eval --json` writes."""
+    `.metrics` is the dict `mot3d eval --json` writes (which writes a non-finite number, the
+    reference mode's -inf MOTA of a class without ground truth, as null)."""
     layout = KittiLayout(data_dir)
     results_dir = Path(results_dir)
     frames = evaluation_sequences(layout, seqs)

@@ -76,11 +76,13 @@ def _bench_prefix(args, config) -> None:
         if len(frames) >= PREFIX_FRAMES:
             break
     frames = frames[:PREFIX_FRAMES]
-    cold, warm = [], []
+    cold, warm, adds = [], [], []
     for _ in range(args.repeats):
         ev = IncrementalEvaluator(config, ("car",))
+        start = time.perf_counter()
         for item in frames[:-1]:
             ev.add_frame(*item)
+        adds.append((time.perf_counter() - start) / (len(frames) - 1))
         start = time.perf_counter()
         ev.metrics()
         cold.append(time.perf_counter() - start)
@@ -89,4 +91,5 @@ def _bench_prefix(args, config) -> None:
         ev.metrics()
         warm.append(time.perf_counter() - start)
     print(f"online: metrics() of a {len(frames)}-frame prefix, car: median {statistics.median(cold) * 1000:.0f} ms "
-          f"on first query, {statistics.median(warm) * 1000:.0f} ms for the next query one frame later")
+          f"on first query, {statistics.median(warm) * 1000:.0f} ms for the next query one frame later; "
+          f"add_frame {statistics.median(adds) * 1000:.2f} ms per frame")
