@@ -128,12 +128,13 @@ def test_occlusion_truncation_and_dontcare_levels_are_plausible(written):
     assert 0.35 < occ[0] / obj.sum() < 0.9  # KITTI train: 48% unoccluded
     assert trunc[0] / obj.sum() > 0.75  # KITTI train: 89% untruncated
     height = labels.bbox2d[:, 3] - labels.bbox2d[:, 1]
-    assert height[obj].min() >= 25.0
+    assert height[obj].min() >= 12.0
+    assert 0.03 < np.mean(height[obj] < 25.0) < 0.3  # KITTI train: 16% of the labels
     care = ~obj
-    assert care.sum() > 100 and np.mean(height[care] < 25.0) > 0.5
-    # pedestrians and cyclists are annotated up to 40 / 45 m (LiDAR range), DontCare beyond
+    assert care.sum() > 100
+    # objects are annotated up to 70 / 40 / 40 m (LiDAR support), DontCare beyond
     distance = np.hypot(labels.xyz[:, 2] + 0.27, labels.xyz[:, 0])
-    for obj_type, reach in (("Pedestrian", 40.0), ("Cyclist", 45.0)):
+    for obj_type, reach in (("Car", 70.0), ("Pedestrian", 40.0), ("Cyclist", 40.0)):
         rows = labels.obj_type == obj_type
         assert rows.sum() > 100 and distance[rows].max() <= reach + 1e-3, obj_type
     assert np.all(labels.track_id[care] == -1) and np.all(labels.track_id[obj] >= 0)
@@ -201,7 +202,7 @@ def test_recall_falls_with_distance_like_pointrcnn(written):
     found[match[match >= 0]] = True
     clear = (labels.obj_type == "Car") & (labels.occluded == 0) & (labels.truncated == 0)
     rng = np.hypot(gt_boxes[:, 0], gt_boxes[:, 1])
-    near, far = clear & (rng < 30), clear & (rng > 45)
+    near, far = clear & (rng < 30), clear & (rng > 55)
     assert near.sum() > 100 and far.sum() > 30
     assert found[near].mean() > 0.85
     assert found[far].mean() < found[near].mean() - 0.05
@@ -280,12 +281,15 @@ def test_scene_exposes_ego_poses_static_geometry_and_scripted_situations(sequenc
     for p in parked:
         np.testing.assert_allclose(scene.actor_boxes(12.3)[index_of[p.actor_id]], p.box, atol=1e-9)
     roles = Counter(a.role for a in scene.actors)
-    for role in ("crossing", "overtaking", "overtaken", "cut_in", "lead"):
+    for role in ("crossing", "overtaking", "overtaken", "cut_in", "lead", "pull_out"):
         assert roles[role] >= 1, role
     assert roles["crossing"] == 2
     crossing = [i for i, a in enumerate(scene.actors) if a.role == "crossing"]
     gaps = [np.hypot(*(scene.actor_boxes(t)[crossing[0], :2] - scene.actor_boxes(t)[crossing[1], :2])) for t in times]
     assert min(gaps) < 1.5  # the two pedestrians pass close to each other
+    leaving = next(i for i, a in enumerate(scene.actors) if a.role == "pull_out")
+    speed_out = scene.actors[leaving].trajectory.speed(times)
+    assert speed_out[0] == 0.0 and speed_out.max() > 5.0  # stands parked, then drives off
     track = scene.actor_box_track(crossing[0], times)
     np.testing.assert_allclose(track[123], scene.actor_boxes(times[123])[crossing[0]])
 

@@ -2,8 +2,8 @@
 
 Calibrated against the PointRCNN detections shipped with AB3DMOT on the KITTI training split
 (`../shared/kitti/detections`, matched to the labels by 3D IoU): recall falls with distance
-(Car ~0.95 up to 40 m, 0.4 at 60-100 m; Pedestrian and Cyclist ~0.95 up to 20 m, ~0.4 at
-30-40 m) and with occlusion; true positives score high (Car median ~11 near, ~4 beyond 45 m;
+(Car ~0.95 up to 40 m, 0.83 at 40-60 m, 0.4 at 60-100 m; Pedestrian 0.9 up to 20 m, 0.6 at
+20-30 m, 0.35 at 30-40 m, 0.13 at 40-60 m; Cyclist 0.99 / 0.74 / 0.4 / 0.1) and with occlusion; true positives score high (Car median ~11 near, ~4 beyond 45 m;
 Pedestrian ~4; Cyclist ~5), clutter low (medians around 0, a tail to ~8). Misses and score
 noise are correlated over time per object (AR(1)), so objects drop out for several frames as
 with a real detector. The detector sees what the camera sees (KITTI's detections cover the
@@ -54,11 +54,11 @@ CLASS_DEFAULTS = {
         yaw_std=0.05, flip_probability=0.005, score_near=12.0, score_slope=0.22, score_std=2.2, score_max=16.0,
         fp_rate=1.5, fp_score_log_mean=0.55, fp_score_log_std=1.0, ghost_sources=6, fp_size=(3.9, 1.6, 1.5)),
     "Pedestrian": ClassDetectorConfig(
-        recall=0.94, range_50=28.0, range_width=4.0, position_std=(0.06, 0.05, 0.05), size_std=(0.1, 0.08, 0.08),
+        recall=0.94, range_50=30.0, range_width=6.0, position_std=(0.06, 0.05, 0.05), size_std=(0.1, 0.08, 0.08),
         yaw_std=0.15, flip_probability=0.03, score_near=4.8, score_slope=0.10, score_std=1.0, score_max=6.5,
         fp_rate=0.8, fp_score_log_mean=0.0, fp_score_log_std=0.95, ghost_sources=8, fp_size=(0.8, 0.6, 1.7)),
     "Cyclist": ClassDetectorConfig(
-        recall=0.97, range_50=31.0, range_width=4.0, position_std=(0.06, 0.05, 0.06), size_std=(0.1, 0.1, 0.07),
+        recall=0.97, range_50=33.0, range_width=5.0, position_std=(0.06, 0.05, 0.06), size_std=(0.1, 0.1, 0.07),
         yaw_std=0.07, flip_probability=0.005, score_near=6.8, score_slope=0.20, score_std=1.5, score_max=9.5,
         fp_rate=0.3, fp_score_log_mean=0.05, fp_score_log_std=1.05, ghost_sources=4, fp_size=(1.7, 0.6, 1.7)),
 }

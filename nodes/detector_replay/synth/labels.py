@@ -23,10 +23,14 @@ class LabelModelConfig:
     """How the annotator works (ranges in metres from the LiDAR, shares in 0..1)."""
 
     max_range: float = 80.0  # m, nothing further away is labelled at all
-    min_height_px: float = 25.0  # smaller 2D boxes become DontCare regions (KITTI's evaluation ignores them)
+    # smaller 2D boxes become DontCare regions; KITTI's train labels go down to ~13 px (16% of them
+    # are below the 25 px under which the evaluation ignores unmatched tracker boxes)
+    min_height_px: float = 12.0
     # beyond these ranges (m) objects become DontCare regions: KITTI was annotated in the LiDAR
-    # point cloud, which has few points on far pedestrians and cyclists
-    type_range: tuple[tuple[str, float], ...] = (("Car", 80.0), ("Van", 80.0), ("Pedestrian", 40.0), ("Cyclist", 45.0))
+    # point cloud, which has few points on far objects (train: 90% / 99% of its labels are nearer
+    # than 57 / 76 m for cars, 30 / 50 m for pedestrians, 44 / 60 m for cyclists; this scene's long
+    # sight lines would otherwise show far more far pedestrians and cyclists than KITTI's streets)
+    type_range: tuple[tuple[str, float], ...] = (("Car", 70.0), ("Van", 70.0), ("Pedestrian", 40.0), ("Cyclist", 40.0))
     min_visible: float = 0.1  # actors with less of their pixels visible are not labelled
     occlusion_levels: tuple[float, float, float] = (0.2, 0.5, 0.8)  # occluded share -> level 0 / 1 / 2 / 3
     truncation_levels: tuple[float, float] = (0.1, 0.5)  # share outside the image -> level 0 / 1 / 2

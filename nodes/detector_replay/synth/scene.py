@@ -12,7 +12,7 @@ continuous time; sensor models (camera labels, detector, pose source, a LiDAR si
 
 The layout is planned by `build_scene(config, seed)`: a scripted part (a pedestrian crossing in
 front of the waiting ego, two pedestrians passing each other there, overtaking cars, a lead car,
-a car cutting in) plus seeded ambient traffic, parked cars and buildings. Every candidate actor
+a car cutting in, a parked car pulling out) plus seeded ambient traffic, parked cars and buildings. Every candidate actor
 is accepted only if its footprint never overlaps the ego's or an accepted actor's.
 """
 from __future__ import annotations
@@ -370,7 +370,8 @@ def _add_crossing(p: _Planner) -> None:
 
 
 def _add_overtakes(p: _Planner) -> None:
-    """A lead car, an oncoming car overtaking a slower one, and a car overtaking the ego and cutting in."""
+    """A lead car, an oncoming car overtaking a slower one, a car overtaking the ego and cutting in,
+    and a parked car pulling out."""
     c, lw = p.config, p.config.lane_width
     ego_lane, fast_lane = -1.5 * lw, -0.5 * lw
     p.propose("Car", p.road_user(22.0, +1, constant_offset(ego_lane), DrivingStyle(13.0, 2.5)), role="lead")
@@ -390,6 +391,11 @@ def _add_overtakes(p: _Planner) -> None:
     quick = DrivingStyle(15.0, 3.0)
     s_f = p.start_to_meet(+1, cut_in, quick, p.ego_s(t_cut), t_cut)
     p.propose("Car", p.road_user(s_f, +1, cut_in, quick), role="cut_in")
+    # oncoming side: a parked car pulls out into the slow lane once the ego moves on from the crossing
+    t_go = p.ego_arrival + c.ego_wait + 3.0
+    pull_out = LateralProfile((t_go + 0.5, t_go + 4.5), (c.parking_d, 1.5 * lw))
+    leaving = DrivingStyle(9.0, 2.5, from_rest=True)
+    p.propose(p.vehicle_type(), p.road_user(c.crosswalk_s + 25.0, -1, pull_out, leaving, start_time=t_go), role="pull_out")
 
 
 def _add_parked(p: _Planner, span) -> None:

@@ -1,0 +1,158 @@
+"""LiDAR ego-motion accuracy and latency on the synthetic scenario, against its ground truth.
+
+Simulates the 64-beam LiDAR along the default scene (and the degenerate corridor scene), runs
+the ego_motion core (KISS-ICP with deskewing and the reliability checks) frame by frame, and
+prints: the absolute trajectory error (RMSE after a rigid alignment), drift as the KITTI
+odometry metric (translation %, rotation deg/100 m, averaged over sub-trajectories of 100, 200,
+... m), the end-point drift, the median latency per scan (only the ego_motion update is timed;
+ray casting is not), and which poses the core marked unreliable.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+TARGET_DRIFT_PERCENT = 0.5
+TARGET_LATENCY_MS = 70.0
+SEGMENT_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)  # m, KITTI's odometry devkit
+SEGMENT_START_STEP = 10  # frames between sub-trajectory starts, as the devkit
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--frames", type=int, default=400, help="frames of the default scene at 10 Hz (default: 400, the synth default)")
+    p.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
+    p.add_argument("--corridor-frames", type=int, default=60, help="frames of the degenerate corridor scene (default: 60; 0 skips it)")
+
+
+def run(args) -> int:
+    from pipeline.errors import InputError
+
+    if args.frames < 2:
+        raise InputError(f"--frames must be at least 2, got {args.frames}")
+    print(f"mot3d bench ego: KISS-ICP ego-motion on the simulated 64-beam LiDAR, seed {args.seed}")
+    run_default(args.frames, args.seed)
+    if args.corridor_frames > 0:
+        run_corridor(args.corridor_frames, args.seed)
+    return 0
+
+
+def run_default(frames: int, seed: int) -> None:
+    from nodes.detector_replay.synth.scene import SCENES
+
+    result = odometry_run(SCENES["default"](), seed, frames)
+    metrics = trajectory_metrics(result.estimated, result.truth)
+    scan_points = statistics.median(result.scan_points)
+    latency_ms = 1000.0 * statistics.median(result.latencies)
+    print(f"default scene: {frames} frames, {metrics.path_length:.0f} m driven, median {scan_points:,.0f} points per scan")
+    print(f"  absolute trajectory error (RMSE after rigid alignment): {metrics.ate_rmse:.3f} m, max {metrics.ate_max:.3f} m")
+    if metrics.segments:
+        print(f"  drift (KITTI metric over {metrics.segments} sub-trajectories of {', '.join(f'{L:.0f}' for L in metrics.lengths)} m): "
+              f"translation {metrics.translation_percent:.3f} % (target <= {TARGET_DRIFT_PERCENT} %), "
+              f"rotation {metrics.rotation_deg_per_100m:.4f} deg/100 m")
+    else:
+        print("  drift: the run is shorter than 100 m, no KITTI sub-trajectory")
+    print(f"  end point: {metrics.end_error:.3f} m = {100 * metrics.end_error / metrics.path_length:.3f} % of the path, "
+          f"heading {metrics.end_heading_deg:.3f} deg")
+    print(f"  ego_motion latency: median {latency_ms:.1f} ms per scan (target <= {TARGET_LATENCY_MS:.0f} ms), "
+          f"{latency_ms / TARGET_LATENCY_MS:.2f} of the target")
+    flagged = [i for i, r in enumerate(result.reliable) if not r]
+    print(f"  poses marked unreliable: {len(flagged)} of {frames}" + (f" (frames {flagged[:10]}{' ...' if len(flagged) > 10 else ''})" if flagged else ""))
+
+
+def run_corridor(frames: int, seed: int) -> None:
+    from nodes.detector_replay.synth.scene import SCENES
+
+    result = odometry_run(SCENES["corridor"](), seed, frames)
+    flagged = [i for i, r in enumerate(result.reliable) if not r]
+    end_error = float(np.linalg.norm(result.estimated[-1][:3, 3] - result.truth[-1][:3, 3]))
+    first = f"first at frame {flagged[0]}" if flagged else "none"
+    print(f"corridor scene (one wall, empty space): {frames} frames, poses marked unreliable: {len(flagged)} ({first}); "
+          f"end-point error {end_error:.2f} m")
+
+
+class OdometryRun:
+    def __init__(self) -> None:
+        self.estimated: list[np.ndarray] = []
+        self.truth: list[np.ndarray] = []
+        self.reliable: list[bool] = []
+        self.latencies: list[float] = []
+        self.scan_points: list[int] = []
+
+
+def odometry_run(scene_config, seed: int, frames: int) -> OdometryRun:
+    """Simulate `frames` scans of the scene and estimate the ego motion from them."""
+    from dataclasses import replace
+
+    from nodes.detector_replay.synth.lidar import LidarSimulator
+    from nodes.detector_replay.synth.scene import build_scene
+    from nodes.ego_motion.core import EgoMotionEstimator
+
+    scene = build_scene(replace(scene_config, duration=(frames - 1) / 10.0), seed)
+    simulator = LidarSimulator(scene, seed=seed)
+    estimator = EgoMotionEstimator()
+    first = np.linalg.inv(scene.ego_pose(0.0))
+    out = OdometryRun()
+    for frame in range(frames):
+        t = frame / 10.0
+        scan = simulator.scan(t)
+        start = time.perf_counter()
+        estimate = estimator.update(scan.points, scan.times)
+        out.latencies.append(time.perf_counter() - start)
+        out.estimated.append(estimate.pose)
+        out.truth.append(first @ scene.ego_pose(t))
+        out.reliable.append(estimate.reliable)
+        out.scan_points.append(len(scan.points))
+    return out
+
+
+class TrajectoryMetrics:
+    def __init__(self, **values) -> None:
+        self.__dict__.update(values)
+
+
+def trajectory_metrics(estimated, truth) -> TrajectoryMetrics:
+    """ATE after a rigid (Horn) alignment, KITTI sub-trajectory drift and end-point error of
+    poses world <- ego (sequences of 4x4, both starting at the identity)."""
+    from nodes.ego_motion.lie import rotation_angle
+
+    est, gt = np.asarray(estimated, float), np.asarray(truth, float)
+    aligned = rigid_alignment(est[:, :3, 3], gt[:, :3, 3])
+    errors = np.linalg.norm(aligned - gt[:, :3, 3], axis=1)
+    steps = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)
+    distance = np.concatenate([[0.0], np.cumsum(steps)])
+    t_errors, r_errors, lengths = [], [], []
+    for length in SEGMENT_LENGTHS:
+        for start in range(0, len(gt), SEGMENT_START_STEP):
+            end = int(np.searchsorted(distance, distance[start] + length))
+            if end >= len(gt):
+                break
+            error = np.linalg.inv(np.linalg.inv(gt[start]) @ gt[end]) @ (np.linalg.inv(est[start]) @ est[end])
+            t_errors.append(np.linalg.norm(error[:3, 3]) / length)
+            r_errors.append(rotation_angle(error) / length)
+            if length not in lengths:
+                lengths.append(length)
+    end = np.linalg.inv(gt[-1]) @ est[-1]
+    return TrajectoryMetrics(
+        ate_rmse=float(np.sqrt(np.mean(errors ** 2))),
+        ate_max=float(errors.max()),
+        path_length=float(distance[-1]),
+        segments=len(t_errors),
+        lengths=lengths,
+        translation_percent=100.0 * float(np.mean(t_errors)) if t_errors else float("nan"),
+        rotation_deg_per_100m=100.0 * float(np.degrees(np.mean(r_errors))) if r_errors else float("nan"),
+        end_error=float(np.linalg.norm(end[:3, 3])),
+        end_heading_deg=float(np.degrees(rotation_angle(end))),
+    )
+
+
+def rigid_alignment(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """`source` points moved by the rotation and translation that best fit them onto `target`
+    (least squares, Horn / Kabsch)."""
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    u, _, vt = np.linalg.svd((target - mu_t).T @ (source - mu_s))
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rotation = u @ d @ vt
+    return (source - mu_s) @ rotation.T + mu_t
+
