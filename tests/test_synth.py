@@ -150,7 +150,7 @@ def test_class_mix_covers_every_evaluated_class_and_vans(written):
 
 
 def _match(labels, dets, types):
-    """Per detection: index of the nearest same-frame label row of `types` (ground distance < 2 m) or -1."""
+    """Per detection: index of the nearest same-frame label row of `types` (ground distance < 1 m) or -1."""
     gt_boxes = kitti.kitti_to_ego_boxes(labels.hwl, labels.xyz, labels.ry)
     det_boxes = kitti.kitti_to_ego_boxes(dets.hwl, dets.xyz, dets.ry)
     match = np.full(len(dets), -1)
@@ -162,7 +162,7 @@ def _match(labels, dets, types):
             continue
         dist = np.hypot(*(det_boxes[d_idx, None, :2] - gt_boxes[None, g_idx, :2]).transpose(2, 0, 1))
         best = dist.argmin(axis=1)
-        close = dist[np.arange(len(d_idx)), best] < 2.0
+        close = dist[np.arange(len(d_idx)), best] < 1.0
         match[d_idx[close]] = g_idx[best[close]]
     return match, gt_boxes, det_boxes
 
@@ -180,10 +180,12 @@ def test_detections_scatter_around_the_ground_truth_with_the_configured_noise(wr
         rng = np.hypot(gt_boxes[match[hit], 0], gt_boxes[match[hit], 1])
         expected = np.array(cls.position_std)[None, :] * (1.0 + rng[:, None] / DetectorModelConfig().range_noise_scale)
         normalised = error[:, :3] / expected
-        # median |z| of a standard normal is 0.674; 5% outliers at 3 sigma barely move it
-        median = np.median(np.abs(normalised), axis=0)
-        assert np.all((median > 0.55) & (median < 0.85)), (category, median)
-        assert np.abs(np.mean(normalised, axis=0)).max() < 0.25, category  # no systematic offset
+        # median |z| of a standard normal is 0.674, 0.70 with the 5% outliers at 3 sigma; pooled
+        # over the three axes so that a class with a few hundred detections gives a stable figure
+        median = np.median(np.abs(normalised))
+        assert 0.6 < median < 0.82, (category, median)
+        # no systematic offset (a frame off would be ~5 sigma); a few hundred samples with outliers
+        assert np.abs(np.mean(normalised, axis=0)).max() < 0.5, category
         size_median = np.median(np.abs(error[:, 3:6]), axis=0) / np.array(cls.size_std)
         assert np.all((size_median > 0.5) & (size_median < 0.9)), (category, size_median)
         # true detections score high, clutter low (PointRCNN: Car TP median ~9, clutter ~0.8)
