@@ -48,8 +48,8 @@ class EgoMotionConfig:
     min_points: int = 500  # a scan with fewer valid points is not registered (pose predicted)
     normal_neighbours: int = 12  # k nearest neighbours for the surface normals of the check
     min_observability: float = 0.03  # below: some translation is unconstrained (see module doc)
-    max_jump: float = 0.5  # m, largest accepted distance from the constant-velocity prediction
-    max_jump_angle: float = 2.0  # degrees, the same for the rotation
+    max_jump: float = 1.0  # m, largest accepted distance from the constant-velocity prediction
+    max_jump_angle: float = 5.0  # degrees, the same for the rotation (the synthetic roundabout needs 3)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,129 @@
+"""ego_motion: LiDAR odometry (nodes/ego_motion/core.py: KISS-ICP + reliability checks) over the bus.
+
+Subscribes to mot/*/points and publishes one pose per scan on mot/<stream>/pose/<source>
+(default source `kiss-icp`): world <- ego, world being the ego frame at the stream's first
+frame, `valid` false when the core marks the pose unreliable (degenerate geometry, a jump from
+the constant-velocity prediction, too few points) and `quality` the core's translation
+observability (0..1). Scans without per-point times get them from the azimuth, as KITTI's
+velodyne scans need. When the upstream node (--eos-from) ends a stream, the end is forwarded on
+mot/<stream>/eos/<name> after the stream's last pose, so a tracker waiting for these poses
+(`--ego kiss-icp --eos-from ego_motion`) sees every pose before the end; it exits once every
+stream the upstream announced has ended.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from dataclasses import dataclass, field
+
+from nodes.ego_motion.core import EgoMotionConfig, EgoMotionEstimator
+from pipeline import bus, codecs
+from pipeline.formats.velodyne import azimuth_times
+
+log = logging.getLogger("mot3d.ego_motion")
+
+
+@dataclass
+class EgoMotionNodeConfig:
+    source: str = "kiss-icp"  # pose source name in the published key
+    eos_from: str = "detector_replay"  # node whose end-of-stream messages end our streams
+    name: str = "ego_motion"
+    endpoint: str = bus.DEFAULT_ENDPOINT
+    core: EgoMotionConfig = field(default_factory=EgoMotionConfig)
+
+
+@dataclass
+class StreamOdometry:
+    estimator: EgoMotionEstimator
+    last_frame: int = -1
+    unreliable: int = 0
+    was_reliable: bool = True
+
+
+class EgoMotionNode:
+    def __init__(self, config: EgoMotionNodeConfig, node: bus.BusNode):
+        self.config = config
+        self.node = node
+        self.streams: dict[str, StreamOdometry] = {}
+        self.ended: set[str] = set()
+        self.expected_streams: set[str] | None = None
+
+    def subscribe(self) -> None:
+        self.node.subscribe("mot/*/points", codecs.PointCloud)
+        self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
+
+    def done(self) -> bool:
+        return self.expected_streams is not None and self.expected_streams <= self.ended
+
+    def handle(self, message: codecs.Message) -> None:
+        if isinstance(message, codecs.PointCloud):
+            self.register(message)
+        elif isinstance(message, codecs.EndOfStream):
+            self.end_stream(message)
+
+    def register(self, cloud: codecs.PointCloud) -> None:
+        h = cloud.header
+        state = self.streams.get(h.stream)
+        if state is None:
+            state = self.streams[h.stream] = StreamOdometry(EgoMotionEstimator(self.config.core))
+        if h.frame <= state.last_frame:
+            log.warning("stream %s: scan of frame %d after frame %d ignored (odometry needs scans in order)", h.stream, h.frame,
+                        state.last_frame)
+            return
+        state.last_frame = h.frame
+        times = cloud.time if cloud.time is not None else azimuth_times(cloud.points)
+        start = time.perf_counter()
+        estimate = state.estimator.update(cloud.points, times)
+        self.node.extra["last_latency_ms"] = 1000.0 * (time.perf_counter() - start)
+        if not estimate.reliable:
+            state.unreliable += 1
+            self.node.extra["unreliable_poses"] = self.node.extra.get("unreliable_poses", 0) + 1
+        if estimate.reliable != state.was_reliable:
+            if estimate.reliable:
+                log.info("stream %s frame %d: poses reliable again", h.stream, h.frame)
+            else:
+                log.warning("stream %s frame %d: pose unreliable: %s", h.stream, h.frame, estimate.reason)
+            state.was_reliable = estimate.reliable
+        pose = codecs.EgoPose(self.node.header(codecs.EgoPose, h.stream, h.frame, h.stamp_ns), matrix=estimate.pose,
+                              valid=estimate.reliable, quality=float(min(max(estimate.observability, 0.0), 1.0)))
+        self.node.publish(bus.pose_key(h.stream, self.config.source), pose)
+
+    def end_stream(self, eos: codecs.EndOfStream) -> None:
+        stream = eos.header.stream
+        self.ended.add(stream)
+        self.expected_streams = set(eos.streams)
+        self.node.publish(bus.eos_key(stream, self.node.name),
+                          codecs.EndOfStream(self.node.header(codecs.EndOfStream, stream, -1), frames=eos.frames, streams=eos.streams))
+        state = self.streams.get(stream)
+        log.info("stream %s ended: %d poses, %d unreliable", stream, state.last_frame + 1 if state else 0,
+                 state.unreliable if state else 0)
+        self.streams.pop(stream, None)
+
+
+def run(config: EgoMotionNodeConfig) -> int:
+    node = bus.BusNode(config.name, config.endpoint)
+    try:
+        ego = EgoMotionNode(config, node)
+        ego.subscribe()
+        log.info("estimating ego motion from mot/*/points, publishing mot/<stream>/pose/%s", config.source)
+        while not ego.done():
+            received = node.receive(timeout=1.0)
+            if received is not None:
+                ego.handle(received.message)
+        log.info("all %d stream(s) ended; %d poses published", len(ego.expected_streams), node.published.get(codecs.EgoPose.SCHEMA, 0))
+    finally:
+        node.close()
+    return 0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = EgoMotionNodeConfig()
+    p.add_argument("--source", default=d.source, help=f"pose source name to publish under (default: {d.source})")
+    p.add_argument("--eos-from", default=d.eos_from, help=f"node whose end-of-stream ends ours (default: {d.eos_from})")
+    p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
+    p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return bus.node_main("ego_motion", __doc__, add_arguments, lambda args: run(EgoMotionNodeConfig(**vars(args))), argv)
