@@ -172,3 +172,17 @@ def test_velodyne_round_trip_and_errors(tmp_path):
     np.save(tmp_path / "bad.time.npy", np.zeros(3, dtype=np.float32))
     with pytest.raises(InputError, match="bad.time.npy.*3"):
         velodyne.read_scan(bad)
+
+
+def test_synth_sequence_scans_sample_the_scene_the_writer_labels(tmp_path):
+    from nodes.detector_replay.synth.lidar import write_sequence_scans
+    from nodes.detector_replay.synth.writer import SynthConfig, synthesize
+
+    config = SynthConfig(frames=3)
+    total = write_sequence_scans(tmp_path, config, seed=5, name="0000", config=SMALL)
+    files = sorted((tmp_path / "velodyne" / "0000").iterdir())
+    assert [f.name for f in files] == ["000000.bin", "000000.time.npy", "000001.bin", "000001.time.npy", "000002.bin", "000002.time.npy"]
+    points, times = velodyne.read_scan(files[2])
+    expected = LidarSimulator(synthesize(config, seed=5).scene, SMALL, seed=5).scan(0.1)
+    assert np.array_equal(points, expected.points) and np.array_equal(times, expected.times)
+    assert total == sum(len(velodyne.read_scan(f)[0]) for f in files if f.suffix == ".bin")

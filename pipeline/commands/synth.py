@@ -18,6 +18,8 @@ def add_parser(sub) -> None:
     p.add_argument("--scene", default="default", choices=["default", "corridor"],
                    help="default: the town drive; corridor: a straight road between one long wall and empty space, "
                         "scripted road users only (a degenerate case for LiDAR odometry)")
+    p.add_argument("--lidar", action="store_true",
+                   help="also simulate the 64-beam LiDAR: velodyne/SSSS/NNNNNN.bin (+ .time.npy per-point times), ~2 MB per frame")
     p.set_defaults(func=run)
 
 
@@ -42,5 +44,12 @@ def run(args) -> int:
         print(f"sequence {s.name} (seed {s.seed}): {s.frames} frames, {s.seconds:.2f} s")
         print(f"  labels: {labelled}, DontCare {s.labels['DontCare']}")
         print(f"  detections: {found}")
+    if args.lidar:
+        from nodes.detector_replay.synth.lidar import write_sequence_scans
+
+        for s in summaries:
+            lidar_start = time.perf_counter()
+            points = write_sequence_scans(args.out, config, s.seed, s.name)
+            print(f"  lidar: {s.frames} scans, {points / s.frames:,.0f} points per scan, {time.perf_counter() - lidar_start:.2f} s")
     print(f"wrote {len(summaries)} sequence(s) to {args.out} in {time.perf_counter() - start:.2f} s")
     return 0

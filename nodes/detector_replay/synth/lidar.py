@@ -17,12 +17,14 @@ pipeline/formats/velodyne.py for the files).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import open3d as o3d
 
-from nodes.detector_replay.synth.scene import Scene
+from nodes.detector_replay.synth.scene import Scene, build_scene
+from pipeline.formats.velodyne import write_scan
 from pipeline.geometry import box_corners
 
 # the 12 triangles of a box from its 8 corners (bottom 0-3 then top 4-7, counter-clockwise)
@@ -53,7 +55,7 @@ class LidarConfig:
     sectors: int = 16  # actors are re-placed for each of this many azimuth sectors
     intensity_noise: float = 0.03
     ground_cell: float = 1.0  # grid step of the ground mesh
-    ground_roughness: float = 0.08  # RMS height of the ground mesh's vertices
+    ground_roughness: float = 0.06  # RMS height of the ground mesh's vertices
     ground_wavelengths: tuple[float, float] = (1.0, 5.0)  # of the plane waves sampled at the vertices
     ground_waves: int = 12
 
@@ -241,3 +243,19 @@ class LidarSimulator:
 
 def _tensors(vertices: np.ndarray, triangles: np.ndarray):
     return o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)), o3d.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32))
+
+
+def write_sequence_scans(root, synth_config, seed: int, name: str, config: LidarConfig = LidarConfig()) -> int:
+    """Write the scans of one `mot3d synth` sequence as DIR/velodyne/<name>/NNNNNN.bin plus
+    NNNNNN.time.npy (pipeline/formats/velodyne.py). The scene is planned as
+    `writer.synthesize` plans it (same config, duration and seed). Returns the points written."""
+    times = synth_config.frame_times()
+    scene = build_scene(replace(synth_config.scene, duration=float(times[-1])), seed)
+    simulator = LidarSimulator(scene, config, seed)
+    folder = Path(root) / "velodyne" / name
+    total = 0
+    for frame, t in enumerate(times):
+        scan = simulator.scan(float(t))
+        write_scan(folder / f"{frame:06d}.bin", scan.points, scan.times)
+        total += len(scan.points)
+    return total
