@@ -68,7 +68,7 @@ def test_points_lie_on_the_world_seen_from_the_pose_at_their_capture_time(town):
     frame_pose = town.ego_pose(t)
     rigid = scan.points[:, :3] @ frame_pose[:3, :3].T + frame_pose[:3, 3]
     rigid_residual = rigid[low, 2] - sim.ground_height(rigid[low, 0], rigid[low, 1])
-    assert np.percentile(np.abs(rigid_residual), 90) > 0.05
+    assert np.percentile(np.abs(rigid_residual), 90) > 3 * np.percentile(np.abs(residual), 90)
     # every other return lies on some box of the scene
     high = world[on_box & (world[:, 2] > 0.3)]
     assert len(high) > 1000
