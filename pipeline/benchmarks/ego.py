@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import statistics
 import time
-
-import numpy as np
+from dataclasses import dataclass, field
 
 TARGET_DRIFT_PERCENT = 0.5
 TARGET_LATENCY_MS = 70.0
@@ -62,6 +61,8 @@ def run_default(frames: int, seed: int) -> None:
 
 
 def run_corridor(frames: int, seed: int) -> None:
+    import numpy as np
+
     from nodes.detector_replay.synth.scene import SCENES
 
     result = odometry_run(SCENES["corridor"](), seed, frames)
@@ -72,18 +73,20 @@ def run_corridor(frames: int, seed: int) -> None:
           f"end-point error {end_error:.2f} m")
 
 
+@dataclass
 class OdometryRun:
-    def __init__(self) -> None:
-        self.estimated: list[np.ndarray] = []
-        self.truth: list[np.ndarray] = []
-        self.reliable: list[bool] = []
-        self.latencies: list[float] = []
-        self.scan_points: list[int] = []
+    estimated: list = field(default_factory=list)  # 4x4 poses world <- ego from the ego_motion core
+    truth: list = field(default_factory=list)  # the simulated ones, first frame = identity
+    reliable: list = field(default_factory=list)
+    latencies: list = field(default_factory=list)  # s per ego_motion update
+    scan_points: list = field(default_factory=list)
 
 
 def odometry_run(scene_config, seed: int, frames: int) -> OdometryRun:
     """Simulate `frames` scans of the scene and estimate the ego motion from them."""
     from dataclasses import replace
+
+    import numpy as np
 
     from nodes.detector_replay.synth.lidar import LidarSimulator
     from nodes.detector_replay.synth.scene import build_scene
@@ -107,14 +110,24 @@ def odometry_run(scene_config, seed: int, frames: int) -> OdometryRun:
     return out
 
 
+@dataclass
 class TrajectoryMetrics:
-    def __init__(self, **values) -> None:
-        self.__dict__.update(values)
+    ate_rmse: float  # m, after a rigid alignment
+    ate_max: float
+    path_length: float  # m of the true trajectory
+    segments: int  # KITTI sub-trajectories evaluated
+    lengths: list  # their lengths (m) that fit in the run
+    translation_percent: float  # KITTI drift: mean translation error / length
+    rotation_deg_per_100m: float
+    end_error: float  # m, last pose against the truth
+    end_heading_deg: float
 
 
 def trajectory_metrics(estimated, truth) -> TrajectoryMetrics:
     """ATE after a rigid (Horn) alignment, KITTI sub-trajectory drift and end-point error of
     poses world <- ego (sequences of 4x4, both starting at the identity)."""
+    import numpy as np
+
     from nodes.ego_motion.lie import rotation_angle
 
     est, gt = np.asarray(estimated, float), np.asarray(truth, float)
@@ -150,6 +163,8 @@ def trajectory_metrics(estimated, truth) -> TrajectoryMetrics:
 def rigid_alignment(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """`source` points moved by the rotation and translation that best fit them onto `target`
     (least squares, Horn / Kabsch)."""
+    import numpy as np
+
     mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
     u, _, vt = np.linalg.svd((target - mu_t).T @ (source - mu_s))
     d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
