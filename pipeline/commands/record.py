@@ -4,6 +4,7 @@ up to their last complete chunk. (The recorder itself is the node `mot3d node re
 from __future__ import annotations
 
 import json
+import sys
 
 
 def add_parser(sub) -> None:
@@ -28,7 +29,7 @@ def print_summary(summary) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = Console(highlight=False)
+    console = Console(highlight=False, width=None if sys.stdout.isatty() else 160)
     state = "truncated (no footer: the recorder did not finish; read up to the last complete chunk)" if summary.truncated else "complete"
     console.print(f"{summary.path}: {state}")
     console.print(f"{summary.messages} messages, {summary.bytes / 1e6:.2f} MB, {summary.duration_s:.3f} s, "

@@ -28,6 +28,7 @@ class ReplayConfig:
     remap: list[tuple[str, str]] = field(default_factory=list)  # (old key prefix, new key prefix)
     wait_for: str = ""  # comma-separated node names to wait for before the first message
     wait_timeout: float = 60.0
+    linger_for: str = ""  # comma-separated node names to stay on the bus for until they have left it
     name: str = "replay"
     endpoint: str = ""
 
@@ -125,6 +126,9 @@ def replay(config: ReplayConfig) -> tuple[int, int]:
             messages += 1
             size += len(m.data)
             node.maybe_publish_health()
+        linger_for = [n for n in config.linger_for.split(",") if n]
+        if linger_for:
+            wait_gone(node, linger_for, config.wait_timeout)
         if recording.truncated:
             log.warning("%s ends early (a recorder that did not finish): replayed up to its last complete chunk", config.path)
     finally:
@@ -132,6 +136,18 @@ def replay(config: ReplayConfig) -> tuple[int, int]:
         publishers.undeclare()
         node.close()
     return messages, size
+
+
+def wait_gone(node, names: list[str], timeout: float) -> None:
+    """Stay until the named nodes' liveliness tokens are gone. A session that closes while its
+    last messages still wait behind a slow reliable subscriber loses them, so a replay whose
+    consumers end at end of stream stays until they have ended."""
+    deadline = time.monotonic() + timeout
+    while set(names) & node.alive_nodes():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"node(s) {', '.join(sorted(set(names) & node.alive_nodes()))} still running after {timeout:.0f} s")
+        node.maybe_publish_health()
+        time.sleep(0.05)
 
 
 def add_parser(sub) -> None:
@@ -143,13 +159,16 @@ def add_parser(sub) -> None:
                    help="publish keys under prefix OLD under prefix NEW instead (repeatable)")
     p.add_argument("--wait-for", default="", help="comma-separated node names to wait for before the first message")
     p.add_argument("--wait-timeout", type=float, default=60.0, help="seconds (default: 60)")
+    p.add_argument("--linger-for", default="", metavar="NODES",
+                   help="comma-separated node names to stay on the bus for, after the last message, until they have left it")
     p.add_argument("--name", default="replay", help="node name on the bus (default: replay)")
     p.add_argument("--endpoint", default="", help="hub endpoint (default: tcp/127.0.0.1:7447)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    config = ReplayConfig(args.file, args.keys, args.rate, args.remap, args.wait_for, args.wait_timeout, args.name, args.endpoint)
+    config = ReplayConfig(args.file, args.keys, args.rate, args.remap, args.wait_for, args.wait_timeout, args.linger_for, args.name,
+                          args.endpoint)
     start = time.monotonic()
     try:
         messages, size = replay(config)

@@ -1,0 +1,114 @@
+"""`mot3d replay`: options, timing, and the regression workflow — a recorded run's detections
+replayed into a fresh tracker give byte-identical tracks (real processes over a Zenoh hub)."""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+
+import pytest
+
+from nodes.recorder.mcap_writer import RecordingWriter
+from pipeline import bus, codecs
+from pipeline.commands.replay import KeyFilter, parse_rate, parse_remap, remapped
+from test_record import detections
+from test_record_support import REPO, Processes, hub, recorded_payloads, wait_alive
+
+SEQS = "0000,0003"
+
+
+def test_options():
+    assert parse_rate("max") is None
+    assert parse_rate("2.5") == 2.5
+    for bad in ("0", "-1", "fast"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_rate(bad)
+    assert parse_remap("mot/0000/detections/a=mot/0000/detections/b/") == ("mot/0000/detections/a", "mot/0000/detections/b")
+    with pytest.raises(argparse.ArgumentTypeError):
+        parse_remap("no-equals-sign")
+    rules = [("mot/0000/detections/a", "mot/0000/detections/b")]
+    assert remapped("mot/0000/detections/a", rules) == "mot/0000/detections/b"
+    assert remapped("mot/0000/detections/ab", rules) == "mot/0000/detections/ab"  # whole chunks only
+    keys = KeyFilter("mot/*/detections/**,mot/*/eos/detector_replay")
+    assert keys("mot/0000/detections/pointrcnn") and keys("mot/0003/eos/detector_replay")
+    assert not keys("mot/0000/tracks") and not keys("mot/0000/eos/tracker")
+    assert not KeyFilter("mot/**")("mot/@health/tracker")
+
+
+def write_recording(path, n: int, spacing_ns: int) -> list[bytes]:
+    writer = RecordingWriter(path)
+    payloads = [codecs.encode(detections("0000", f, seq=f)) for f in range(n)]
+    for f, payload in enumerate(payloads):
+        writer.write("mot/0000/detections/a", payload, log_time_ns=10**18 + f * spacing_ns)
+    writer.close()
+    return payloads
+
+
+@pytest.mark.pipeline
+@pytest.mark.parametrize("rate, min_s, max_s", [("2", 0.45, 1.5), ("max", 0.0, 0.4)])
+def test_replay_keeps_timing_scaled_and_remaps_keys(tmp_path, rate, min_s, max_s):
+    payloads = write_recording(tmp_path / "in.mcap", 21, spacing_ns=50_000_000)  # 1 s of messages
+    procs = Processes(tmp_path)
+    try:
+        with hub() as endpoint:
+            procs.node("recorder", "recorder", endpoint, "--out", str(tmp_path / "out.mcap"))
+            wait_alive(endpoint, ["recorder"])
+            start = time.monotonic()
+            out = subprocess.run([sys.executable, "-m", "pipeline.cli", "replay", str(tmp_path / "in.mcap"), "--rate", rate,
+                                  "--remap", "mot/0000/detections/a=mot/0000/detections/b", "--endpoint", endpoint],
+                                 capture_output=True, text=True, cwd=REPO, timeout=60)
+            elapsed = time.monotonic() - start
+            assert out.returncode == 0, out.stderr
+            assert "replayed 21 messages" in out.stdout
+            time.sleep(0.3)
+            procs.stop("recorder")
+    finally:
+        procs.kill_all()
+    got = recorded_payloads(tmp_path / "out.mcap", "mot/0000/detections/")
+    assert got == [("mot/0000/detections/b", p) for p in payloads]
+    # the command's own start-up (imports, session) comes on top of the replay's duration
+    assert elapsed >= min_s
+    assert elapsed - startup_seconds() <= max_s
+
+
+def startup_seconds() -> float:
+    start = time.monotonic()
+    subprocess.run([sys.executable, "-c", "import zenoh, mcap, pipeline.bus"], check=True, cwd=REPO)
+    return time.monotonic() - start
+
+
+@pytest.mark.pipeline
+def test_replayed_detections_give_byte_identical_tracks(tmp_path, kitti_root):
+    original, replayed = tmp_path / "original.mcap", tmp_path / "replayed.mcap"
+    (tmp_path / "run2").mkdir()
+    first, second = Processes(tmp_path), Processes(tmp_path / "run2")
+    try:
+        with hub() as endpoint:
+            first.node("recorder", "recorder", endpoint, "--out", str(original))
+            first.node("tracker", "tracker", endpoint)
+            # paced: detector_replay closes its session right after its last frame, and messages still
+            # queued behind a busy tracker at that moment are lost (bus.BusNode.close does not linger)
+            first.node("detector_replay", "detector_replay", endpoint, "--data", str(kitti_root), "--seqs", SEQS,
+                       "--wait-for", "tracker,recorder", "--rate", "200")
+            first.wait("tracker", 120)
+            first.wait("detector_replay", 30)
+            time.sleep(0.3)
+            first.stop("recorder")
+        with hub() as endpoint:  # a fresh bus and a fresh tracker process: nothing of the first run is around
+            second.node("recorder", "recorder", endpoint, "--out", str(replayed))
+            second.node("tracker", "tracker", endpoint)
+            second.start("replay", "-m", "pipeline.cli", "replay", str(original), "--rate", "max", "--endpoint", endpoint,
+                         "--keys", "mot/*/detections/**,mot/*/eos/detector_replay", "--wait-for", "tracker,recorder", "--linger-for", "tracker")
+            second.wait("replay", 60)
+            second.wait("tracker", 120)
+            time.sleep(0.3)
+            second.stop("recorder")
+    finally:
+        first.kill_all()
+        second.kill_all()
+    original_payloads, replayed_payloads = recorded_payloads(original), recorded_payloads(replayed)
+    tracks = [m for m in original_payloads if m[0].endswith("/tracks")]
+    assert len(tracks) == 154 + 144
+    assert [m for m in replayed_payloads if m[0].endswith("/tracks")] == tracks
+    assert [m for m in replayed_payloads if "/detections/" in m[0]] == [m for m in original_payloads if "/detections/" in m[0]]
