@@ -76,12 +76,12 @@ class EgoMotionEstimator:
         times (N,) seconds relative to the frame timestamp (None: already deskewed)."""
         c = self.config
         xyz = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float64)
-        finite = np.isfinite(xyz).all(axis=1)
         if times is not None:
             times = np.asarray(times, dtype=np.float64).reshape(-1)
-            finite &= np.isfinite(times)
-            times = times[finite]
-        xyz = xyz[finite]
+        finite = np.isfinite(xyz.sum(axis=1) + (0.0 if times is None else times))  # finite sum <=> finite terms (bar overflow)
+        if not finite.all():
+            xyz = xyz[finite]
+            times = None if times is None else times[finite]
         prediction = self.odometry.last_pose @ self.odometry.last_delta
         if len(xyz) < c.min_points:
             return self._predict_only(prediction, len(xyz))
