@@ -17,6 +17,7 @@ COMMANDS = {
     "demo": "demo",
     "record": "record",
     "replay": "replay",
+    "monitor": "monitor",
     "launch": "launch",
     "run": "run",
     "node": "node",

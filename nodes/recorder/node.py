@@ -5,7 +5,9 @@ which `**` does not match because their `@` chunks are verbatim) and records the
 as received, with their receive time. Delivery is reliable and blocking: the subscription
 callback waits while the inbox is full, so a slow disk slows the reliable publishers instead
 of losing messages. The chunk in progress is flushed every --flush-interval seconds, so a
-killed recorder leaves a file readable up to its last flush. SIGTERM or SIGINT stops it: it
+killed recorder leaves a file readable up to its last flush. SIGTERM or SIGINT stops it, and so
+does --until-gone: once the named nodes were all seen on the bus and then all stayed away for
+--linger seconds (a launcher restarting one of them does not end the recording). Stopping, it
 stops listening, writes what is still in the inbox and finishes the file.
 """
 from __future__ import annotations
@@ -32,6 +34,8 @@ class RecorderConfig:
     compression: str = WriterConfig.compression
     flush_interval: float = 0.1  # seconds between flushes of the chunk in progress
     inbox_size: int = 1024  # messages waiting to be written before the subscription blocks
+    until_gone: str = ""  # comma-separated node names: stop once all of them have left the bus
+    linger: float = 1.0  # seconds all of --until-gone must stay away before the recorder stops
     name: str = "recorder"
     endpoint: str = bus.DEFAULT_ENDPOINT
 
@@ -103,6 +107,33 @@ class Recorder:
         self.node.maybe_publish_health()
 
 
+class UntilGone:
+    """Whether the watched nodes were all seen alive and have all been gone for `linger` s."""
+
+    CHECK_PERIOD_S = 0.2
+
+    def __init__(self, names: list[str], linger: float):
+        self.names = set(names)
+        self.linger = linger
+        self.seen: set[str] = set()
+        self.gone_since: float | None = None
+        self._next_check = 0.0
+
+    def __call__(self, node: bus.BusNode) -> bool:
+        now = time.monotonic()
+        if not self.names or now < self._next_check:
+            return False
+        self._next_check = now + self.CHECK_PERIOD_S
+        alive = node.alive_nodes() & self.names
+        self.seen |= alive
+        if alive or self.seen != self.names:
+            self.gone_since = None
+            return False
+        if self.gone_since is None:
+            self.gone_since = now
+        return now - self.gone_since >= self.linger
+
+
 def run(config: RecorderConfig) -> int:
     stop = []
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -114,7 +145,8 @@ def run(config: RecorderConfig) -> int:
     try:
         log.info("recording %s to %s", config.keys, config.out)
         next_flush = time.monotonic() + config.flush_interval
-        while not stop:
+        all_gone = UntilGone([n for n in config.until_gone.split(",") if n], config.linger)
+        while not stop and not all_gone(node):
             recorder.write_one(timeout=config.flush_interval)
             if time.monotonic() >= next_flush:
                 recorder.writer.flush()
@@ -136,6 +168,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compression", default=d.compression, choices=COMPRESSIONS, help=f"chunk compression (default: {d.compression})")
     p.add_argument("--flush-interval", type=float, default=d.flush_interval, help=f"seconds between flushes (default: {d.flush_interval})")
     p.add_argument("--inbox-size", type=int, default=d.inbox_size, help=f"messages buffered before delivery blocks (default: {d.inbox_size})")
+    p.add_argument("--until-gone", default=d.until_gone, metavar="NODES",
+                   help="comma-separated node names: stop once they were all seen and then all left the bus")
+    p.add_argument("--linger", type=float, default=d.linger, help=f"seconds they must stay away before stopping (default: {d.linger})")
     p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
     p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
 
