@@ -36,6 +36,11 @@ def bundled_schema(schema_name: str) -> bytes:
     return json.dumps(schema, sort_keys=True).encode()
 
 
+def has_schema(schema_name) -> bool:
+    """Whether schemas/ defines the message type (the codecs' types, and e.g. mot3d.source_switch)."""
+    return isinstance(schema_name, str) and schema_name.startswith("mot3d.") and schema_file(schema_name).is_file()
+
+
 def peek_header(payload: bytes) -> dict | None:
     """The header map of a msgpack message without decoding its arrays; None when the payload
     is not a msgpack map with a header map."""

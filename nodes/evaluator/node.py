@@ -8,12 +8,19 @@ frames the tracker never answered are evaluated without tracks and counted in
 `frames_without_tracks`. Running metrics go to mot/@metrics/<name> every --period seconds, the
 final ones (final=true) once every stream has ended; then the node exits.
 
+Per detection source: the tracker announces the source of each stream's tracks
+(mot/<stream>/source/<tracks_from>, pipeline/control.py). Once a second source appears, the
+evaluator also keeps one evaluation per source, over the frames tracked with it, and publishes
+it with every metrics message on mot/@metrics/<name>/<source> (frames_evaluated counts that
+source's frames), so the effect of a detector switch is visible.
+
 Tracks are evaluated at the precision of a KITTI result file (each written value rounded as
 "%f" does), so the streamed metrics equal `mot3d eval` of the result files `mot3d run` writes.
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import logging
 import time
 from dataclasses import dataclass, field
@@ -24,7 +31,7 @@ from nodes.evaluator.config import EvalConfig
 from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.objects import Objects
 from nodes.evaluator.report import json_ready
-from pipeline import bus, codecs
+from pipeline import bus, codecs, control
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
 
@@ -33,6 +40,7 @@ log = logging.getLogger("mot3d.evaluator")
 
 @dataclass
 class EvaluatorNodeConfig:
+    inbox: int = 4096  # messages buffered before zenoh delivery (and so the publishers) wait for us
     categories: str = "Car,Pedestrian,Cyclist"
     iou: str = "3d"
     threshold: float | None = None  # None: 0.25 in 3D, 0.5 in 2D
@@ -57,6 +65,15 @@ class StreamState:
     replay_ended_at: float | None = None
     without_tracks: int = 0
     done: bool = False
+    sources: list = field(default_factory=list)  # (from frame, detection source), in frame order
+
+    def source_at(self, frame: int) -> tuple[int, str] | None:
+        """(from frame, source) of the segment holding `frame`; None before any announcement."""
+        current = None
+        for start, source in self.sources:
+            if start <= frame:
+                current = (start, source)
+        return current
 
 
 def kitti_precision(values: np.ndarray) -> np.ndarray:
@@ -96,12 +113,17 @@ class EvaluatorNode:
         self.expected_streams: list[str] | None = None
         self.finished = False
         self._next_metrics = time.monotonic() + config.period
+        self.first_source: str | None = None  # while every evaluated frame came from one source
+        self.source_engines: dict[str, IncrementalEvaluator] = {}  # once a second source appeared
+        self.source_frames: dict[str, dict[str, int]] = {}  # source -> stream -> frames evaluated
+        self.source_without_tracks: dict[str, dict[str, int]] = {}
 
     def subscribe(self) -> None:
         self.node.subscribe("mot/*/groundtruth", codecs.GroundTruth)
         self.node.subscribe("mot/*/tracks", codecs.Tracks)
         self.node.subscribe(f"mot/*/eos/{self.config.tracks_from}", codecs.EndOfStream)
         self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
+        self.node.subscribe(control.source_key("*", self.config.tracks_from), control.SourceSwitch)
 
     def stream(self, name: str) -> StreamState:
         if name not in self.streams:
@@ -117,6 +139,9 @@ class EvaluatorNode:
             if frame >= state.next_frame:
                 state.tracks[frame] = message
                 state.tracked_up_to = max(state.tracked_up_to, frame)
+        elif isinstance(message, control.SourceSwitch):
+            state.sources.append((frame, message.detector))
+            state.sources.sort()
         elif isinstance(message, codecs.EndOfStream):
             state.frames = message.frames
             self.expected_streams = list(message.streams)
@@ -143,8 +168,31 @@ class EvaluatorNode:
             if tracks is None:
                 state.without_tracks += 1
             del state.groundtruth[f]
-            self.engine.add_frame(state.name, f, groundtruth_objects(f, gt), result_objects(f, tracks))
+            gt_objects, track_objects = groundtruth_objects(f, gt), result_objects(f, tracks)
+            self.add_to_source(state, f, gt_objects, track_objects, tracks is None)
+            self.engine.add_frame(state.name, f, gt_objects, track_objects)
             state.next_frame = f + 1
+
+    def add_to_source(self, state: StreamState, frame: int, gt: Objects, results: Objects, without_tracks: bool) -> None:
+        """Evaluate the frame in its source's evaluation too (before the overall engine has it)."""
+        segment = state.source_at(frame)
+        if segment is None:
+            return
+        start, source = segment
+        if self.first_source is None:
+            self.first_source = source
+        if source != self.first_source and not self.source_engines:
+            # every frame so far came from the first source: its evaluation is the overall one
+            self.source_engines[self.first_source] = copy.deepcopy(self.engine)
+        if self.source_engines:
+            engine = self.source_engines.get(source)
+            if engine is None:
+                engine = self.source_engines[source] = IncrementalEvaluator(self.eval_config, list(self.engine.categories))
+            engine.add_frame(state.name if start == 0 else f"{state.name}@{start}", frame, gt, results)
+        frames = self.source_frames.setdefault(source, {})
+        frames[state.name] = frames.get(state.name, 0) + 1
+        missing = self.source_without_tracks.setdefault(source, {})
+        missing[state.name] = missing.get(state.name, 0) + int(without_tracks)
 
     def tracker_is_past(self, state: StreamState, frame: int) -> bool:
         if state.tracked_up_to > frame or state.tracker_ended:
@@ -171,12 +219,18 @@ class EvaluatorNode:
             frames_without_tracks={s.name: s.without_tracks for s in self.streams.values()},
             classes=json_ready(evaluation))
         self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}", message)
+        for source, engine in self.source_engines.items():
+            per_source = codecs.Metrics(
+                header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1), final=final, iou=self.eval_config.iou,
+                threshold=self.eval_config.min_overlap, frames_evaluated=dict(self.source_frames.get(source, {})),
+                frames_without_tracks=dict(self.source_without_tracks.get(source, {})), classes=json_ready(engine.metrics()))
+            self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source)
         self.node.extra["frames_without_tracks"] = sum(s.without_tracks for s in self.streams.values())
         self._next_metrics = time.monotonic() + self.config.period
 
 
 def run(config: EvaluatorNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint)
+    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox)
     try:
         evaluator = EvaluatorNode(config, node)
         evaluator.subscribe()
@@ -207,6 +261,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eos-from", default=d.eos_from, help=f"node publishing the ground truth (default: {d.eos_from})")
     p.add_argument("--end-timeout", type=float, default=d.end_timeout,
                    help=f"seconds to wait for the tracker's end of stream after the replay's (default: {d.end_timeout})")
+    p.add_argument("--inbox", type=int, default=d.inbox, help=f"inbox size in messages (default: {d.inbox})")
     p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
     p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
 

@@ -11,8 +11,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.mcap_io import MESSAGE_ENCODING, SCHEMA_ENCODING, bundled_schema, peek_header
-from pipeline.codecs import MESSAGE_TYPES
+from pipeline.mcap_io import MESSAGE_ENCODING, SCHEMA_ENCODING, bundled_schema, has_schema, peek_header
 
 COMPRESSIONS = ("none", "lz4", "zstd")
 
@@ -46,7 +45,7 @@ class RecordingWriter:
         log_time = time.time_ns() if log_time_ns is None else log_time_ns
         header = peek_header(payload)
         schema_name = header.get("schema") if header is not None else None
-        if schema_name not in MESSAGE_TYPES:
+        if not has_schema(schema_name):
             self.unreadable_headers += 1
             header, schema_name = None, ""
         channel_id = self._channel_ids.get(key)
