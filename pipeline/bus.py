@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import queue
+import signal
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -66,7 +67,14 @@ def stream_of(key: str) -> str:
     return key.split("/", 2)[1]
 
 
+# A BLOCK message waits on zenoh's receive thread of the link it arrived on, so a router with
+# as many blocked links as receive threads (2 by default) stops routing at all: the pipeline
+# deadlocks when two consumers fall behind at once. More threads than links avoid it.
+ZENOH_RUNTIME = "(rx: (worker_threads: 8))"
+
+
 def _zenoh():
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     import zenoh
 
     if os.environ.get("RUST_LOG"):
@@ -281,10 +289,23 @@ def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None) -
     add_arguments(parser)
     args = parser.parse_args(argv)
     setup_node_logging()
+    signal.signal(signal.SIGTERM, _stop_requested)
     try:
         return int(run(args) or 0)
     except InputError as exc:
         log.error("%s: error: %s", prog, exc)
         return 2
+    except StopRequested:
+        log.info("stopped (SIGTERM)")
+        return 0
     except KeyboardInterrupt:
+        log.info("interrupted (SIGINT)")
         return 130
+
+
+class StopRequested(Exception):
+    """SIGTERM: leave the bus cleanly (the node's `finally` closes its session) and exit 0."""
+
+
+def _stop_requested(signum, frame) -> None:
+    raise StopRequested()

@@ -464,6 +464,6 @@ def validate_against_schema(obj: dict) -> None:
     """Validate a decoded payload (msgpack data model) against the JSON Schema its header names.
     Raises jsonschema.ValidationError."""
     name = obj.get("header", {}).get("schema")
-    if name not in MESSAGE_TYPES:
-        raise MessageError("wrong_schema", f"unknown message schema {name!r}")
+    if not isinstance(name, str) or "." not in name or not schema_file(name).is_file():
+        raise MessageError("wrong_schema", f"no schema file for message schema {name!r}")
     _validator(name).validate(to_jsonable(obj))

@@ -4,6 +4,8 @@ what the nodes publish and turns it into the run's output files."""
 from __future__ import annotations
 
 import json
+import time
+from dataclasses import dataclass, field
 from collections import defaultdict
 from pathlib import Path
 
@@ -11,43 +13,90 @@ import numpy as np
 
 from pipeline import bus, codecs
 from pipeline.formats import kitti
-from pipeline.launcher import LaunchConfig, NodeSpec
+from pipeline.formats.dataset import CATEGORIES
+from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
 
 REPLAY, TRACKER, EVALUATOR = "detector_replay", "tracker", "evaluator"
 
 
-def pipeline_config(args, seqs: list[str], categories: list[str], log_dir: str | None = None, max_restarts: int = 2) -> LaunchConfig:
-    """detector_replay -> tracker -> evaluator for `args` (the options of `mot3d run`)."""
-    cats = ",".join(categories)
-    evaluator = NodeSpec(EVALUATOR, "evaluator", {"categories": cats, "iou": args.iou, "threshold": args.threshold, "mode": args.eval_mode,
-                                                  "tracks_from": TRACKER, "eos_from": REPLAY}, max_restarts)
-    tracker = NodeSpec(TRACKER, "tracker", {"detector": args.detector, "categories": cats, "mode": args.mode, "ego": args.ego,
-                                            "eos_from": REPLAY}, max_restarts)
-    replay = NodeSpec(REPLAY, "detector_replay", {"data": str(Path(args.data).resolve()), "detector": args.detector, "categories": cats,
-                                                  "seqs": ",".join(seqs), "poses": args.ego, "rate": args.rate,
+@dataclass
+class PipelineOptions:
+    """What `mot3d run` runs: detector_replay -> tracker -> evaluator on a KITTI-layout dataset."""
+
+    data: str
+    seqs: list[str]
+    categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
+    detector: str = "pointrcnn"
+    ego: str = "none"  # pose source for the tracker's ego-motion compensation
+    mode: str = "default"  # tracker mode
+    eval_mode: str = "default"
+    iou: str = "3d"
+    threshold: float | None = None  # evaluation IoU threshold; None = 0.25 in 3D, 0.5 in 2D
+    rate: float = 0.0  # replay frames/s; 0 = as fast as the reliable subscribers allow
+    metrics_period: float = 1.0  # seconds between running metrics messages
+    endpoint: str = "auto"
+    max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
+    log_dir: str | None = None
+
+
+def pipeline_config(o: PipelineOptions) -> LaunchConfig:
+    cats = ",".join(o.categories)
+    evaluator = NodeSpec(EVALUATOR, "evaluator", {"categories": cats, "iou": o.iou, "threshold": o.threshold, "mode": o.eval_mode,
+                                                  "period": o.metrics_period, "tracks_from": TRACKER, "eos_from": REPLAY}, o.max_restarts)
+    tracker = NodeSpec(TRACKER, "tracker", {"detector": o.detector, "categories": cats, "mode": o.mode, "ego": o.ego, "eos_from": REPLAY},
+                       o.max_restarts)
+    replay = NodeSpec(REPLAY, "detector_replay", {"data": str(Path(o.data).resolve()), "detector": o.detector, "categories": cats,
+                                                  "seqs": ",".join(o.seqs), "poses": o.ego, "rate": o.rate,
                                                   "wait_for": f"{TRACKER},{EVALUATOR}"}, 0)
-    return LaunchConfig(nodes=[evaluator, tracker, replay], endpoint=args.endpoint, log_dir=log_dir)
+    return LaunchConfig(nodes=[evaluator, tracker, replay], endpoint=o.endpoint, log_dir=o.log_dir)
+
+
+@dataclass
+class PipelineRun:
+    exit_code: int
+    launcher: Launcher
+    collector: "Collector"
+
+
+def run_pipeline(options: PipelineOptions, echo: bool = True, on_start=None, record_all: bool = False) -> PipelineRun:
+    """Launch the pipeline with the hub in this process and a Collector on it; returns when it
+    ended. `on_start(launcher, collector)` runs in a thread once the children are started (tests
+    use it to kill or disturb nodes)."""
+    launcher = Launcher(pipeline_config(options), echo=echo)
+    hub = bus.open_hub(launcher.endpoint)
+    launcher.hub = hub
+    collector = Collector(hub, record_all)
+    if on_start is not None:
+        launcher.on_start = lambda: on_start(launcher, collector)
+    try:
+        code = launcher.run()
+    finally:
+        collector.stop()
+        hub.close()
+    return PipelineRun(code, launcher, collector)
 
 
 class Collector:
-    """Subscribes on the hub session to tracks, metrics and health and keeps the raw payloads
-    (decoded afterwards, so the callbacks cost next to nothing)."""
+    """Subscribes on the hub session to tracks, metrics and health (with `record_all`, to every
+    mot/ key) and keeps (receive time ns, key, payload); decoding happens afterwards, so the
+    callbacks cost next to nothing."""
 
     KEYS = {"tracks": "mot/*/tracks", "metrics": f"{bus.METRICS_PREFIX}/*", "health": f"{bus.HEALTH_PREFIX}/*"}
 
-    def __init__(self, session):
+    def __init__(self, session, record_all: bool = False):
         import zenoh
 
-        self.payloads: dict[str, list[bytes]] = {kind: [] for kind in self.KEYS}
+        keys = dict(self.KEYS, all="mot/**") if record_all else self.KEYS
+        self.received: dict[str, list[tuple[int, str, bytes]]] = {kind: [] for kind in keys}
         self._subscribers = [
-            session.declare_subscriber(key, zenoh.handlers.Callback(self._append(kind), indirect=False)) for kind, key in self.KEYS.items()
+            session.declare_subscriber(key, zenoh.handlers.Callback(self._append(kind), indirect=False)) for kind, key in keys.items()
         ]
 
     def _append(self, kind: str):
-        target = self.payloads[kind]
+        target = self.received[kind]
 
         def on_sample(sample) -> None:
-            target.append(sample.payload.to_bytes())
+            target.append((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
 
         return on_sample
 
@@ -56,13 +105,21 @@ class Collector:
             sub.undeclare()
 
     def tracks(self) -> list[codecs.Tracks]:
-        return [codecs.decode(codecs.Tracks, p) for p in self.payloads["tracks"]]
+        return [codecs.decode(codecs.Tracks, p) for _, _, p in self.received["tracks"]]
 
     def metrics(self) -> list[codecs.Metrics]:
-        return [codecs.decode(codecs.Metrics, p) for p in self.payloads["metrics"]]
+        return [codecs.decode(codecs.Metrics, p) for _, _, p in self.received["metrics"]]
 
     def health(self) -> list[codecs.Health]:
-        return [codecs.decode(codecs.Health, p) for p in self.payloads["health"]]
+        return [codecs.decode(codecs.Health, p) for _, _, p in self.received["health"]]
+
+    def final_health(self) -> dict[str, list[codecs.Health]]:
+        """Per node, the last health message of each of its processes (in order)."""
+        out: dict[str, list[codecs.Health]] = defaultdict(list)
+        for h in self.health():
+            if h.state == "stopping":
+                out[h.node].append(h)
+        return dict(out)
 
     def write(self, out: Path, seqs: list[str], categories: list[str]) -> dict:
         """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns a summary."""
@@ -76,7 +133,7 @@ class Collector:
         final = next((m for m in reversed(metrics) if m.final), None)
         if final is not None:
             (out / "metrics.json").write_text(json.dumps(final.classes, indent=2) + "\n")
-        health = [h for h in self.health() if h.state == "stopping"]
+        health = [h for processes in self.final_health().values() for h in processes]
         (out / "health.json").write_text(json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n")
         return {
             "tracks_messages": len(tracks),

@@ -118,6 +118,14 @@ def available_nodes() -> list[str]:
     return sorted(p.name for p in root.iterdir() if (p / "__main__.py").is_file())
 
 
+def _die_with_parent() -> None:
+    """In the child before exec (Linux): SIGTERM when the launcher dies, so no node outlives it."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 @dataclass
 class ChildState:
     spec: NodeSpec
@@ -139,12 +147,13 @@ class Launcher:
         self._pumps: list[threading.Thread] = []
         self._print_lock = threading.Lock()
         self._stopping = False
+        self.on_start = None  # called in a thread once every child was started
 
     # -- children --------------------------------------------------------------------------
     def _start(self, child: ChildState) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1", **{bus.RESTARTS_ENV: str(child.restarts)})
         child.process = subprocess.Popen(child.spec.command(self.endpoint), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                                         text=True, bufsize=1, start_new_session=True)
+                                         text=True, bufsize=1, start_new_session=True, preexec_fn=_die_with_parent)
         child.exit_code = None
         pump = threading.Thread(target=self._pump, args=(child.spec.name, child.process.stdout), daemon=True)
         pump.start()
@@ -181,6 +190,8 @@ class Launcher:
         try:
             for child in self.children.values():
                 self._start(child)
+            if self.on_start is not None:
+                threading.Thread(target=self.on_start, daemon=True).start()
             return self._supervise()
         except KeyboardInterrupt:
             self._event("interrupted: shutting down")

@@ -6,7 +6,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("run", help="run the streaming pipeline (replay -> tracker -> evaluator) on a dataset",
                        description="Launch the hub, detector_replay, tracker and evaluator nodes on a KITTI-layout dataset and write "
                                    "OUT/data_0/SSSS.txt (the tracks received over the bus), OUT/metrics.json (the final streamed "
-                                   "metrics, as `mot3d eval --json`), OUT/health.json, OUT/launch.yaml and OUT/logs/<node>.log.")
+                                   "metrics, as `mot3d eval --json`), OUT/health.json (each node process's last health message), "
+                                   "OUT/run.json (summary and launcher events), OUT/launch.yaml and OUT/logs/<node>.log.")
     p.add_argument("--data", required=True, help="dataset folder (label_02/, calib/, detections/<detector>_<Category>/, poses_orbslam3/)")
     p.add_argument("--detector", default="pointrcnn", help="detection set (default: pointrcnn)")
     p.add_argument("--ego", default="none", choices=["none", "orbslam3"], help="ego-motion compensation source (default: none)")
@@ -17,6 +18,7 @@ def add_parser(sub) -> None:
     p.add_argument("--iou", default="3d", choices=["3d", "2d"], help="evaluation IoU kind (default: 3d)")
     p.add_argument("--threshold", type=float, default=None, help="evaluation IoU threshold (default: 0.25 in 3D, 0.5 in 2D)")
     p.add_argument("--rate", type=float, default=0.0, help="replay rate in frames/s; 0 = as fast as possible (default: 0)")
+    p.add_argument("--metrics-period", type=float, default=1.0, help="seconds between running metrics messages (default: 1)")
     p.add_argument("--endpoint", default="auto", help="hub endpoint (default: auto = a free port on 127.0.0.1)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quiet", action="store_true", help="do not echo the node logs (they are still written to OUT/logs/)")
@@ -29,34 +31,25 @@ def run(args) -> int:
 
     import yaml
 
-    from pipeline import bus
     from pipeline.formats.dataset import KittiLayout, parse_categories
-    from pipeline.launcher import Launcher
-    from pipeline.kitti_pipeline import Collector, pipeline_config
+    from pipeline.kitti_pipeline import PipelineOptions, pipeline_config, run_pipeline
 
     layout = KittiLayout(args.data)
-    seqs = layout.resolve_sequences(args.seqs)
-    categories = parse_categories(args.categories)
+    options = PipelineOptions(data=args.data, seqs=layout.resolve_sequences(args.seqs), categories=parse_categories(args.categories),
+                              detector=args.detector, ego=args.ego, mode=args.mode, eval_mode=args.eval_mode, iou=args.iou,
+                              threshold=args.threshold, rate=args.rate, metrics_period=args.metrics_period, endpoint=args.endpoint,
+                              log_dir=str(Path(args.out) / "logs"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    config = pipeline_config(args, seqs, categories, log_dir=str(out / "logs"))
-    (out / "launch.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    (out / "launch.yaml").write_text(yaml.safe_dump(pipeline_config(options).to_dict(), sort_keys=False))
 
-    launcher = Launcher(config, echo=not args.quiet)
-    hub = bus.open_hub(launcher.endpoint)
-    launcher.hub = hub
-    collector = Collector(hub)
-    try:
-        code = launcher.run()
-    finally:
-        collector.stop()
-        hub.close()
-    summary = collector.write(out, seqs, categories)
-    summary["launcher"] = {"exit_code": code, "events": launcher.events,
-                           "restarts": {name: c.restarts for name, c in launcher.children.items()}}
+    result = run_pipeline(options, echo=not args.quiet)
+    summary = result.collector.write(out, options.seqs, options.categories)
+    summary["launcher"] = {"exit_code": result.exit_code, "events": result.launcher.events,
+                           "restarts": {name: c.restarts for name, c in result.launcher.children.items()}}
     (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"mot3d run: {summary['tracks_messages']} tracks messages over {len(seqs)} sequence(s) -> {out / 'data_0'}; "
-          f"final metrics: {'yes' if summary['final_metrics'] else 'NO'} -> {out / 'metrics.json'}; launcher exit code {code}")
-    if code == 0 and not summary["final_metrics"]:
+    print(f"mot3d run: {summary['tracks_messages']} tracks messages over {len(options.seqs)} sequence(s) -> {out / 'data_0'}; "
+          f"final metrics: {'yes' if summary['final_metrics'] else 'NO'} -> {out / 'metrics.json'}; launcher exit code {result.exit_code}")
+    if result.exit_code == 0 and not summary["final_metrics"]:
         return 1
-    return code
+    return result.exit_code

@@ -1,0 +1,112 @@
+"""The message schemas, their golden examples, and the codecs checked against both."""
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import msgpack
+import numpy as np
+import pytest
+
+from pipeline import codecs
+
+EXAMPLES = codecs.SCHEMA_DIR / "examples"
+NAMES = sorted(cls.SCHEMA.split(".", 1)[1] for cls in codecs.MESSAGE_TYPES.values())
+
+
+def test_every_message_type_has_a_valid_schema_and_a_golden_example():
+    assert NAMES == ["detections", "ego_pose", "end_of_stream", "groundtruth", "health", "metrics", "point_cloud", "tracks"]
+    for path in codecs.SCHEMA_DIR.glob("*.schema.json"):
+        jsonschema.Draft202012Validator.check_schema(json.loads(path.read_text()))
+    for name in NAMES:
+        assert (EXAMPLES / f"{name}.msgpack").is_file() and (EXAMPLES / f"{name}.json").is_file()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_golden_payload_decodes_to_its_json_rendering_and_validates(name):
+    payload = (EXAMPLES / f"{name}.msgpack").read_bytes()
+    message = codecs.decode_any(payload)
+    assert message.SCHEMA == f"mot3d.{name}"
+    assert codecs.to_jsonable(codecs.to_obj(message)) == json.loads((EXAMPLES / f"{name}.json").read_text())
+    assert codecs.encode(message) == payload  # the codec writes exactly the golden bytes back
+    codecs.validate_against_schema(codecs.unpack(payload))
+
+
+def test_golden_detections_hold_the_documented_values():
+    message = codecs.decode(codecs.Detections, (EXAMPLES / "detections.msgpack").read_bytes())
+    assert message.header.frame == 7 and message.header.frame_id == "ego" and message.classes == ["Car", "Car"]
+    assert message.boxes.shape == (2, 7) and message.boxes.dtype == np.dtype("<f8")
+    np.testing.assert_array_equal(message.scores, [8.2981, 1.3104])
+    np.testing.assert_array_equal(message.bbox2d[1], [1050.4751, 177.0771, 1241.0, 239.375])
+
+
+def test_point_cloud_is_float32_bytes():
+    message = codecs.decode(codecs.PointCloud, (EXAMPLES / "point_cloud.msgpack").read_bytes())
+    raw = msgpack.unpackb((EXAMPLES / "point_cloud.msgpack").read_bytes())
+    assert raw["points"]["data"] == np.asarray(message.points, "<f4").tobytes()
+    assert message.points.shape == (3, 4) and message.time.dtype == np.dtype("<f4")
+
+
+def golden_obj(name: str) -> dict:
+    return codecs.unpack((EXAMPLES / f"{name}.msgpack").read_bytes())
+
+
+def array(values, dtype="float64") -> dict:
+    values = np.asarray(values, dtype=codecs.DTYPES[dtype])
+    return {"dtype": dtype, "shape": list(values.shape), "data": values.tobytes()}
+
+
+# (reason the codec gives, change to a valid detections map, does the JSON Schema also reject it?)
+# The schema cannot see byte counts, row counts shared by arrays, or NaN inside bin data.
+BAD_DETECTIONS = {
+    "schema_version": (lambda o: o["header"].update(version=2), True),
+    "wrong_schema": (lambda o: o["header"].update(schema="mot3d.tracks"), True),
+    "missing_field": (lambda o: o.pop("scores"), True),
+    "missing header field": (lambda o: o["header"].pop("seq"), True),
+    "unknown_field": (lambda o: o.update(colour="red"), True),
+    "bad_type": (lambda o: o.update(boxes=array(np.zeros((2, 7)), "float32")), True),
+    "bad_type frame_id": (lambda o: o["header"].update(frame_id="camera"), True),
+    "bad_shape width": (lambda o: o.update(boxes=array(np.zeros((2, 6)))), True),
+    "bad_shape rows": (lambda o: o.update(scores=array(np.zeros(3))), False),
+    "bad_shape bytes": (lambda o: o["boxes"].update(data=o["boxes"]["data"][:-8]), False),
+    "bad_shape classes": (lambda o: o.update(classes=["Car"]), False),
+    "non_finite": (lambda o: o.update(boxes=array(np.full((2, 7), np.nan))), False),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_DETECTIONS))
+def test_codec_rejects_what_the_schema_rejects(case):
+    change, schema_rejects = BAD_DETECTIONS[case]
+    obj = golden_obj("detections")
+    change(obj)
+    with pytest.raises(codecs.MessageError) as err:
+        codecs.from_obj(codecs.Detections, obj)
+    reason = case.split()[0] if case.split()[0] in codecs.REJECT_REASONS else "missing_field"
+    assert err.value.reason == reason
+    if schema_rejects:
+        with pytest.raises(jsonschema.ValidationError):
+            codecs.validate_against_schema(obj)
+    else:
+        codecs.validate_against_schema(obj)  # documented: only the codec catches these
+
+
+@pytest.mark.parametrize("payload", [b"", b"\xc1", b"\x93\x01\x02\x03", b"not msgpack at all \xff"])
+def test_not_msgpack_or_not_a_map(payload):
+    with pytest.raises(codecs.MessageError) as err:
+        codecs.decode(codecs.Detections, payload)
+    assert err.value.reason == "not_msgpack"
+
+
+def test_round_trip_of_every_golden_message_through_the_codec():
+    for name in NAMES:
+        message = codecs.decode_any((EXAMPLES / f"{name}.msgpack").read_bytes())
+        again = codecs.decode_any(codecs.encode(message))
+        assert codecs.to_obj(again) == codecs.to_obj(message)
+
+
+def test_booleans_are_not_numbers():
+    obj = golden_obj("ego_pose")
+    obj["quality"] = True
+    with pytest.raises(codecs.MessageError) as err:
+        codecs.from_obj(codecs.EgoPose, obj)
+    assert err.value.reason == "bad_type"
