@@ -2,7 +2,7 @@
 
 MonitorState is fed decoded metrics and health messages, liveliness changes and the headers of
 tracks messages (with their receive times), and answers what the view shows: per evaluator and
-class the running metrics, per stream frames evaluated / frames per second / end-to-end latency
+class the running metrics (and per detection source, once a tracker switched source), per stream frames evaluated / frames per second / end-to-end latency
 (tracks receive time minus the header stamp, which the tracker copies from the detections), and
 per node liveness (from its liveliness token) with its health counters.
 """
@@ -61,14 +61,16 @@ class NodeStatus:
 class MonitorState:
     def __init__(self, stream: str | None = None):
         self.stream = stream  # show only this stream (None: all)
-        self.metrics: dict[str, codecs.Metrics] = {}  # evaluator node -> latest metrics
+        self.metrics: dict[str, codecs.Metrics] = {}  # "<evaluator>" or "<evaluator>/<source>" -> latest metrics
         self.metrics_at: dict[str, float] = {}
         self.nodes: dict[str, NodeStatus] = {}
         self.streams: dict[str, StreamStats] = {}
 
-    def on_metrics(self, message: codecs.Metrics, now: float | None = None) -> None:
-        self.metrics[message.header.source] = message
-        self.metrics_at[message.header.source] = time.monotonic() if now is None else now
+    def on_metrics(self, message: codecs.Metrics, label: str | None = None, now: float | None = None) -> None:
+        """`label`: the metrics key after mot/@metrics/ (default: the evaluator's name)."""
+        label = label or message.header.source
+        self.metrics[label] = message
+        self.metrics_at[label] = time.monotonic() if now is None else now
 
     def on_health(self, message: codecs.Health, now: float | None = None) -> None:
         status = self.nodes.setdefault(message.node, NodeStatus())
@@ -87,7 +89,7 @@ class MonitorState:
 
     def has_snapshot(self) -> bool:
         """Metrics of at least one evaluated frame arrived, and every live node has reported its health."""
-        evaluated = any(sum(m.frames_evaluated.values()) > 0 for m in self.metrics.values())
+        evaluated = any(sum(m.frames_evaluated.values()) > 0 for label, m in self.metrics.items() if "/" not in label)
         return evaluated and all(s.health is not None for s in self.nodes.values() if s.alive)
 
     def snapshot(self, now: float | None = None) -> dict:
@@ -127,7 +129,8 @@ class MonitorState:
         return sorted(names)
 
     def _per_stream(self, field_name: str, stream: str) -> int | None:
-        values = [getattr(m, field_name).get(stream) for m in self.metrics.values()]
+        """Over the evaluators' overall metrics (per-source metrics hold a part of the frames)."""
+        values = [getattr(m, field_name).get(stream) for label, m in self.metrics.items() if "/" not in label]
         values = [v for v in values if v is not None]
         return max(values) if values else None
 

@@ -45,6 +45,7 @@ def test_state_snapshot_and_view():
     state.on_alive("evaluator", True)
     assert not state.has_snapshot()
     state.on_metrics(metrics(0), now=0.0)
+    state.on_metrics(metrics(5), "evaluator/noisy", now=0.0)  # a per-source segment: not the stream's total
     state.on_health(health("tracker"), now=0.0)
     state.on_health(health("evaluator", dropped=3), now=0.0)
     assert not state.has_snapshot()  # metrics of no frame yet
@@ -54,6 +55,7 @@ def test_state_snapshot_and_view():
         state.on_tracks({"stream": "0000", "frame": i, "stamp_ns": i * 10**8}, i * 10**8 + 5_000_000, now=i * 0.1)
     snap = state.snapshot(now=1.0)
     assert snap["metrics"]["evaluator"]["classes"]["car"]["MOTA"] == 0.85
+    assert set(snap["metrics"]) == {"evaluator", "evaluator/noisy"}
     assert snap["streams"]["0000"]["frames_evaluated"] == 40 and snap["streams"]["0000"]["frames_without_tracks"] == 1
     assert snap["streams"]["0000"]["fps"] == pytest.approx(11.0)
     assert snap["streams"]["0000"]["latency_p50_ms"] == pytest.approx(5.0)

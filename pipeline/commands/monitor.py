@@ -38,7 +38,8 @@ class BusFeed:
         events = self.events
         tracks_key = bus.tracks_key(stream or "*")
         self._subscribers = [
-            session.declare_subscriber(f"{bus.METRICS_PREFIX}/*", lambda s: events.put(("metrics", s.payload.to_bytes()))),
+            session.declare_subscriber(f"{bus.METRICS_PREFIX}/**",
+                                       lambda s: events.put(("metrics", s.payload.to_bytes(), str(s.key_expr)))),
             session.declare_subscriber(f"{bus.HEALTH_PREFIX}/*", lambda s: events.put(("health", s.payload.to_bytes()))),
             session.declare_subscriber(tracks_key, lambda s: events.put(("tracks", s.payload.to_bytes(), time.time_ns()))),
             session.liveliness().declare_subscriber(
@@ -48,7 +49,7 @@ class BusFeed:
 
     def pump(self, state, timeout: float) -> None:
         """Apply the queued events to `state`, waiting up to `timeout` for the first."""
-        from pipeline import codecs
+        from pipeline import bus, codecs
         from pipeline.mcap_io import peek_header
 
         deadline = time.monotonic() + timeout
@@ -60,7 +61,7 @@ class BusFeed:
             kind = event[0]
             try:
                 if kind == "metrics":
-                    state.on_metrics(codecs.decode(codecs.Metrics, event[1]))
+                    state.on_metrics(codecs.decode(codecs.Metrics, event[1]), event[2][len(bus.METRICS_PREFIX) + 1:])
                 elif kind == "health":
                     state.on_health(codecs.decode(codecs.Health, event[1]))
                 elif kind == "tracks":
