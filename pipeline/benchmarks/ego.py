@@ -5,7 +5,7 @@ the ego_motion core (KISS-ICP with deskewing and the reliability checks) frame b
 prints: the absolute trajectory error (RMSE after a rigid alignment), drift as the KITTI
 odometry metric (translation %, rotation deg/100 m, averaged over sub-trajectories of 100, 200,
 ... m), the end-point drift, the median latency per scan (only the ego_motion update is timed;
-ray casting is not), and which poses the core marked unreliable.
+scans are cast beforehand, in batches), and which poses the core marked unreliable.
 """
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ TARGET_DRIFT_PERCENT = 0.5
 TARGET_LATENCY_MS = 70.0
 SEGMENT_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)  # m, KITTI's odometry devkit
 SEGMENT_START_STEP = 10  # frames between sub-trajectory starts, as the devkit
+SCAN_BATCH = 40  # scans simulated ahead of their (timed) ego-motion updates
 
 
 def add_arguments(p) -> None:
@@ -97,16 +98,18 @@ def odometry_run(scene_config, seed: int, frames: int) -> OdometryRun:
     estimator = EgoMotionEstimator()
     first = np.linalg.inv(scene.ego_pose(0.0))
     out = OdometryRun()
-    for frame in range(frames):
-        t = frame / 10.0
-        scan = simulator.scan(t)
-        start = time.perf_counter()
-        estimate = estimator.update(scan.points, scan.times)
-        out.latencies.append(time.perf_counter() - start)
-        out.estimated.append(estimate.pose)
-        out.truth.append(first @ scene.ego_pose(t))
-        out.reliable.append(estimate.reliable)
-        out.scan_points.append(len(scan.points))
+    # scans are cast in batches, so the ray caster's worker threads are idle while updates are timed
+    for batch in range(0, frames, SCAN_BATCH):
+        times = [frame / 10.0 for frame in range(batch, min(frames, batch + SCAN_BATCH))]
+        scans = [simulator.scan(t) for t in times]
+        for t, scan in zip(times, scans):
+            start = time.perf_counter()
+            estimate = estimator.update(scan.points, scan.times)
+            out.latencies.append(time.perf_counter() - start)
+            out.estimated.append(estimate.pose)
+            out.truth.append(first @ scene.ego_pose(t))
+            out.reliable.append(estimate.reliable)
+            out.scan_points.append(len(scan.points))
     return out
 
 
