@@ -33,7 +33,7 @@ class RecorderConfig:
     chunk_size: int = WriterConfig.chunk_size
     compression: str = WriterConfig.compression
     flush_interval: float = 0.1  # seconds between flushes of the chunk in progress
-    inbox_size: int = 1024  # messages waiting to be written before the subscription blocks
+    inbox_size: int = 128  # messages waiting to be written before the subscription blocks
     until_gone: str = ""  # comma-separated node names: stop once all of them have left the bus
     linger: float = 1.0  # seconds all of --until-gone must stay away before the recorder stops
     name: str = "recorder"
