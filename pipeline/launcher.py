@@ -7,7 +7,8 @@ Launch file (YAML):
     shutdown_timeout_s: 5          # after Ctrl-C / a failure: seconds before children are killed
     nodes:
       - name: tracker              # unique; the node's name on the bus (--name)
-        node: tracker              # runs `python -m nodes.<node>`
+        node: tracker              # runs `python -m nodes.<node>`; a path ending in .py (relative to the
+                                   # repository root, e.g. examples/noisy_detector.py) runs that program
         max_restarts: 2            # a node that exits non-zero is restarted this many times
         args: {categories: "Car,Pedestrian,Cyclist", mode: default}   # -> --categories ... --mode ...
 
@@ -40,7 +41,7 @@ class NodeSpec:
     max_restarts: int = 2
 
     def command(self, endpoint: str) -> list[str]:
-        cmd = [sys.executable, "-m", f"nodes.{self.node}"]
+        cmd = [sys.executable, str(program_path(self.node))] if self.node.endswith(".py") else [sys.executable, "-m", f"nodes.{self.node}"]
         for key, value in self.args.items():
             flag = "--" + key.replace("_", "-")
             if value is True:
@@ -99,9 +100,12 @@ def parse_launch_config(raw: Any, path: str = "<launch config>") -> LaunchConfig
     if duplicates:
         raise InputError(f"node names must be unique: {', '.join(duplicates)}", path)
     known = available_nodes()
-    unknown = sorted({n.node for n in nodes} - set(known))
+    unknown = sorted({n.node for n in nodes if not n.node.endswith(".py")} - set(known))
     if unknown:
         raise InputError(f"unknown node type(s) {', '.join(unknown)} (known: {', '.join(known)})", path)
+    missing = sorted({n.node for n in nodes if n.node.endswith(".py") and not program_path(n.node).is_file()})
+    if missing:
+        raise InputError(f"program(s) not found: {', '.join(missing)} (paths are relative to {program_path('.')})", path)
     return LaunchConfig(nodes=nodes, endpoint=str(raw.get("endpoint", bus.DEFAULT_ENDPOINT)), log_dir=raw.get("log_dir"),
                         shutdown_timeout_s=float(raw.get("shutdown_timeout_s", 5.0)))
 
@@ -110,6 +114,11 @@ def _check_keys(mapping: dict, allowed: set, path: str, where: str) -> None:
     unknown = sorted(set(map(str, mapping)) - allowed)
     if unknown:
         raise InputError(f"unknown key(s) {', '.join(unknown)} in {where} (allowed: {', '.join(sorted(allowed))})", path)
+
+
+def program_path(node: str) -> Path:
+    """A node given as a program (`node: examples/noisy_detector.py`): relative to the repository root."""
+    return Path(__file__).resolve().parents[1] / node
 
 
 def available_nodes() -> list[str]:
