@@ -14,6 +14,9 @@ from pipeline import bus, codecs, control
 from pipeline.mcap_io import Recording
 
 REPO = Path(__file__).resolve().parents[1]
+# the hub of these tests runs in the pytest process: give it the bus's router runtime even if a
+# test imported zenoh before any session was opened (pipeline.bus sets it on its first use)
+os.environ.setdefault("ZENOH_RUNTIME", bus.ZENOH_RUNTIME)
 
 
 @contextmanager

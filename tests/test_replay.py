@@ -13,7 +13,7 @@ from nodes.recorder.mcap_writer import RecordingWriter
 from pipeline import bus, codecs
 from pipeline.commands.replay import KeyFilter, parse_rate, parse_remap, remapped
 from test_record import detections
-from test_record_support import REPO, Processes, hub, recorded_payloads, wait_alive
+from test_record_support import REPO, Processes, hub, recorded, recorded_payloads, wait_alive
 
 SEQS = "0000,0003"
 
@@ -79,31 +79,28 @@ def startup_seconds() -> float:
 
 
 @pytest.mark.pipeline
-def test_replayed_detections_give_byte_identical_tracks(tmp_path, kitti_root):
+def test_replayed_detections_give_byte_identical_tracks_and_identical_metrics(tmp_path, kitti_root):
     original, replayed = tmp_path / "original.mcap", tmp_path / "replayed.mcap"
     (tmp_path / "run2").mkdir()
     first, second = Processes(tmp_path), Processes(tmp_path / "run2")
     try:
         with hub() as endpoint:
-            first.node("recorder", "recorder", endpoint, "--out", str(original))
+            first.node("recorder", "recorder", endpoint, "--out", str(original), "--until-gone", "tracker,evaluator", "--linger", "0.3")
+            first.node("evaluator", "evaluator", endpoint)
             first.node("tracker", "tracker", endpoint)
-            # paced: detector_replay closes its session right after its last frame, and messages still
-            # queued behind a busy tracker at that moment are lost (bus.BusNode.close does not linger)
             first.node("detector_replay", "detector_replay", endpoint, "--data", str(kitti_root), "--seqs", SEQS,
-                       "--wait-for", "tracker,recorder", "--rate", "200")
-            first.wait("tracker", 120)
-            first.wait("detector_replay", 30)
-            time.sleep(0.3)
-            first.stop("recorder")
-        with hub() as endpoint:  # a fresh bus and a fresh tracker process: nothing of the first run is around
-            second.node("recorder", "recorder", endpoint, "--out", str(replayed))
+                       "--wait-for", "tracker,evaluator,recorder")
+            for name in ("detector_replay", "tracker", "evaluator", "recorder"):
+                first.wait(name, 120)
+        with hub() as endpoint:  # a fresh bus and fresh tracker and evaluator processes: nothing of the first run is around
+            second.node("recorder", "recorder", endpoint, "--out", str(replayed), "--until-gone", "tracker,evaluator", "--linger", "0.3")
+            second.node("evaluator", "evaluator", endpoint)
             second.node("tracker", "tracker", endpoint)
             second.start("replay", "-m", "pipeline.cli", "replay", str(original), "--rate", "max", "--endpoint", endpoint,
-                         "--keys", "mot/*/detections/**,mot/*/eos/detector_replay", "--wait-for", "tracker,recorder", "--linger-for", "tracker")
-            second.wait("replay", 60)
-            second.wait("tracker", 120)
-            time.sleep(0.3)
-            second.stop("recorder")
+                         "--keys", "mot/*/detections/**,mot/*/groundtruth,mot/*/eos/detector_replay",
+                         "--wait-for", "tracker,evaluator,recorder", "--linger-for", "tracker,evaluator")
+            for name in ("replay", "tracker", "evaluator", "recorder"):
+                second.wait(name, 120)
     finally:
         first.kill_all()
         second.kill_all()
@@ -112,3 +109,19 @@ def test_replayed_detections_give_byte_identical_tracks(tmp_path, kitti_root):
     assert len(tracks) == 154 + 144
     assert [m for m in replayed_payloads if m[0].endswith("/tracks")] == tracks
     assert [m for m in replayed_payloads if "/detections/" in m[0]] == [m for m in original_payloads if "/detections/" in m[0]]
+    for seq in SEQS.split(","):
+        assert track_file(replayed, seq) == track_file(original, seq) != ""
+
+    def final_metrics(path):
+        (final,) = [m for t, m in recorded(path, "mot/@metrics/evaluator") if m.final]
+        return final.classes, final.frames_evaluated, final.frames_without_tracks
+
+    assert final_metrics(replayed) == final_metrics(original)
+    assert final_metrics(original)[1] == {"0000": 154, "0003": 144}
+
+
+def track_file(path, seq: str) -> str:
+    """The KITTI result file `mot3d run` writes from the recorded tracks of one stream."""
+    from pipeline.kitti_pipeline import tracks_text
+
+    return tracks_text({m.header.frame: m for t, m in recorded(path, f"mot/{seq}/tracks")})

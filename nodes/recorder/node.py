@@ -108,30 +108,49 @@ class Recorder:
 
 
 class UntilGone:
-    """Whether the watched nodes were all seen alive and have all been gone for `linger` s."""
+    """Whether the watched nodes were all seen alive and have all been gone for `linger` s.
+    Follows their liveliness tokens with a subscriber, so a node alive for a moment is seen too."""
 
-    CHECK_PERIOD_S = 0.2
+    def __init__(self, session, names: list[str], linger: float):
+        import threading
 
-    def __init__(self, names: list[str], linger: float):
         self.names = set(names)
         self.linger = linger
         self.seen: set[str] = set()
+        self.alive: set[str] = set()
         self.gone_since: float | None = None
-        self._next_check = 0.0
+        self._lock = threading.Lock()
+        self._subscriber = None
+        if self.names:
+            self._subscriber = session.liveliness().declare_subscriber(f"{bus.ALIVE_PREFIX}/*", self._on_token, history=True)
 
-    def __call__(self, node: bus.BusNode) -> bool:
-        now = time.monotonic()
-        if not self.names or now < self._next_check:
+    def _on_token(self, sample) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.seen.add(name)
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+
+    def __call__(self) -> bool:
+        if not self.names:
             return False
-        self._next_check = now + self.CHECK_PERIOD_S
-        alive = node.alive_nodes() & self.names
-        self.seen |= alive
-        if alive or self.seen != self.names:
+        with self._lock:
+            waiting = self.seen & self.names != self.names or self.alive & self.names
+        now = time.monotonic()
+        if waiting:
             self.gone_since = None
             return False
         if self.gone_since is None:
             self.gone_since = now
         return now - self.gone_since >= self.linger
+
+    def close(self) -> None:
+        if self._subscriber is not None:
+            self._subscriber.undeclare()
 
 
 def run(config: RecorderConfig) -> int:
@@ -145,13 +164,14 @@ def run(config: RecorderConfig) -> int:
     try:
         log.info("recording %s to %s", config.keys, config.out)
         next_flush = time.monotonic() + config.flush_interval
-        all_gone = UntilGone([n for n in config.until_gone.split(",") if n], config.linger)
-        while not stop and not all_gone(node):
+        all_gone = UntilGone(session, [n for n in config.until_gone.split(",") if n], config.linger)
+        while not stop and not all_gone():
             recorder.write_one(timeout=config.flush_interval)
             if time.monotonic() >= next_flush:
                 recorder.writer.flush()
                 next_flush = time.monotonic() + config.flush_interval
             recorder.update_health()
+        all_gone.close()
         recorder.stop()
     finally:
         recorder.writer.close()

@@ -104,8 +104,8 @@ def replay(config: ReplayConfig) -> tuple[int, int]:
     from pipeline.mcap_io import Recording
 
     recording = Recording(config.path)
+    node = bus.BusNode(config.name, config.endpoint or bus.DEFAULT_ENDPOINT)  # first: the bus configures zenoh
     selected = KeyFilter(config.keys)
-    node = bus.BusNode(config.name, config.endpoint or bus.DEFAULT_ENDPOINT)
     publishers = RawPublishers(node.session)
     messages = size = 0
     try:
