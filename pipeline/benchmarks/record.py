@@ -127,9 +127,11 @@ def timed_run(frames: dict[str, list], path: Path, rate: float, compression: str
                     sent[key] = sent.get(key, 0) + 1
         # stay on the bus until the recorder reports (health, once a second) it wrote everything:
         # closing the session earlier would lose what still waits behind the recorder
-        deadline = time.monotonic() + 600
-        while recorded[0] < sum(sent.values()) and time.monotonic() < deadline and recorder.poll() is None:
+        last, last_change = recorded[0], time.monotonic()
+        while recorded[0] < sum(sent.values()) and recorder.poll() is None and time.monotonic() - last_change < 10:
             time.sleep(0.05)
+            if recorded[0] != last:
+                last, last_change = recorded[0], time.monotonic()
         recorder.send_signal(signal.SIGTERM)
         recorder.wait(120)
     finally:
