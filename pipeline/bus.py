@@ -31,6 +31,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 ALIVE_PREFIX = "mot/@alive"
 HEALTH_PREFIX = "mot/@health"
 METRICS_PREFIX = "mot/@metrics"
+FLUSH_PREFIX = "mot/@flush"  # queried (nobody answers) to know the hub routed all we published
 RUN_STREAM = "@all"  # header.stream of run-wide messages (health, metrics)
 HEALTH_PERIOD_S = 1.0
 RESTARTS_ENV = "MOT3D_RESTARTS"  # set by the launcher: how many times this node was restarted
@@ -147,7 +148,9 @@ class BusNode:
     """A node's bus endpoint: one client session, its liveliness token, typed publishers and
     subscriptions, the health counters, and the periodic health message."""
 
-    def __init__(self, name: str, endpoint: str = DEFAULT_ENDPOINT, inbox_size: int = 256, session=None):
+    def __init__(self, name: str, endpoint: str = DEFAULT_ENDPOINT, inbox_size: int = 256, session=None, announce: bool = True):
+        """`announce=False`: the liveliness token is declared only by `announce()`, which a node
+        calls once it subscribed (and warmed up), so that whoever waits for it loses nothing."""
         self.name = name
         self.session = session if session is not None else open_client(endpoint)
         self.started = time.monotonic()
@@ -164,7 +167,13 @@ class BusNode:
         self._subscribers = []
         self._next_health = 0.0
         self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True)
-        self._token = self.session.liveliness().declare_token(f"{ALIVE_PREFIX}/{name}")
+        self._token = None
+        if announce:
+            self.announce()
+
+    def announce(self) -> None:
+        """Declare this node's liveliness token mot/@alive/<name>."""
+        self._token = self.session.liveliness().declare_token(f"{ALIVE_PREFIX}/{self.name}")
 
     # -- publishing ------------------------------------------------------------------------
     def header(self, cls: type, stream: str, frame: int, stamp_ns: int | None = None, frame_id: str | None = None) -> codecs.Header:
@@ -251,6 +260,18 @@ class BusNode:
                 raise TimeoutError(f"node(s) {', '.join(sorted(missing))} did not come up within {timeout:.0f} s")
             time.sleep(0.02)
 
+    def wait_gone(self, names: list[str], timeout: float) -> bool:
+        """Block until none of the named nodes is alive (False after `timeout`). A producer
+        calls this before closing: closing a session drops what its queue still holds, which
+        is a lot when a reliable subscriber is behind."""
+        deadline = time.monotonic() + timeout
+        while set(names) & self.alive_nodes():
+            if time.monotonic() > deadline:
+                return False
+            self.maybe_publish_health()
+            time.sleep(0.05)
+        return True
+
     # -- health ----------------------------------------------------------------------------
     def health_message(self, state: str = "running") -> codecs.Health:
         return codecs.Health(
@@ -264,10 +285,19 @@ class BusNode:
             self._next_health = now + HEALTH_PERIOD_S
             self._health.put(self.health_message())
 
+    def flush(self, timeout: float = 30.0) -> None:
+        """Return once the hub has taken everything this session published so far: a query goes
+        out behind the data on the same link, and the hub answers it only after routing that
+        data. Closing a session without this drops what its queue still holds."""
+        for _ in self.session.get(f"{FLUSH_PREFIX}/{self.name}", timeout=timeout):
+            pass
+
     def close(self) -> None:
-        """Publish the final health message and leave the bus."""
+        """Publish the final health message, flush, and leave the bus."""
         self._health.put(self.health_message("stopping"))
-        self._token.undeclare()
+        self.flush()
+        if self._token is not None:
+            self._token.undeclare()
         for sub in self._subscribers:
             sub.undeclare()
         self.session.close()

@@ -35,6 +35,7 @@ class PipelineOptions:
     rate: float = 0.0  # replay frames/s; 0 = as fast as the reliable subscribers allow
     metrics_period: float = 1.0  # seconds between running metrics messages
     endpoint: str = "auto"
+    evaluate: bool = True  # run the evaluator node (the benchmark times tracking alone without it)
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
 
@@ -47,8 +48,9 @@ def pipeline_config(o: PipelineOptions) -> LaunchConfig:
                        o.max_restarts)
     replay = NodeSpec(REPLAY, "detector_replay", {"data": str(Path(o.data).resolve()), "detector": o.detector, "categories": cats,
                                                   "seqs": ",".join(o.seqs), "poses": o.ego, "rate": o.rate,
-                                                  "wait_for": f"{TRACKER},{EVALUATOR}"}, 0)
-    return LaunchConfig(nodes=[evaluator, tracker, replay], endpoint=o.endpoint, log_dir=o.log_dir)
+                                                  "wait_for": f"{TRACKER},{EVALUATOR}" if o.evaluate else TRACKER}, 0)
+    nodes = [evaluator, tracker, replay] if o.evaluate else [tracker, replay]
+    return LaunchConfig(nodes=nodes, endpoint=o.endpoint, log_dir=o.log_dir)
 
 
 @dataclass

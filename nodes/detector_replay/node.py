@@ -37,6 +37,7 @@ class ReplayConfig:
     rate: float = 0.0  # frames per second; 0 = as fast as the subscribers allow
     wait_for: str = ""  # comma-separated node names to wait for before publishing
     wait_timeout: float = 60.0
+    linger_timeout: float = 300.0  # after the last frame, stay until the --wait-for nodes finished (at most this long)
     name: str = "detector_replay"
     endpoint: str = bus.DEFAULT_ENDPOINT
 
@@ -138,6 +139,8 @@ def run(config: ReplayConfig) -> int:
         replay = Replay(config, node)
         for frames in sequences:
             replay.publish_sequence(frames, seqs)
+        if wait_for and not node.wait_gone(wait_for, config.linger_timeout):
+            log.warning("nodes %s still running %.0f s after the end of the replay; leaving", ", ".join(wait_for), config.linger_timeout)
     finally:
         node.close()
     return 0
@@ -153,6 +156,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=d.rate, help="frames per second; 0 = as fast as possible (default: 0)")
     p.add_argument("--wait-for", default=d.wait_for, help="comma-separated node names to wait for before the first frame")
     p.add_argument("--wait-timeout", type=float, default=d.wait_timeout, help=f"seconds (default: {d.wait_timeout:.0f})")
+    p.add_argument("--linger-timeout", type=float, default=d.linger_timeout,
+                   help=f"seconds to wait, after the last frame, for the --wait-for nodes to finish (default: {d.linger_timeout:.0f})")
     p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
     p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
 

@@ -230,10 +230,11 @@ class EvaluatorNode:
 
 
 def run(config: EvaluatorNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox)
+    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False)
     try:
         evaluator = EvaluatorNode(config, node)
         evaluator.subscribe()
+        node.announce()
         log.info("evaluating %s (%s IoU %.2f, %s mode)", config.categories, evaluator.eval_config.iou, evaluator.eval_config.min_overlap,
                  config.mode)
         while not evaluator.all_done():

@@ -211,6 +211,16 @@ class TrackerNode:
                  self.node.published.get(codecs.Tracks.SCHEMA, 0))
 
 
+def warm_up(configs: list[TrackerConfig]) -> None:
+    """Run the core once on made-up frames, so its compiled geometry is loaded before the first
+    real frame (which would otherwise wait for it)."""
+    boxes = np.array([[10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0], [10.5, 0.2, 0.0, 4.0, 1.8, 1.5, 0.1], [30.0, 5.0, 0.0, 1.0, 0.6, 1.7, 1.0]])
+    tracker = StreamTracker(configs, extra_dim=EXTRA_DIM)
+    for shift in range(4):
+        dets = FrameDetections(boxes + [0.3 * shift, 0, 0, 0, 0, 0, 0], np.ones(3), np.zeros((3, EXTRA_DIM)))
+        tracker.update({c.category: dets for c in configs}, None)
+
+
 def split_by_class(dets: codecs.Detections, categories: list[str]) -> dict[str, FrameDetections]:
     classes = np.asarray(dets.classes, dtype=object)
     n = len(classes)
@@ -225,10 +235,12 @@ def split_by_class(dets: codecs.Detections, categories: list[str]) -> dict[str, 
 
 
 def run(config: TrackerNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint)
+    node = bus.BusNode(config.name, config.endpoint, announce=False)
     try:
         tracker = TrackerNode(config, node)
         tracker.subscribe()
+        warm_up(tracker.configs)
+        node.announce()
         log.info("tracking %s (%s mode, ego %s) from detections/%s; ids from %d", ", ".join(tracker.categories), config.mode,
                  config.ego, config.detector, tracker.first_id)
         while not tracker.done():
