@@ -1,0 +1,156 @@
+"""pipeline.bus over a real Zenoh hub on 127.0.0.1: typed publishing, sequence gaps and resets,
+rejected payloads, order across subscriptions under back-pressure, liveliness, flush."""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from pipeline import bus, codecs
+
+pytestmark = pytest.mark.pipeline
+
+
+@pytest.fixture
+def hub():
+    endpoint = bus.free_endpoint()
+    session = bus.open_hub(endpoint)
+    yield endpoint
+    session.close()
+
+
+def detections(node: bus.BusNode, stream: str, frame: int, n: int = 2) -> codecs.Detections:
+    return codecs.Detections(node.header(codecs.Detections, stream, frame), boxes=np.full((n, 7), float(frame)), scores=np.ones(n),
+                             classes=["Car"] * n)
+
+
+def receive_all(node: bus.BusNode, count: int, timeout: float = 10.0) -> list[bus.Received]:
+    out = []
+    deadline = time.monotonic() + timeout
+    while len(out) < count and time.monotonic() < deadline:
+        received = node.receive(timeout=0.2)
+        if received is not None:
+            out.append(received)
+    return out
+
+
+def test_typed_messages_arrive_in_order_with_sequence_numbers(hub):
+    consumer = bus.BusNode("consumer", hub)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    for f in range(50):
+        producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
+    got = receive_all(consumer, 50)
+    assert [r.message.header.frame for r in got] == list(range(50))
+    assert [r.message.header.seq for r in got] == list(range(50))
+    assert {r.key for r in got} == {"mot/0000/detections/pointrcnn"}
+    np.testing.assert_array_equal(got[7].message.boxes, np.full((2, 7), 7.0))
+    assert consumer.gaps == {} and consumer.received == {"mot3d.detections": 50}
+    producer.close()
+    consumer.close()
+
+
+def test_gaps_and_publisher_restarts_are_counted(hub, caplog):
+    consumer = bus.BusNode("consumer", hub)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    key = bus.detections_key("0000", "pointrcnn")
+    with caplog.at_level(logging.WARNING, logger="mot3d.bus"):
+        for f in range(3):
+            producer.publish(key, detections(producer, "0000", f))
+        producer._publishers[key].seq = 10  # as if seq 3..9 were lost
+        producer.publish(key, detections(producer, "0000", 10))
+        producer._publishers[key].seq = 0  # as if the producer restarted
+        producer.publish(key, detections(producer, "0000", 11))
+        assert len(receive_all(consumer, 5)) == 5
+    assert consumer.gaps == {key: 7}
+    assert consumer.publisher_resets == {key: 1}
+    assert any("gap on mot/0000/detections/pointrcnn: 7 message(s) missing" in r.getMessage() for r in caplog.records)
+    producer.close()
+    consumer.close()
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"\x00\xff garbage", "not_msgpack"),
+    (codecs.encode(codecs.EndOfStream(codecs.Header("mot3d.end_of_stream", 1, "0000", -1, 0, 0, "x", "none"), 3, ["0000"])),
+     "wrong_schema"),
+])
+def test_rejected_payloads_are_counted_and_the_node_keeps_going(hub, payload, reason, caplog):
+    consumer = bus.BusNode("consumer", hub)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    key = bus.detections_key("0000", "pointrcnn")
+    with caplog.at_level(logging.WARNING, logger="mot3d.bus"):
+        producer.session.put(key, payload)
+        producer.publish(key, detections(producer, "0000", 0))
+        (good,) = receive_all(consumer, 1)
+    assert good.message.header.frame == 0
+    assert consumer.rejected == {reason: 1}
+    lines = [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
+    assert len(lines) == 1 and f"rejected a message on {key}: {reason}:" in lines[0]
+    producer.close()
+    consumer.close()
+
+
+def test_order_across_subscriptions_is_kept_under_back_pressure(hub):
+    """Two key expressions, a tiny inbox and a slow consumer: the end marker published last must
+    arrive last, after every detection (zenoh-python's default threaded callbacks reorder)."""
+    consumer = bus.BusNode("consumer", hub, inbox_size=4)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    consumer.subscribe("mot/*/eos/*", codecs.EndOfStream)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+
+    def produce():
+        for f in range(300):
+            producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f, n=40))
+        producer.publish(bus.eos_key("0000", "producer"), codecs.EndOfStream(producer.header(codecs.EndOfStream, "0000", -1), 300, ["0000"]))
+
+    thread = threading.Thread(target=produce)
+    thread.start()
+    kinds = []
+    while not kinds or kinds[-1] != "mot3d.end_of_stream":
+        received = consumer.receive(timeout=10)
+        assert received is not None
+        kinds.append(received.message.SCHEMA)
+        time.sleep(0.0005)
+    thread.join()
+    assert kinds == ["mot3d.detections"] * 300 + ["mot3d.end_of_stream"]
+    producer.close()
+    consumer.close()
+
+
+def test_liveliness_announces_nodes_and_close_removes_them(hub):
+    watcher = bus.BusNode("watcher", hub)
+    quiet = bus.BusNode("quiet", hub, announce=False)
+    assert "quiet" not in watcher.alive_nodes()
+    quiet.announce()
+    watcher.wait_for(["quiet"], timeout=5)
+    quiet.close()
+    assert watcher.wait_gone(["quiet"], timeout=5)
+    with pytest.raises(TimeoutError, match="never_started"):
+        watcher.wait_for(["never_started"], timeout=0.3)
+    watcher.close()
+
+
+def test_health_messages_carry_the_counters(hub):
+    hub_watcher = bus.open_client(hub)
+    seen = []
+    sub = hub_watcher.declare_subscriber(f"{bus.HEALTH_PREFIX}/*", lambda s: seen.append(s.payload.to_bytes()))
+    node = bus.BusNode("counting", hub)
+    node.rejected["non_finite"] = 2
+    node.close()
+    deadline = time.monotonic() + 5
+    while not any(codecs.decode(codecs.Health, p).state == "stopping" for p in seen) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    final = [codecs.decode(codecs.Health, p) for p in seen][-1]
+    codecs.validate_against_schema(codecs.unpack(seen[-1]))
+    assert final.node == "counting" and final.state == "stopping" and final.rejected == {"non_finite": 2}
+    sub.undeclare()
+    hub_watcher.close()
