@@ -113,3 +113,12 @@ def test_ego_compensated_reference_tracks_over_the_bus_equal_mot3d_track(kitti_r
     frames = {t.header.frame: t for t in result.collector.tracks()}
     assert len(frames) == 145
     assert tracks_text(frames) == (tmp_path / "offline" / "data_0" / "0017.txt").read_text()
+
+
+def test_mot3d_node_runs_a_node_module(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        mot3d(["node", "tracker", "--help"])
+    assert exit_info.value.code == 0
+    assert "usage: tracker" in capsys.readouterr().out
+    assert mot3d(["node", "teleporter"]) == 2
+    assert "unknown node 'teleporter' (known: " in capsys.readouterr().err

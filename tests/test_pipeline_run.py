@@ -54,14 +54,17 @@ def test_mot3d_run_equals_offline_track_and_eval(kitti_root, offline_tracks, tmp
     run = json.loads((out / "run.json").read_text())
     assert run["gaps"] == {} and run["rejected"] == {}
     assert run["frames_evaluated"] == FRAMES and run["frames_without_tracks"] == {"0000": 0, "0002": 0}
-    assert run["launcher"]["exit_code"] == 0 and run["launcher"]["restarts"] == {"evaluator": 0, "tracker": 0, "detector_replay": 0}
-    assert sorted(e for e in run["launcher"]["events"] if e.endswith("finished")) == [
-        "detector_replay finished", "evaluator finished", "tracker finished"]
+    # every node (the three of the pipeline, and whatever else `mot3d run` adds) ran once and finished
+    launcher = run["launcher"]
+    nodes = set(launcher["restarts"])
+    assert {"evaluator", "tracker", "detector_replay"} <= nodes
+    assert launcher["exit_code"] == 0 and set(launcher["restarts"].values()) == {0}
+    assert {e for e in launcher["events"] if e.endswith("finished")} == {f"{n} finished" for n in nodes}
     health = json.loads((out / "health.json").read_text())
-    assert sorted(h["node"] for h in health) == ["detector_replay", "evaluator", "tracker"]
+    assert sorted(h["node"] for h in health) == sorted(nodes)
     for h in health:
         assert not _alive(h["pid"])
-    assert {f.name for f in (out / "logs").iterdir()} == {"launcher.log", "detector_replay.log", "tracker.log", "evaluator.log"}
+    assert {f.name for f in (out / "logs").iterdir()} == {"launcher.log"} | {f"{n}.log" for n in nodes}
 
 
 def _alive(pid: int) -> bool:
