@@ -163,7 +163,8 @@ class Message:
     """Base of the message dataclasses: SCHEMA name, VERSION, FRAME_ID and FIELDS (name -> kind)."""
 
     SCHEMA: ClassVar[str]
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 1  # written by this codec
+    READS_VERSIONS: ClassVar[tuple] = ()  # older versions still decoded (each only lacks optional fields of VERSION)
     FRAME_ID: ClassVar[str | None] = None  # fixed coordinate frame, if the schema fixes one
     FIELDS: ClassVar[dict]
     header: Header
@@ -260,13 +261,17 @@ class EgoPose(Message):
 @dataclass
 class PointCloud(Message):
     SCHEMA: ClassVar[str] = "mot3d.point_cloud"
+    VERSION: ClassVar[int] = 2  # v2 added `ego_from_sensor`
+    READS_VERSIONS: ClassVar[tuple] = (1,)
     FIELDS: ClassVar[dict] = {
         "points": Array("float32", ("N", 4)),
         "time": Array("float32", ("N",), optional=True),
+        "ego_from_sensor": Array("float64", (4, 4), optional=True),
     }
     header: Header
     points: np.ndarray
     time: np.ndarray | None = None
+    ego_from_sensor: np.ndarray | None = None  # ego (box) frame <- sensor frame; None = the same frame
 
 
 @dataclass
@@ -398,7 +403,7 @@ def from_obj(cls: type, obj: dict) -> Message:
     header = _decode_header(obj)
     if header.schema != cls.SCHEMA:
         raise MessageError("wrong_schema", f"expected a {cls.SCHEMA} message, found {header.schema}")
-    if header.version != cls.VERSION:
+    if header.version != cls.VERSION and header.version not in cls.READS_VERSIONS:
         raise MessageError("schema_version", f"{cls.SCHEMA} version {header.version} is not supported (this node reads version {cls.VERSION})")
     if cls.FRAME_ID is not None and header.frame_id != cls.FRAME_ID:
         raise MessageError("bad_type", f"{cls.SCHEMA} must be in frame '{cls.FRAME_ID}', found '{header.frame_id}'")

@@ -2,7 +2,8 @@
 
 Per frame of each sequence (stream = sequence name), in this order: ground truth
 (mot/<s>/groundtruth), the ego pose when a pose source is set (mot/<s>/pose/<source>), the
-LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points), and the detections of every
+LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point times and the
+calibration's ego <- velodyne extrinsic), and the detections of every
 requested category (mot/<s>/detections/<detector>). After a sequence's last frame it publishes
 its end (mot/<s>/eos/<node name>). Before the first frame it waits for the nodes named in
 --wait-for, so nothing is published before they listen. With --rate 0 it goes as fast as the
@@ -22,6 +23,7 @@ from pipeline import bus, codecs
 from pipeline.errors import InputError
 from pipeline.formats import kitti
 from pipeline.formats.dataset import KittiLayout, parse_categories
+from pipeline.formats.velodyne import read_scan
 from pipeline.kitti_tracking import load_sequence
 
 log = logging.getLogger("mot3d.detector_replay")
@@ -53,6 +55,7 @@ class SequenceFrames:
     poses: np.ndarray | None
     body_from_ego: np.ndarray | None
     velodyne: Path | None
+    ego_from_velo: np.ndarray | None  # the boxes' frame <- LiDAR, from the calibration
 
 
 def load_frames(layout: KittiLayout, seq: str, config: ReplayConfig, n_frames: int) -> SequenceFrames:
@@ -65,9 +68,10 @@ def load_frames(layout: KittiLayout, seq: str, config: ReplayConfig, n_frames: i
         detections.append(dict(boxes=np.concatenate([d.boxes for d in dets]), scores=np.concatenate([d.scores for d in dets]),
                                classes=[c for c, d in zip(categories, dets) for _ in range(len(d))],
                                alpha=extras[:, 0], bbox2d=extras[:, 1:5]))
-    velodyne = layout.velodyne_dir(seq)
+    velodyne = layout.velodyne_dir(seq) if layout.velodyne_dir(seq).is_dir() else None
+    ego_from_velo = kitti.ego_from_velo(kitti.read_calib(layout.calib_path(seq))) if velodyne is not None else None
     return SequenceFrames(seq, n_frames, detections, groundtruth_frames(layout.label_path(seq), n_frames), inp.ego_poses,
-                          inp.body_from_ego, velodyne if velodyne.is_dir() else None)
+                          inp.body_from_ego, velodyne, ego_from_velo)
 
 
 def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
@@ -86,13 +90,6 @@ def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
                         truncation=objects.truncated[rows], occlusion=objects.occluded[rows], alpha=objects.alpha[rows],
                         bbox2d=objects.bbox2d[rows], dontcare_bbox2d=table.bbox2d[dontcare & (table.frame == f)]))
     return out
-
-
-def read_scan(velodyne: Path, frame: int) -> np.ndarray | None:
-    path = velodyne / f"{frame:06d}.bin"
-    if not path.is_file():
-        return None
-    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
 
 
 class Replay:
@@ -114,9 +111,11 @@ class Replay:
                 pose = codecs.EgoPose(node.header(codecs.EgoPose, seq, f, stamp), matrix=frames.poses[f], body_from_ego=frames.body_from_ego)
                 node.publish(bus.pose_key(seq, cfg.poses), pose)
             if frames.velodyne is not None:
-                scan = read_scan(frames.velodyne, f)
-                if scan is not None:
-                    node.publish(bus.points_key(seq), codecs.PointCloud(node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), scan))
+                path = frames.velodyne / f"{f:06d}.bin"
+                if path.is_file():
+                    points, times = read_scan(path)
+                    cloud = codecs.PointCloud(node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo)
+                    node.publish(bus.points_key(seq), cloud)
             node.publish(bus.detections_key(seq, cfg.detector), codecs.Detections(node.header(codecs.Detections, seq, f, stamp), **frames.detections[f]))
             node.maybe_publish_health()
         node.publish(bus.eos_key(seq, node.name), codecs.EndOfStream(node.header(codecs.EndOfStream, seq, -1), frames=frames.n_frames, streams=streams))

@@ -2,8 +2,11 @@
 
 Subscribes to mot/*/points and publishes one pose per scan on mot/<stream>/pose/<source>
 (default source `kiss-icp`): world <- ego, world being the ego frame at the stream's first
-frame, `valid` false when the core marks the pose unreliable (degenerate geometry, a jump from
-the constant-velocity prediction, too few points) and `quality` the core's translation
+frame. KISS-ICP estimates the motion of the LiDAR; a scan carrying `ego_from_sensor` X (the
+boxes' frame <- LiDAR) gets its pose converted to the boxes' frame, X T X^-1, here and nowhere
+else, so every pose source on mot/<s>/pose/* is in the same frame as the boxes. `valid` is
+false when the core marks the pose unreliable (degenerate geometry, a jump from the
+constant-velocity prediction, too few points), `quality` is the core's translation
 observability (0..1). Scans without per-point times get them from the azimuth, as KITTI's
 velodyne scans need. When the upstream node (--eos-from) ends a stream, the end is forwarded on
 mot/<stream>/eos/<name> after the stream's last pose, so a tracker waiting for these poses
@@ -16,6 +19,8 @@ import argparse
 import logging
 import time
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from nodes.ego_motion.core import EgoMotionConfig, EgoMotionEstimator
 from pipeline import bus, codecs
@@ -85,7 +90,8 @@ class EgoMotionNode:
             else:
                 log.warning("stream %s frame %d: pose unreliable: %s", h.stream, h.frame, estimate.reason)
             state.was_reliable = estimate.reliable
-        pose = codecs.EgoPose(self.node.header(codecs.EgoPose, h.stream, h.frame, h.stamp_ns), matrix=estimate.pose,
+        matrix = in_ego_frame(estimate.pose, cloud.ego_from_sensor)
+        pose = codecs.EgoPose(self.node.header(codecs.EgoPose, h.stream, h.frame, h.stamp_ns), matrix=matrix,
                               valid=estimate.reliable, quality=float(min(max(estimate.observability, 0.0), 1.0)))
         self.node.publish(bus.pose_key(h.stream, self.config.source), pose)
 
@@ -99,6 +105,13 @@ class EgoMotionNode:
         log.info("stream %s ended: %d poses, %d unreliable", stream, state.last_frame + 1 if state else 0,
                  state.unreliable if state else 0)
         self.streams.pop(stream, None)
+
+
+def in_ego_frame(sensor_pose: np.ndarray, ego_from_sensor: np.ndarray | None) -> np.ndarray:
+    """A pose sensor_0 <- sensor_k as ego_0 <- ego_k, for a sensor rigidly mounted at ego <- sensor."""
+    if ego_from_sensor is None:
+        return sensor_pose
+    return ego_from_sensor @ sensor_pose @ np.linalg.inv(ego_from_sensor)
 
 
 def run(config: EgoMotionNodeConfig) -> int:

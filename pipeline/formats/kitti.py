@@ -413,6 +413,12 @@ def camera_poses_to_ego(poses: np.ndarray) -> np.ndarray:
     return a @ np.asarray(poses, float) @ a.T
 
 
+def ego_from_velo(calib: Calib) -> np.ndarray:
+    """Ego (box) frame <- velodyne: the extrinsic that turns LiDAR poses T into ego poses
+    `X T X^-1` and LiDAR points into the boxes' frame."""
+    return _cam_to_ego_h() @ calib.cam_from_velo
+
+
 def reference_body_from_ego(calib: Calib) -> np.ndarray:
     """IMU <- ego: the frame in which AB3DMOT computes its ego compensation (`C^-1` of the
     reference description, composed with the camera-to-ego axis change)."""
