@@ -38,3 +38,53 @@ def test_nothing_before_the_first_reliable_pose():
     chain = EgoPoseChain()
     assert chain(pose(0, 0), False) is None
     np.testing.assert_allclose(chain(pose(1, 0), True), pose(1, 0))
+
+
+class StandInBus:
+    """Stands in for bus.BusNode in the tracker node: keeps what is published."""
+
+    name = "tracker"
+    restarts = 0
+
+    def __init__(self) -> None:
+        self.extra: dict = {}
+        self.published: dict = {}
+        self.messages: list = []
+
+    def header(self, cls, stream, frame, stamp_ns=None, frame_id=None):
+        from pipeline import codecs
+
+        return codecs.Header(cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none")
+
+    def publish(self, key, message, reliable=True) -> None:
+        self.messages.append((key, message))
+
+
+def test_tracker_node_bridges_unreliable_poses_counts_and_logs_them(caplog):
+    from nodes.tracker.node import TrackerNode, TrackerNodeConfig
+    from pipeline import codecs
+
+    bus = StandInBus()
+    node = TrackerNode(TrackerNodeConfig(ego="kiss-icp", categories="Car"), bus)
+    car_in_world = np.array([30.0, 2.0, 0.8, 4.0, 1.8, 1.5, 0.0])
+    reliable = [True] * 4 + [False] * 3 + [True] * 3
+    with caplog.at_level("INFO", logger="mot3d.tracker"):
+        for frame, valid in enumerate(reliable):
+            ego = pose(1.0 * frame, 0.0)
+            measured = ego.copy()
+            if not valid:
+                measured[1, 3] += 6.0  # a degenerate odometry slides sideways...
+            box = car_in_world.copy()
+            box[0] -= 1.0 * frame  # the parked car, seen from the moving ego
+            node.handle(codecs.EgoPose(bus.header(codecs.EgoPose, "0000", frame), matrix=measured, valid=valid))
+            node.handle(codecs.Detections(bus.header(codecs.Detections, "0000", frame), boxes=box[None], scores=np.ones(1),
+                                          classes=["Car"]), "mot/0000/detections/pointrcnn")
+    tracks = [m for key, m in bus.messages if key == "mot/0000/tracks"]
+    assert len(tracks) == len(reliable)
+    # one track throughout, on the detection: the sideways slide was not followed
+    assert {int(i) for t in tracks[2:] for i in t.ids} == {int(tracks[2].ids[0])}
+    np.testing.assert_allclose(tracks[-1].boxes[0, :2], [car_in_world[0] - 9.0, car_in_world[1]], atol=0.3)
+    assert bus.extra["unreliable_poses"] == 3
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("frame 4: ego poses (kiss-icp) unreliable" in m for m in messages)
+    assert any("frame 7: ego poses (kiss-icp) reliable again" in m for m in messages)

@@ -1,6 +1,8 @@
 """tracker: the AB3DMOT core (nodes/tracker/core.py) per stream and category, over the bus.
 
-Subscribes to mot/*/detections/* (and mot/*/pose/<ego> with --ego), tracks the detections of
+Subscribes to mot/*/detections/* (and mot/*/pose/<ego> with --ego; in the default mode poses
+marked not valid are bridged by nodes/tracker/ego.py's EgoPoseChain, counted in the health
+extra `unreliable_poses` and logged when they turn unreliable and recover), tracks the detections of
 its active source (--detector at the start), runs one StreamTracker per stream and publishes
 each frame's tracks of every category on mot/<stream>/tracks (categories in the configured
 order, as `mot3d track` writes them). The source can be switched while running, with a query on
@@ -22,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nodes.tracker.core import FrameDetections, StreamTracker, TrackerConfig
+from nodes.tracker.ego import EgoPoseChain
 from pipeline import bus, codecs, control
 from pipeline.formats.dataset import parse_categories
 
@@ -55,6 +58,8 @@ class StreamState:
     next_source: str | None = None  # requested, applied at the next frame
     announce_previous: str | None = ""  # not None: announce the source (switched from this) with the next tracks
     last_tracked: int = -1
+    ego_chain: EgoPoseChain = field(default_factory=EgoPoseChain)  # default mode: trusted ego motion only
+    poses_reliable: bool = True  # whether the last pose was valid (to log when that changes)
 
 
 class TrackerNode:
@@ -164,8 +169,26 @@ class TrackerNode:
         self.node.publish(control.source_key(state.name, self.node.name), message)
         state.announce_previous = None
 
+    def ego_matrix(self, state: StreamState, pose: codecs.EgoPose | None) -> np.ndarray | None:
+        """The pose to compensate this frame with. Default mode: through the stream's EgoPoseChain
+        (unreliable poses bridged at constant velocity); reference mode: valid poses only."""
+        if pose is None:
+            return None
+        if pose.valid != state.poses_reliable:
+            state.poses_reliable = pose.valid
+            if pose.valid:
+                log.info("stream %s frame %d: ego poses (%s) reliable again", state.name, pose.header.frame, self.config.ego)
+            else:
+                log.warning("stream %s frame %d: ego poses (%s) unreliable; %s", state.name, pose.header.frame, self.config.ego,
+                            "constant-velocity ego motion until they recover" if self.config.mode == "default" else "no compensation")
+        if not pose.valid:
+            self.node.extra["unreliable_poses"] = self.node.extra.get("unreliable_poses", 0) + 1
+        if self.config.mode == "default":
+            return state.ego_chain(pose.matrix, pose.valid)
+        return pose.matrix if pose.valid else None
+
     def track(self, state: StreamState, dets: codecs.Detections, pose: codecs.EgoPose | None) -> None:
-        matrix = pose.matrix if pose is not None and pose.valid else None
+        matrix = self.ego_matrix(state, pose)
         if state.tracker is None:
             body = pose.body_from_ego if pose is not None else None
             state.tracker = StreamTracker(self.configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=self.first_id)
