@@ -16,7 +16,7 @@ from pipeline.formats import kitti
 from pipeline.formats.dataset import CATEGORIES
 from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
 
-REPLAY, TRACKER, EVALUATOR = "detector_replay", "tracker", "evaluator"
+REPLAY, TRACKER, EVALUATOR, RECORDER = "detector_replay", "tracker", "evaluator", "recorder"
 
 
 @dataclass
@@ -38,6 +38,7 @@ class PipelineOptions:
     evaluate: bool = True  # run the evaluator node (the benchmark times tracking alone without it)
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
+    record: str | None = None  # MCAP file the recorder node writes every message to; None: no recorder
 
 
 def pipeline_config(o: PipelineOptions) -> LaunchConfig:
@@ -50,6 +51,10 @@ def pipeline_config(o: PipelineOptions) -> LaunchConfig:
                                                   "seqs": ",".join(o.seqs), "poses": o.ego, "rate": o.rate,
                                                   "wait_for": f"{TRACKER},{EVALUATOR}" if o.evaluate else TRACKER}, 0)
     nodes = [evaluator, tracker, replay] if o.evaluate else [tracker, replay]
+    if o.record:  # the replay waits for it (and lingers until it left); it stops once the replay's consumers have left
+        consumers = ",".join(n.name for n in nodes if n is not replay)
+        nodes.insert(0, NodeSpec(RECORDER, "recorder", {"out": str(Path(o.record).resolve()), "until_gone": consumers, "linger": 0.3}, 0))
+        replay.args["wait_for"] += f",{RECORDER}"
     return LaunchConfig(nodes=nodes, endpoint=o.endpoint, log_dir=o.log_dir)
 
 

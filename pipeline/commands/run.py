@@ -7,7 +7,8 @@ def add_parser(sub) -> None:
                        description="Launch the hub, detector_replay, tracker and evaluator nodes on a KITTI-layout dataset and write "
                                    "OUT/data_0/SSSS.txt (the tracks received over the bus), OUT/metrics.json (the final streamed "
                                    "metrics, as `mot3d eval --json`), OUT/health.json (each node process's last health message), "
-                                   "OUT/run.json (summary and launcher events), OUT/launch.yaml and OUT/logs/<node>.log.")
+                                   "OUT/run.json (summary and launcher events), OUT/launch.yaml, OUT/logs/<node>.log and, unless "
+                                   "--no-record, OUT/recording.mcap (every message of the run; `mot3d record --info`, `mot3d replay`).")
     p.add_argument("--data", required=True, help="dataset folder (label_02/, calib/, detections/<detector>_<Category>/, poses_orbslam3/)")
     p.add_argument("--detector", default="pointrcnn", help="detection set (default: pointrcnn)")
     p.add_argument("--ego", default="none", choices=["none", "orbslam3"], help="ego-motion compensation source (default: none)")
@@ -21,6 +22,8 @@ def add_parser(sub) -> None:
     p.add_argument("--metrics-period", type=float, default=1.0, help="seconds between running metrics messages (default: 1)")
     p.add_argument("--endpoint", default="auto", help="hub endpoint (default: auto = a free port on 127.0.0.1)")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--record", default=None, metavar="FILE", help="MCAP recording of every message (default: OUT/recording.mcap)")
+    p.add_argument("--no-record", action="store_true", help="run without the recorder node")
     p.add_argument("--quiet", action="store_true", help="do not echo the node logs (they are still written to OUT/logs/)")
     p.set_defaults(func=run)
 
@@ -38,7 +41,8 @@ def run(args) -> int:
     options = PipelineOptions(data=args.data, seqs=layout.resolve_sequences(args.seqs), categories=parse_categories(args.categories),
                               detector=args.detector, ego=args.ego, mode=args.mode, eval_mode=args.eval_mode, iou=args.iou,
                               threshold=args.threshold, rate=args.rate, metrics_period=args.metrics_period, endpoint=args.endpoint,
-                              log_dir=str(Path(args.out) / "logs"))
+                              log_dir=str(Path(args.out) / "logs"),
+                              record=None if args.no_record else args.record or str(Path(args.out) / "recording.mcap"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "launch.yaml").write_text(yaml.safe_dump(pipeline_config(options).to_dict(), sort_keys=False))
