@@ -11,7 +11,7 @@ nodes:
   - name: recorder
     node: recorder
     max_restarts: 0
-    args: {out: runs/swap/recording.mcap, until_gone: "detector_replay,noisy_detector,tracker,evaluator"}
+    args: {out: runs/swap/recording.mcap, until_gone: "noisy_detector,tracker,evaluator"}  # detector_replay lingers until the recorder left
   - name: evaluator
     node: evaluator
     args: {period: 0.5}

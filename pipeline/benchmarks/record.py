@@ -48,7 +48,7 @@ def run(args) -> int:
         for i in range(args.repeats):
             path = Path(tmp) / f"bench{i}.mcap"
             results.append(timed_run(frames, path, args.rate, args.compression))
-            path.unlink()
+            path.unlink(missing_ok=True)
             baselines.append(baseline_write(frames, Path(tmp) / "baseline.bin"))
     messages, size = results[0][1], results[0][2]
     seconds = statistics.median(r[0] for r in results)
@@ -56,9 +56,10 @@ def run(args) -> int:
     print(f"{'':<22} {'median s':>9} {'MB/s':>8} {'messages/s':>11}")
     print(f"{'recorder (bus -> MCAP)':<22} {seconds:>9.2f} {size / 1e6 / seconds:>8.0f} {messages / seconds:>11,.0f}")
     print(f"{'plain file writes':<22} {base:>9.2f} {size / 1e6 / base:>8.0f} {messages / base:>11,.0f}")
-    print(f"{messages:,} messages, {size / 1e6:,.0f} MB per run; lost: 0 in every run (checked); recorder speed / plain-write speed: "
-          f"{base / seconds:.2f}")
-    return 0
+    lost = [r[3] for r in results]
+    print(f"{messages:,} messages, {size / 1e6:,.0f} MB per run; messages lost or duplicated per run: {', '.join(map(str, lost))}; "
+          f"recorder speed / plain-write speed: {base / seconds:.2f}")
+    return 1 if any(lost) else 0
 
 
 def load_frames(layout, seqs: list[str], detector: str, categories: list[str], points: int) -> dict[str, list]:
@@ -85,11 +86,14 @@ def load_frames(layout, seqs: list[str], detector: str, categories: list[str], p
     return out
 
 
-def timed_run(frames: dict[str, list], path: Path, rate: float, compression: str) -> tuple[float, int, int]:
-    """(seconds, messages, bytes) of one recorded run; raises if anything was lost."""
+def timed_run(frames: dict[str, list], path: Path, rate: float, compression: str) -> tuple[float, int, int, int]:
+    """(seconds, messages, bytes, messages lost) of one recorded run. A recording with a loss or
+    a sequence anomaly is kept for inspection (its path is printed)."""
+    import shutil
     import signal
     import subprocess
     import sys
+    import tempfile
 
     from pipeline import bus, codecs
     from pipeline.mcap_io import summarize
@@ -143,10 +147,13 @@ def timed_run(frames: dict[str, list], path: Path, rate: float, compression: str
     summary = summarize(path)
     seconds = (summary.end_ns - start_ns) / 1e9
     lost = {key: n - (summary.channels[key].messages if key in summary.channels else 0) for key, n in sent.items()}
-    incomplete = [key for (key, _), p in summary.publishers.items() if not p.complete]
+    incomplete = {key: p for (key, _), p in summary.publishers.items() if not p.complete}
     if any(lost.values()) or incomplete or summary.truncated:
-        raise RuntimeError(f"the recorder lost messages: {({k: v for k, v in lost.items() if v})}, incomplete: {incomplete}")
-    return seconds, sum(sent.values()), size
+        kept = Path(tempfile.gettempdir()) / "mot3d-bench-record-failed.mcap"
+        shutil.move(path, kept)
+        print(f"  INCOMPLETE recording (kept as {kept}): lost {({k: v for k, v in lost.items() if v})}, "
+              f"sequence anomalies {incomplete}")
+    return seconds, sum(sent.values()), size, sum(lost.values()) + sum(p.missing + p.duplicates for p in incomplete.values())
 
 
 def baseline_write(frames: dict[str, list], path: Path) -> float:
