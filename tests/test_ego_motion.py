@@ -8,7 +8,7 @@ from nodes.detector_replay.synth.lidar import LidarSimulator
 from nodes.detector_replay.synth.scene import SCENES, build_scene
 from nodes.ego_motion.core import EgoMotionConfig, EgoMotionEstimator
 from nodes.ego_motion.lie import apply_twist_fractions, orthonormalize, rotation_angle, se3_exp, se3_log
-from pipeline.benchmarks.ego import rigid_alignment, trajectory_metrics
+from pipeline.odometry_metrics import rigid_alignment, trajectory_metrics
 
 
 def drive(scene_name: str, frames: int, start: float = 0.0):
