@@ -63,11 +63,6 @@ def eos_key(stream: str, source: str) -> str:
     return f"mot/{stream}/eos/{source}"
 
 
-def stream_of(key: str) -> str:
-    """`mot/<stream>/...` -> stream."""
-    return key.split("/", 2)[1]
-
-
 # A BLOCK message waits on zenoh's receive thread of the link it arrived on, so a router with
 # as many blocked links as receive threads (2 by default) stops routing at all: the pipeline
 # deadlocks when two consumers fall behind at once. More threads than links avoid it.
@@ -141,7 +136,6 @@ class Publisher:
 class Received:
     key: str
     message: codecs.Message
-    payload_size: int
 
 
 class BusNode:
@@ -231,7 +225,7 @@ class BusNode:
                 continue
             self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
             self._check_sequence(key, message.header.seq)
-            return Received(key, message, len(payload))
+            return Received(key, message)
 
     def _check_sequence(self, key: str, seq: int) -> None:
         last = self._last_seq.get(key, -1)

@@ -16,6 +16,7 @@ sets MOT3D_RESTARTS) starts its ids at 1 + restarts * 1,000,000 so ids stay uniq
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import threading
@@ -263,6 +264,7 @@ def run(config: TrackerNodeConfig) -> int:
         tracker = TrackerNode(config, node)
         tracker.subscribe()
         warm_up(tracker.configs)
+        gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
         node.announce()
         log.info("tracking %s (%s mode, ego %s) from detections/%s; ids from %d", ", ".join(tracker.categories), config.mode,
                  config.ego, config.detector, tracker.first_id)
