@@ -16,18 +16,21 @@ from pipeline.formats import kitti
 from pipeline.formats.dataset import CATEGORIES
 from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
 
-REPLAY, TRACKER, EVALUATOR, RECORDER = "detector_replay", "tracker", "evaluator", "recorder"
+REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION = "detector_replay", "tracker", "evaluator", "recorder", "ego_motion"
+LIDAR_EGO = "kiss-icp"  # the pose source the ego_motion node computes from DIR/velodyne/ in the run
+LIDAR_END_TIMEOUT = 30.0  # s the evaluator waits for the tracker's end after the replay's: the tracker trails the odometry
 
 
 @dataclass
 class PipelineOptions:
-    """What `mot3d run` runs: detector_replay -> tracker -> evaluator on a KITTI-layout dataset."""
+    """What `mot3d run` runs: detector_replay -> tracker -> evaluator on a KITTI-layout dataset
+    (with `ego="kiss-icp"`, detector_replay -> ego_motion -> tracker; with `record`, a recorder)."""
 
     data: str
     seqs: list[str]
     categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
     detector: str = "pointrcnn"
-    ego: str = "none"  # pose source for the tracker's ego-motion compensation
+    ego: str = "none"  # pose source for the tracker's ego-motion compensation: none, orbslam3 (replayed), kiss-icp (ego_motion node)
     mode: str = "default"  # tracker mode
     eval_mode: str = "default"
     iou: str = "3d"
@@ -45,12 +48,17 @@ def pipeline_config(o: PipelineOptions) -> LaunchConfig:
     cats = ",".join(o.categories)
     evaluator = NodeSpec(EVALUATOR, "evaluator", {"categories": cats, "iou": o.iou, "threshold": o.threshold, "mode": o.eval_mode,
                                                   "period": o.metrics_period, "tracks_from": TRACKER, "eos_from": REPLAY}, o.max_restarts)
-    tracker = NodeSpec(TRACKER, "tracker", {"detector": o.detector, "categories": cats, "mode": o.mode, "ego": o.ego, "eos_from": REPLAY},
-                       o.max_restarts)
+    lidar_ego = o.ego == LIDAR_EGO  # replay (points) -> ego_motion (poses, then the end of stream) -> tracker
+    tracker = NodeSpec(TRACKER, "tracker", {"detector": o.detector, "categories": cats, "mode": o.mode, "ego": o.ego,
+                                            "eos_from": EGO_MOTION if lidar_ego else REPLAY}, o.max_restarts)
     replay = NodeSpec(REPLAY, "detector_replay", {"data": str(Path(o.data).resolve()), "detector": o.detector, "categories": cats,
-                                                  "seqs": ",".join(o.seqs), "poses": o.ego, "rate": o.rate,
+                                                  "seqs": ",".join(o.seqs), "poses": "none" if lidar_ego else o.ego, "rate": o.rate,
                                                   "wait_for": f"{TRACKER},{EVALUATOR}" if o.evaluate else TRACKER}, 0)
     nodes = [evaluator, tracker, replay] if o.evaluate else [tracker, replay]
+    if lidar_ego:  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump
+        nodes.insert(-1, NodeSpec(EGO_MOTION, "ego_motion", {"source": LIDAR_EGO, "eos_from": REPLAY}, 0))
+        replay.args["wait_for"] += f",{EGO_MOTION}"
+        evaluator.args["end_timeout"] = LIDAR_END_TIMEOUT
     if o.record:  # the replay waits for it (and lingers until it left); it stops once the replay's consumers have left
         consumers = ",".join(n.name for n in nodes if n is not replay)
         nodes.insert(0, NodeSpec(RECORDER, "recorder", {"out": str(Path(o.record).resolve()), "until_gone": consumers, "linger": 0.3}, 0))
@@ -88,7 +96,7 @@ class Collector:
     mot/ key) and keeps (receive time ns, key, payload); decoding happens afterwards, so the
     callbacks cost next to nothing."""
 
-    KEYS = {"tracks": "mot/*/tracks", "metrics": f"{bus.METRICS_PREFIX}/*", "health": f"{bus.HEALTH_PREFIX}/*"}
+    KEYS = {"tracks": "mot/*/tracks", "metrics": f"{bus.METRICS_PREFIX}/*", "health": f"{bus.HEALTH_PREFIX}/*", "poses": "mot/*/pose/*"}
 
     def __init__(self, session, record_all: bool = False):
         import zenoh
@@ -116,6 +124,9 @@ class Collector:
 
     def metrics(self) -> list[codecs.Metrics]:
         return [codecs.decode(codecs.Metrics, p) for _, _, p in self.received["metrics"]]
+
+    def poses(self) -> list[codecs.EgoPose]:
+        return [codecs.decode(codecs.EgoPose, p) for _, _, p in self.received["poses"]]
 
     def health(self) -> list[codecs.Health]:
         return [codecs.decode(codecs.Health, p) for _, _, p in self.received["health"]]

@@ -112,3 +112,42 @@ def test_a_version_1_point_cloud_still_decodes():
     with pytest.raises(codecs.MessageError) as err:
         codecs.from_obj(codecs.PointCloud, obj)
     assert err.value.reason == "schema_version"
+
+
+def run_cli(*argv, timeout=180):
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *argv], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.pipeline
+def test_mot3d_run_with_kiss_icp_poses_tracks_as_well_as_with_the_true_poses(lidar_data, tmp_path):
+    import json
+
+    import yaml
+
+    out = {ego: tmp_path / ego for ego in ("kiss-icp", "orbslam3")}
+    for ego, folder in out.items():
+        done = run_cli("run", "--data", str(lidar_data), "--ego", ego, "--out", str(folder), "--quiet", "--no-record")
+        assert done.returncode == 0, done.stdout + done.stderr
+    launch = yaml.safe_load((out["kiss-icp"] / "launch.yaml").read_text())
+    nodes = {n["name"]: n for n in launch["nodes"]}
+    assert nodes["ego_motion"]["args"]["eos_from"] == "detector_replay"
+    assert nodes["tracker"]["args"] == {**nodes["tracker"]["args"], "ego": "kiss-icp", "eos_from": "ego_motion"}
+    assert nodes["detector_replay"]["args"]["poses"] == "none"
+    run = json.loads((out["kiss-icp"] / "run.json").read_text())
+    assert run["frames_evaluated"] == {"0000": TURN_FRAMES} and run["frames_without_tracks"] == {"0000": 0}
+    health = {h["node"]: h for h in json.loads((out["kiss-icp"] / "health.json").read_text())}
+    assert health["ego_motion"]["published"]["mot3d.ego_pose"] == TURN_FRAMES
+    assert health["tracker"]["received"]["mot3d.ego_pose"] == TURN_FRAMES
+    assert health["tracker"]["extra"].get("unreliable_poses", 0) == 0
+    kiss, truth = (json.loads((folder / "metrics.json").read_text()) for folder in out.values())
+    for cls in ("car", "pedestrian", "cyclist"):
+        assert abs(kiss[cls]["sAMOTA"] - truth[cls]["sAMOTA"]) < 0.01, (cls, kiss[cls]["sAMOTA"], truth[cls]["sAMOTA"])
+    assert kiss["car"]["sAMOTA"] > 0.7
+
+
+def test_mot3d_run_with_kiss_icp_needs_the_velodyne_folder(tmp_path):
+    data = tmp_path / "data"
+    assert run_cli("synth", "--out", str(data), "--frames", "5").returncode == 0
+    done = run_cli("run", "--data", str(data), "--ego", "kiss-icp", "--out", str(tmp_path / "out"))
+    assert done.returncode == 2
+    assert f"--ego kiss-icp needs LiDAR scans: no {data / 'velodyne' / '0000'}/" in done.stderr

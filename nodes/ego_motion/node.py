@@ -35,6 +35,7 @@ class EgoMotionNodeConfig:
     eos_from: str = "detector_replay"  # node whose end-of-stream messages end our streams
     name: str = "ego_motion"
     endpoint: str = bus.DEFAULT_ENDPOINT
+    inbox: int = 8  # scans queued (~2 MB each); when full, the replay waits: it runs at the odometry's pace
     core: EgoMotionConfig = field(default_factory=EgoMotionConfig)
 
 
@@ -115,7 +116,7 @@ def in_ego_frame(sensor_pose: np.ndarray, ego_from_sensor: np.ndarray | None) ->
 
 
 def run(config: EgoMotionNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint)
+    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox)
     try:
         ego = EgoMotionNode(config, node)
         ego.subscribe()
@@ -134,6 +135,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     d = EgoMotionNodeConfig()
     p.add_argument("--source", default=d.source, help=f"pose source name to publish under (default: {d.source})")
     p.add_argument("--eos-from", default=d.eos_from, help=f"node whose end-of-stream ends ours (default: {d.eos_from})")
+    p.add_argument("--inbox", type=int, default=d.inbox, help=f"messages queued before the publishers wait (default: {d.inbox})")
     p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
     p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
 

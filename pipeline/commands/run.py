@@ -11,7 +11,9 @@ def add_parser(sub) -> None:
                                    "--no-record, OUT/recording.mcap (every message of the run; `mot3d record --info`, `mot3d replay`).")
     p.add_argument("--data", required=True, help="dataset folder (label_02/, calib/, detections/<detector>_<Category>/, poses_orbslam3/)")
     p.add_argument("--detector", default="pointrcnn", help="detection set (default: pointrcnn)")
-    p.add_argument("--ego", default="none", choices=["none", "orbslam3"], help="ego-motion compensation source (default: none)")
+    p.add_argument("--ego", default="none", choices=["none", "orbslam3", "kiss-icp"],
+                   help="ego-motion compensation source: orbslam3 = DIR/poses_orbslam3/ replayed, kiss-icp = LiDAR odometry of "
+                        "DIR/velodyne/SSSS/NNNNNN.bin by the ego_motion node (default: none)")
     p.add_argument("--seqs", default=None, help="comma-separated sequences (default: all in label_02/)")
     p.add_argument("--categories", default="Car,Pedestrian,Cyclist", help="comma-separated (default: Car,Pedestrian,Cyclist)")
     p.add_argument("--mode", default="default", choices=["default", "reference"], help="tracker mode (default: default)")
@@ -35,10 +37,17 @@ def run(args) -> int:
     import yaml
 
     from pipeline.formats.dataset import KittiLayout, parse_categories
-    from pipeline.kitti_pipeline import PipelineOptions, pipeline_config, run_pipeline
+    from pipeline.errors import InputError
+    from pipeline.kitti_pipeline import LIDAR_EGO, PipelineOptions, pipeline_config, run_pipeline
 
     layout = KittiLayout(args.data)
-    options = PipelineOptions(data=args.data, seqs=layout.resolve_sequences(args.seqs), categories=parse_categories(args.categories),
+    seqs = layout.resolve_sequences(args.seqs)
+    if args.ego == LIDAR_EGO:
+        missing = [s for s in seqs if not layout.velodyne_dir(s).is_dir()]
+        if missing:
+            raise InputError(f"--ego {LIDAR_EGO} needs LiDAR scans: no {layout.velodyne_dir(missing[0])}/ "
+                             f"(sequences without: {', '.join(missing)})")
+    options = PipelineOptions(data=args.data, seqs=seqs, categories=parse_categories(args.categories),
                               detector=args.detector, ego=args.ego, mode=args.mode, eval_mode=args.eval_mode, iou=args.iou,
                               threshold=args.threshold, rate=args.rate, metrics_period=args.metrics_period, endpoint=args.endpoint,
                               log_dir=str(Path(args.out) / "logs"),
