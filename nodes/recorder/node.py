@@ -2,9 +2,9 @@
 
 Subscribes to the key expressions of --keys (default: mot/** plus the health and metrics keys,
 which `**` does not match because their `@` chunks are verbatim) and records the raw payloads
-as received, with their receive time. Delivery is reliable and blocking: the subscription
-callback waits while the inbox is full, so a slow disk slows the reliable publishers instead
-of losing messages. The chunk in progress is flushed every --flush-interval seconds, so a
+as received, with their receive time. Delivery is reliable and blocking: while a subscription's
+channel is full, zenoh waits, so a slow disk slows the reliable publishers instead of losing
+messages. The chunk in progress is flushed every --flush-interval seconds, so a
 killed recorder leaves a file readable up to its last flush. SIGTERM or SIGINT stops it, and so
 does --until-gone: once the named nodes were all seen on the bus and then all stayed away for
 --linger seconds (a launcher restarting one of them does not end the recording). Stopping, it
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import queue
 import signal
 import time
 from dataclasses import dataclass
@@ -33,7 +32,7 @@ class RecorderConfig:
     chunk_size: int = WriterConfig.chunk_size
     compression: str = WriterConfig.compression
     flush_interval: float = 0.1  # seconds between flushes of the chunk in progress
-    inbox_size: int = 128  # messages waiting to be written before the subscription blocks
+    inbox_size: int = 128  # messages per subscription waiting to be written before delivery blocks
     until_gone: str = ""  # comma-separated node names: stop once all of them have left the bus
     linger: float = 1.0  # seconds all of --until-gone must stay away before the recorder stops
     name: str = "recorder"
@@ -42,37 +41,63 @@ class RecorderConfig:
 
 class Recorder:
     """Subscribes on `session` before the node's liveliness token exists, so a node that waits
-    for the recorder's token knows it is listening."""
+    for the recorder's token knows it is listening.
+
+    Each subscription delivers into a bounded zenoh FIFO channel that the writer loop drains;
+    a full channel holds up zenoh's delivery (back-pressure). (A Python callback that blocks on
+    a full queue instead corrupted large fragmented messages under sustained back-pressure:
+    `mot3d bench record` found payloads spliced from two point clouds.)"""
+
+    POLL_S = 0.0005  # sleep between polls of empty channels
 
     def __init__(self, config: RecorderConfig, session):
         self.config = config
         self.session = session
         self.node: bus.BusNode | None = None
-        self.inbox: queue.Queue = queue.Queue(maxsize=config.inbox_size)
         self.writer = RecordingWriter(config.out, WriterConfig(config.chunk_size, config.compression))
         self._subscribers = []
+        self._channels = []  # the subscribers' handlers: read here while a thread may undeclare the subscribers
+        self._next = 0  # channel to read first (round robin, so no subscription starves the others)
         self._last_seq: dict[str, int] = {}
 
     def subscribe(self) -> None:
-        inbox = self.inbox
-
-        def on_sample(sample) -> None:
-            inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        import zenoh
 
         for key_expr in [k.strip() for k in self.config.keys.split(",") if k.strip()]:
-            self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+            subscriber = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(self.config.inbox_size))
+            self._subscribers.append(subscriber)
+            self._channels.append(subscriber.handler)
 
     def unsubscribe(self) -> None:
         for sub in self._subscribers:
             sub.undeclare()
         self._subscribers.clear()
 
+    def next_sample(self):
+        import zenoh
+
+        for i in range(len(self._channels)):
+            channel = self._channels[(self._next + i) % len(self._channels)]
+            try:
+                sample = channel.try_recv()
+            except zenoh.ZError:  # empty and closed: its subscriber was undeclared
+                self._channels.remove(channel)
+                return None
+            if sample is not None:
+                self._next = (self._next + i + 1) % len(self._channels)
+                return sample
+        return None
+
     def write_one(self, timeout: float) -> bool:
-        try:
-            key, payload, log_time = self.inbox.get(timeout=timeout)
-        except queue.Empty:
-            return False
-        header = self.writer.write(key, payload, log_time)
+        """Write the next message (log time: when it is taken from its channel); False if none
+        arrived within `timeout` seconds."""
+        deadline = time.monotonic() + timeout
+        while (sample := self.next_sample()) is None:
+            if time.monotonic() >= deadline or not self._channels:
+                return False
+            time.sleep(self.POLL_S)
+        key = str(sample.key_expr)
+        header = self.writer.write(key, sample.payload.to_bytes(), time.time_ns())
         if header is not None:
             schema = header["schema"]
             self.node.received[schema] = self.node.received.get(schema, 0) + 1
@@ -91,7 +116,7 @@ class Recorder:
 
     def stop(self) -> None:
         """Stop listening and write what is still queued. The undeclaration runs in a thread
-        because a callback blocked on a full inbox only returns once we take from it."""
+        because zenoh may be blocked on a full channel, which only frees once we read from it."""
         import threading
 
         undeclaring = threading.Thread(target=self.unsubscribe)
@@ -103,7 +128,7 @@ class Recorder:
 
     def update_health(self) -> None:
         self.node.extra.update(recorded_messages=self.writer.messages, recorded_bytes=self.writer.bytes,
-                               unreadable_headers=self.writer.unreadable_headers, inbox=self.inbox.qsize())
+                               unreadable_headers=self.writer.unreadable_headers)
         self.node.maybe_publish_health()
 
 
