@@ -339,7 +339,21 @@ class EndOfStream(Message):
     streams: list
 
 
-MESSAGE_TYPES: dict[str, type] = {cls.SCHEMA: cls for cls in (Detections, Tracks, GroundTruth, EgoPose, PointCloud, Metrics, Health, EndOfStream)}
+@dataclass
+class SourceSwitch(Message):
+    """From header.frame on, header.stream is tracked with `detector` (before: `previous`)."""
+
+    SCHEMA: ClassVar[str] = "mot3d.source_switch"
+    FRAME_ID: ClassVar[str] = "none"
+    FIELDS: ClassVar[dict] = {"detector": Value((str,)), "previous": Value((str,))}
+    header: Header
+    detector: str
+    previous: str
+
+
+MESSAGE_TYPES: dict[str, type] = {
+    cls.SCHEMA: cls for cls in (Detections, Tracks, GroundTruth, EgoPose, PointCloud, Metrics, Health, EndOfStream, SourceSwitch)
+}
 
 
 def schema_file(cls_or_name) -> Path:

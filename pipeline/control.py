@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from typing import ClassVar
 
 from pipeline import codecs
 
@@ -29,16 +28,7 @@ def source_key(stream: str, tracker: str) -> str:
     return f"mot/{stream}/source/{tracker}"
 
 
-@dataclass
-class SourceSwitch(codecs.Message):
-    """From header.frame on, header.stream is tracked with `detector` (before: `previous`)."""
-
-    SCHEMA: ClassVar[str] = "mot3d.source_switch"
-    FRAME_ID: ClassVar[str] = "none"
-    FIELDS: ClassVar[dict] = {"detector": codecs.Value((str,)), "previous": codecs.Value((str,))}
-    header: codecs.Header
-    detector: str
-    previous: str
+SourceSwitch = codecs.SourceSwitch  # announced on source_key(stream, tracker)
 
 
 @dataclass

@@ -10,7 +10,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from pipeline import bus, codecs, control
+from pipeline import bus, codecs
 from pipeline.mcap_io import Recording
 
 REPO = Path(__file__).resolve().parents[1]
@@ -75,12 +75,11 @@ def wait_alive(endpoint: str, names: list[str], timeout: float = 30.0) -> None:
         probe.close()
 
 
-MESSAGE_TYPES = dict(codecs.MESSAGE_TYPES, **{control.SourceSwitch.SCHEMA: control.SourceSwitch})
 
 
 def recorded(path: Path, topic_prefix: str = "") -> list:
     """(topic, decoded message) of every recorded message whose topic starts with the prefix."""
-    return [(m.topic, codecs.decode(MESSAGE_TYPES[m.schema_name], m.data)) for m in Recording(path).messages()
+    return [(m.topic, codecs.decode(codecs.MESSAGE_TYPES[m.schema_name], m.data)) for m in Recording(path).messages()
             if m.topic.startswith(topic_prefix)]
 
 
