@@ -31,14 +31,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    import json
     from pathlib import Path
-
-    import yaml
 
     from pipeline.formats.dataset import KittiLayout, parse_categories
     from pipeline.errors import InputError
-    from pipeline.kitti_pipeline import LIDAR_EGO, PipelineOptions, pipeline_config, run_pipeline
+    from pipeline.kitti_pipeline import LIDAR_EGO, PipelineOptions
 
     layout = KittiLayout(args.data)
     seqs = layout.resolve_sequences(args.seqs)
@@ -53,16 +50,28 @@ def run(args) -> int:
                               log_dir=str(Path(args.out) / "logs"),
                               record=None if args.no_record else args.record or str(Path(args.out) / "recording.mcap"))
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "launch.yaml").write_text(yaml.safe_dump(pipeline_config(options).to_dict(), sort_keys=False))
-
-    result = run_pipeline(options, echo=not args.quiet)
-    summary = result.collector.write(out, options.seqs, options.categories)
-    summary["launcher"] = {"exit_code": result.exit_code, "events": result.launcher.events,
-                           "restarts": {name: c.restarts for name, c in result.launcher.children.items()}}
-    (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
+    result, summary = run_and_write(options, out, echo=not args.quiet)
     print(f"mot3d run: {summary['tracks_messages']} tracks messages over {len(options.seqs)} sequence(s) -> {out / 'data_0'}; "
           f"final metrics: {'yes' if summary['final_metrics'] else 'NO'} -> {out / 'metrics.json'}; launcher exit code {result.exit_code}")
     if result.exit_code == 0 and not summary["final_metrics"]:
         return 1
     return result.exit_code
+
+
+def run_and_write(options, out, echo: bool = True, on_start=None):
+    """Run the pipeline and write OUT/launch.yaml, data_0/, metrics.json, health.json and run.json
+    (the summary, returned with the PipelineRun)."""
+    import json
+
+    import yaml
+
+    from pipeline.kitti_pipeline import pipeline_config, run_pipeline
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "launch.yaml").write_text(yaml.safe_dump(pipeline_config(options).to_dict(), sort_keys=False))
+    result = run_pipeline(options, echo=echo, on_start=on_start)
+    summary = result.collector.write(out, options.seqs, options.categories)
+    summary["launcher"] = {"exit_code": result.exit_code, "events": result.launcher.events,
+                           "restarts": {name: c.restarts for name, c in result.launcher.children.items()}}
+    (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return result, summary
