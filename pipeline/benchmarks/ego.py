@@ -22,6 +22,12 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", type=int, default=400, help="frames of the default scene at 10 Hz (default: 400, the synth default)")
     p.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
     p.add_argument("--corridor-frames", type=int, default=60, help="frames of the degenerate corridor scene (default: 60; 0 skips it)")
+    p.add_argument("--tracking", action="store_true",
+                   help="instead: tracking sAMOTA per class through the streaming pipeline with KISS-ICP poses, with the true "
+                        "poses (the synth's exact --ego orbslam3) and without ego compensation")
+    p.add_argument("--rate", type=float, default=10.0,
+                   help="with --tracking: replay frames/s (default: 10, the LiDAR's rate; flat out (0), scans were lost on the bus here)")
+    p.add_argument("--out", default="out/bench-ego", help="with --tracking: folder for the scenario (cached) and the runs (default: out/bench-ego)")
 
 
 def run(args) -> int:
@@ -29,6 +35,8 @@ def run(args) -> int:
 
     if args.frames < 2:
         raise InputError(f"--frames must be at least 2, got {args.frames}")
+    if args.tracking:
+        return run_tracking(args.frames, args.seed, args.out, args.rate)
     print(f"mot3d bench ego: KISS-ICP ego-motion on the simulated 64-beam LiDAR, seed {args.seed}")
     run_default(args.frames, args.seed)
     if args.corridor_frames > 0:
@@ -64,6 +72,49 @@ def run_corridor(frames: int, seed: int) -> None:
     first = f"first at frame {flagged[0]}" if flagged else "none"
     print(f"corridor scene (one wall, empty space): {frames} frames, poses marked unreliable: {len(flagged)} ({first}); "
           f"end-point error {end_error:.2f} m")
+
+
+TRACKING_EGO = (("kiss-icp", "KISS-ICP poses"), ("orbslam3", "true poses"), ("none", "no compensation"))
+TARGET_SAMOTA_GAP = 0.01  # KISS-ICP within 1.0 sAMOTA (points of %) of the true poses
+
+
+def run_tracking(frames: int, seed: int, out: str, rate: float) -> int:
+    """The default scenario tracked through `mot3d run` with each pose source; sAMOTA per class."""
+    import json
+    from pathlib import Path
+
+    from pipeline.commands.demo import synthesise_if_needed
+    from pipeline.commands.run import run_and_write
+    from pipeline.formats.dataset import CATEGORIES
+    from pipeline.kitti_pipeline import PipelineOptions
+
+    root = Path(out)
+    data = root / "data"
+    synthesise_if_needed(data, seed, frames, "default")
+    print(f"mot3d bench ego --tracking: the default scenario ({frames} frames, seed {seed}) through detector_replay -> "
+          f"[ego_motion ->] tracker -> evaluator, default mode, replay at {rate:g} frames/s")
+    scores, problems = {}, []
+    for ego, label in TRACKING_EGO:
+        start = time.perf_counter()
+        options = PipelineOptions(data=str(data), seqs=["0000"], ego=ego, rate=rate, log_dir=str(root / ego / "logs"))
+        result, summary = run_and_write(options, root / ego, echo=False)
+        if result.exit_code != 0 or not summary["final_metrics"] or summary["gaps"] or any(summary["frames_without_tracks"].values()):
+            problems.append(f"{label}: exit code {result.exit_code}, gaps {summary['gaps']}, "
+                            f"frames without tracks {summary['frames_without_tracks']}")
+        scores[ego] = {c: v["sAMOTA"] for c, v in json.loads((root / ego / "metrics.json").read_text()).items()}
+        print(f"  {label:16s} ({ego}): {time.perf_counter() - start:.1f} s")
+    print(f"  {'class':12s} {'KISS-ICP':>9s} {'true':>9s} {'none':>9s}   KISS-ICP - true (target > -{100 * TARGET_SAMOTA_GAP:.1f})   KISS-ICP - none (target > 0)")
+    met = True
+    for c in (c.lower() for c in CATEGORIES):
+        kiss, truth, none = (scores[e].get(c) for e, _ in TRACKING_EGO)
+        gap_ok, none_ok = kiss >= truth - TARGET_SAMOTA_GAP, kiss > none
+        met &= gap_ok and none_ok
+        print(f"  {c:12s} {100 * kiss:9.2f} {100 * truth:9.2f} {100 * none:9.2f}   {100 * (kiss - truth):+8.2f} {'ok' if gap_ok else 'MISSED':6s}"
+              f"                          {100 * (kiss - none):+8.2f} {'ok' if none_ok else 'MISSED'}")
+    for problem in problems:
+        print(f"  problem: {problem}")
+    print(f"  targets: {'met' if met else 'NOT met'} (sAMOTA in %; outputs in {root})")
+    return 0
 
 
 @dataclass

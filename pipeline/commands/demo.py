@@ -31,7 +31,7 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _synthesise_if_needed(data: Path, seed: int, frames: int, scene: str) -> None:
+def synthesise_if_needed(data: Path, seed: int, frames: int, scene: str) -> None:
     from pipeline.cli import main
 
     wanted = {"seed": seed, "frames": frames, "scene": scene, "lidar": True}
@@ -55,7 +55,7 @@ def run(args) -> int:
         raise InputError(f"--frames must be at least 2, got {args.frames}")
     out = Path(args.out)
     data = out / "data"
-    _synthesise_if_needed(data, args.seed, args.frames, args.scene)
+    synthesise_if_needed(data, args.seed, args.frames, args.scene)
     options = PipelineOptions(data=str(data), seqs=["0000"], ego=LIDAR_EGO, rate=REPLAY_RATE, log_dir=str(out / "logs"),
                               record=str(out / "recording.mcap"))
     print(f"[demo] mot3d run --data {data} --ego {LIDAR_EGO} --rate {REPLAY_RATE:g} --out {out}: detector_replay (with point clouds) -> ego_motion -> "
