@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import pytest
+import yaml
 
 pytestmark = pytest.mark.pipeline
 FRAMES = 36
@@ -21,7 +22,7 @@ def test_demo_runs_the_pipeline_end_to_end_and_caches_the_scenario(tmp_path):
     assert first.returncode == 0, first.stdout + first.stderr
     assert "mot3d synth" in first.stdout and "--lidar" in first.stdout
     assert len(list((out / "data" / "velodyne" / "0000").glob("*.bin"))) == FRAMES
-    launch = {n["name"]: n for n in __import__("yaml").safe_load((out / "launch.yaml").read_text())["nodes"]}
+    launch = {n["name"]: n for n in yaml.safe_load((out / "launch.yaml").read_text())["nodes"]}
     assert set(launch) == {"detector_replay", "ego_motion", "tracker", "evaluator", "recorder"}
     assert "[monitor] stream 0000:" in first.stdout  # not a terminal: the monitor's progress lines
     metrics = json.loads((out / "metrics.json").read_text())

@@ -3,6 +3,7 @@ frame (replay publishes the extrinsic, the ego_motion node conjugates), checked 
 synthetic ground-truth poses."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -120,13 +121,12 @@ def run_cli(*argv, timeout=180):
 
 @pytest.mark.pipeline
 def test_mot3d_run_with_kiss_icp_poses_tracks_as_well_as_with_the_true_poses(lidar_data, tmp_path):
-    import json
-
     import yaml
 
     out = {ego: tmp_path / ego for ego in ("kiss-icp", "orbslam3")}
     for ego, folder in out.items():
-        done = run_cli("run", "--data", str(lidar_data), "--ego", ego, "--out", str(folder), "--quiet", "--no-record")
+        # at the LiDAR's 10 Hz: flat out, scans were occasionally lost on the bus (see the report of bench ego --tracking)
+        done = run_cli("run", "--data", str(lidar_data), "--ego", ego, "--out", str(folder), "--quiet", "--no-record", "--rate", "10")
         assert done.returncode == 0, done.stdout + done.stderr
     launch = yaml.safe_load((out["kiss-icp"] / "launch.yaml").read_text())
     nodes = {n["name"]: n for n in launch["nodes"]}
@@ -151,3 +151,18 @@ def test_mot3d_run_with_kiss_icp_needs_the_velodyne_folder(tmp_path):
     done = run_cli("run", "--data", str(data), "--ego", "kiss-icp", "--out", str(tmp_path / "out"))
     assert done.returncode == 2
     assert f"--ego kiss-icp needs LiDAR scans: no {data / 'velodyne' / '0000'}/" in done.stderr
+
+
+@pytest.mark.pipeline
+def test_bench_ego_tracking_reports_the_three_pose_sources_per_class(tmp_path):
+    done = run_cli("bench", "ego", "--tracking", "--frames", "30", "--out", str(tmp_path), timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    rows = {line.split()[0]: line.split() for line in done.stdout.splitlines() if line.split()[:1] in (["car"], ["pedestrian"], ["cyclist"])}
+    assert set(rows) == {"car", "pedestrian", "cyclist"}
+    for cls, row in rows.items():
+        kiss, truth, none = (float(v) for v in row[1:4])
+        metrics = {ego: json.loads((tmp_path / ego / "metrics.json").read_text())[cls]["sAMOTA"]
+                   for ego in ("kiss-icp", "orbslam3", "none")}
+        assert (kiss, truth, none) == tuple(round(100 * metrics[e], 2) for e in ("kiss-icp", "orbslam3", "none"))
+        assert float(row[4]) == pytest.approx(kiss - truth, abs=0.011)
+    assert "targets:" in done.stdout
