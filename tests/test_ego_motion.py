@@ -55,10 +55,11 @@ def test_town_drive_is_tracked_and_reliable():
     assert min(e.observability for e in estimates) > 0.1
     travelled = np.linalg.norm(truth[-1][:3, 3])
     assert travelled > 25.0
-    # frame-to-frame motion after the first second matches the truth to a few centimetres
+    # frame-to-frame motion after the first second matches the truth to a few centimetres (6.4 cm at
+    # most with max_points_per_voxel 10, while the whole-run drift improves: see mot3d bench ego)
     steps = [np.linalg.inv(np.linalg.inv(truth[k - 1]) @ truth[k]) @ (np.linalg.inv(estimates[k - 1].pose) @ estimates[k].pose)
              for k in range(10, len(truth))]
-    assert max(np.linalg.norm(s[:3, 3]) for s in steps) < 0.06
+    assert max(np.linalg.norm(s[:3, 3]) for s in steps) < 0.07
     assert max(np.degrees(rotation_angle(s)) for s in steps) < 0.3
     end_error = np.linalg.norm(estimates[-1].pose[:3, 3] - truth[-1][:3, 3])
     assert end_error < 0.03 * travelled

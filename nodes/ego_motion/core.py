@@ -40,7 +40,7 @@ class EgoMotionConfig:
     max_range: float = 100.0  # m, points beyond are dropped (KISS-ICP default)
     min_range: float = 3.0  # m, drops returns from the ego vehicle itself
     voxel_size: float = 1.0  # m, KISS-ICP's map voxel (its default: max_range / 100)
-    max_points_per_voxel: int = 20
+    max_points_per_voxel: int = 10  # KISS-ICP default 20; 10 keeps the median update under 70 ms here
     max_iterations: int = 500
     convergence: float = 1e-4
     threads: int = 0  # 0 = all cores
