@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.errors import InputError
+from pipeline.formats import kitti
 
 SCAN_PERIOD = 0.1  # s, one revolution of a 10 Hz spinning LiDAR
 
@@ -62,19 +62,7 @@ def write_scan(path: str | os.PathLike, points: np.ndarray, times: np.ndarray) -
     times = np.ascontiguousarray(times, dtype=np.float32).reshape(-1)
     if len(times) != len(points):
         raise ValueError(f"{len(points)} points but {len(times)} times")
-    _write_atomic(path, points.tobytes())
+    kitti.write_bytes_atomic(path, points.tobytes())
     buffer = io.BytesIO()
     np.save(buffer, times, allow_pickle=False)
-    _write_atomic(times_path(path), buffer.getvalue())
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    kitti.write_bytes_atomic(times_path(path), buffer.getvalue())
