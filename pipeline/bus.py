@@ -12,6 +12,12 @@ best-effort subscriptions drop what does not fit their inbox (counted in health 
 `dropped`). Every publisher stamps a sequence number; `BusNode.receive` counts gaps (messages a
 sequence number says were missed) and resets (a publisher that restarted) per key.
 
+Shared memory is off. Zenoh's implicit shared-memory transport (on by default since 1.x for
+messages over 3 kB between processes of one host) reuses buffers of a 16 MB pool; with a
+subscriber holding messages back (BLOCK back-pressure) on a loaded machine, `mot3d bench record`
+found point clouds in the recording overwritten by later ones (sequence numbers from the future,
+undecodable payloads) in about half the runs. With it off, every run records every message.
+
 Logs. Zenoh's own log goes to stdout only when RUST_LOG is set; node stdout is for node logs.
 """
 from __future__ import annotations
@@ -83,6 +89,7 @@ def _config(mode: str, endpoint: str):
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("transport/shared_memory/enabled", "false")  # see the module docstring
     if mode == "router":
         config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     else:

@@ -44,10 +44,7 @@ class Recorder:
     for the recorder's token knows it is listening.
 
     Each subscription delivers into a bounded zenoh FIFO channel that the writer loop drains;
-    a full channel holds up zenoh's delivery (back-pressure) without blocking a Python callback.
-    (Known problem, not solved: in sustained as-fast-as-possible runs of several GB,
-    `mot3d bench record` still finds a few point clouds missing or spliced from two clouds,
-    with this and with a blocking callback; the sequence numbers make it visible.)"""
+    a full channel holds up zenoh's delivery (back-pressure) without blocking a Python callback."""
 
     POLL_S = 0.0005  # sleep between polls of empty channels
 
