@@ -115,18 +115,21 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+def delivery_options(reliable: bool) -> dict:
+    """declare_publisher options: RELIABLE + BLOCK (lossless) or BEST_EFFORT + DROP."""
+    zenoh = _zenoh()
+    if reliable:
+        return dict(congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+    return dict(congestion_control=zenoh.CongestionControl.DROP, reliability=zenoh.Reliability.BEST_EFFORT)
+
+
 class Publisher:
     """Publishes messages of one type on one key; stamps the per-publisher sequence number."""
 
     def __init__(self, session, key: str, reliable: bool):
-        zenoh = _zenoh()
         self.key = key
         self.seq = 0
-        if reliable:
-            opts = dict(congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
-        else:
-            opts = dict(congestion_control=zenoh.CongestionControl.DROP, reliability=zenoh.Reliability.BEST_EFFORT)
-        self._publisher = session.declare_publisher(key, **opts)
+        self._publisher = session.declare_publisher(key, **delivery_options(reliable))
 
     def put(self, message: codecs.Message) -> bytes:
         message.header = replace(message.header, seq=self.seq)

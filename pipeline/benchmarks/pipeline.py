@@ -4,12 +4,15 @@ Throughput: the shared train split replayed as fast as the reliable subscribers 
 classes tracked; frames/s = frames / (last tracks received - first frame published), so process
 start-up is excluded. Latency: a replay at 10 Hz; per frame, tracks received on the hub minus
 the frame's publish time (the stamp the tracks carry over from the detections). Medians of
---repeats runs; the machine is shared, so expect noise.
+--repeats runs; the machine is shared, so expect noise. The latency is printed next to its floor
+on this machine, measured right after it: the same path and rate with no work
+(pipeline/benchmarks/echo.py), and how late a 1 ms sleep wakes up.
 """
 from __future__ import annotations
 
 TARGET_FPS = 1000.0
 TARGET_P99_MS = 5.0
+OVERSHOOT_PROBE_S = 10.0
 
 
 def add_arguments(parser) -> None:
@@ -28,6 +31,7 @@ def run(args) -> int:
 
     import numpy as np
 
+    from pipeline.benchmarks import echo
     from pipeline.errors import InputError
     from pipeline.formats.dataset import KittiLayout
     from pipeline.kitti_pipeline import PipelineOptions, run_pipeline
@@ -70,6 +74,8 @@ def run(args) -> int:
         options = PipelineOptions(data=str(data), seqs=latency_seqs, rate=args.rate, evaluate=False, log_dir=f"{tmp}/paced")
         recv, stamps = timed(options)
         latency_ms = (recv - stamps) / 1e6
+    baseline_ms = echo.echo_latency_ms(args.rate, len(latency_ms))
+    overshoot_ms = echo.sleep_overshoot_ms(OVERSHOOT_PROBE_S)
 
     median_fps = statistics.median(fps)
     p50, p99 = np.percentile(latency_ms, [50, 99])
@@ -79,4 +85,10 @@ def run(args) -> int:
           f"(target >= {TARGET_FPS:,.0f}: {median_fps / TARGET_FPS:.2f}x)")
     print(f"  detections published -> tracks received at {args.rate:g} Hz ({len(latency_ms)} frames of {','.join(latency_seqs)}): "
           f"p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {latency_ms.max():.2f} ms (target p99 <= {TARGET_P99_MS:g} ms)")
+    b50, b99 = np.percentile(baseline_ms, [50, 99])
+    print(f"  baseline, the same path doing no work (source -> hub -> echo -> hub, {len(baseline_ms)} payloads at {args.rate:g} Hz): "
+          f"p50 {b50:.2f} ms, p99 {b99:.2f} ms, max {baseline_ms.max():.2f} ms; pipeline / baseline: p50 {p50 / b50:.1f}x, p99 {p99 / b99:.1f}x")
+    late = overshoot_ms > TARGET_P99_MS
+    print(f"  this machine: time.sleep(1 ms) returned more than {TARGET_P99_MS:g} ms late {late.sum()} times in {OVERSHOOT_PROBE_S:g} s "
+          f"({late.mean():.2%} of {len(overshoot_ms):,} sleeps; p99.9 {np.percentile(overshoot_ms, 99.9):.1f} ms, max {overshoot_ms.max():.1f} ms)")
     return 0

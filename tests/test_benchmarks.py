@@ -1,0 +1,29 @@
+"""The benchmark commands' own measurements, at a tiny size (the figures are printed by `mot3d bench ...`)."""
+import subprocess
+import sys
+
+import pytest
+
+from pipeline.benchmarks import echo
+
+
+@pytest.mark.pipeline
+def test_echo_baseline_returns_every_payload_with_its_latency():
+    latencies = echo.echo_latency_ms(rate=50.0, frames=20)
+    assert len(latencies) == 20
+    assert (latencies > 0).all() and (latencies < 10_000).all()
+
+
+def test_sleep_overshoot_is_measured_per_sleep():
+    overshoot = echo.sleep_overshoot_ms(0.2, sleep_s=0.001)
+    assert 20 <= len(overshoot) <= 200  # each sleep takes at least 1 ms
+    assert (overshoot >= 0).all()
+
+
+@pytest.mark.pipeline
+def test_bench_record_loses_nothing_with_point_clouds(kitti_root, tmp_path):
+    done = subprocess.run([sys.executable, "-m", "pipeline.cli", "bench", "record", "--data", str(kitti_root), "--seqs", "0003",
+                           "--points", "100000", "--repeats", "1", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    # 144 frames: one point cloud and one detections message each
+    assert "288 messages" in done.stdout and "messages lost or duplicated per run: 0;" in done.stdout, done.stdout
