@@ -5,8 +5,11 @@ stream (mot/*/eos/<tracks_from>), plus the replay's end of stream (mot/*/eos/<eo
 fallback. Frame f of a stream is evaluated once its ground truth is in and either its tracks
 arrived or the tracker has moved past it (a later frame's tracks or its end of stream arrived):
 frames the tracker never answered are evaluated without tracks and counted in
-`frames_without_tracks`. Running metrics go to mot/@metrics/<name> every --period seconds, the
-final ones (final=true) once every stream has ended; then the node exits.
+`frames_without_tracks`. A frame whose ground truth never arrives (a later frame's did, or the
+replay ended the stream) cannot be evaluated: it is skipped with a warning and counted in health
+(`frames_without_groundtruth`); `frames_evaluated` stays the prefix of frames passed. Running
+metrics go to mot/@metrics/<name> every --period seconds, the final ones (final=true) once every
+stream has ended; then the node exits.
 
 Per detection source: the tracker announces the source of each stream's tracks
 (mot/<stream>/source/<tracks_from>, pipeline/control.py). Once a second source appears, the
@@ -58,6 +61,8 @@ class StreamState:
     name: str
     next_frame: int = 0
     groundtruth: dict = field(default_factory=dict)  # frame -> GroundTruth
+    groundtruth_up_to: int = -1  # newest frame with ground truth (it arrives in frame order)
+    without_groundtruth: int = 0
     tracks: dict = field(default_factory=dict)  # frame -> Tracks
     tracked_up_to: int = -1  # newest frame with tracks (frames before it without tracks never get any)
     frames: int | None = None  # from an end of stream
@@ -135,6 +140,7 @@ class EvaluatorNode:
         frame = message.header.frame
         if isinstance(message, codecs.GroundTruth):
             state.groundtruth[frame] = message
+            state.groundtruth_up_to = max(state.groundtruth_up_to, frame)
         elif isinstance(message, codecs.Tracks):
             if frame >= state.next_frame:
                 state.tracks[frame] = message
@@ -160,6 +166,9 @@ class EvaluatorNode:
                 log.info("stream %s evaluated: %d frames, %d without tracks", state.name, f, state.without_tracks)
                 break
             gt = state.groundtruth.get(f)
+            if gt is None and (state.groundtruth_up_to > f or state.replay_ended_at is not None):
+                self.skip_without_groundtruth(state, f)
+                continue
             tracks = state.tracks.pop(f, None)
             if gt is None or (tracks is None and not self.tracker_is_past(state, f)):
                 if tracks is not None:
@@ -172,6 +181,13 @@ class EvaluatorNode:
             self.add_to_source(state, f, gt_objects, track_objects, tracks is None)
             self.engine.add_frame(state.name, f, gt_objects, track_objects)
             state.next_frame = f + 1
+
+    def skip_without_groundtruth(self, state: StreamState, frame: int) -> None:
+        state.tracks.pop(frame, None)
+        state.without_groundtruth += 1
+        state.next_frame = frame + 1
+        self.node.extra["frames_without_groundtruth"] = sum(s.without_groundtruth for s in self.streams.values())
+        log.warning("stream %s frame %d: its ground truth never arrived; the frame is not evaluated", state.name, frame)
 
     def add_to_source(self, state: StreamState, frame: int, gt: Objects, results: Objects, without_tracks: bool) -> None:
         """Evaluate the frame in its source's evaluation too (before the overall engine has it)."""

@@ -1,0 +1,68 @@
+"""The evaluator node's frame bookkeeping, fed messages directly (its session is on a real hub)."""
+import time
+
+import numpy as np
+import pytest
+
+from nodes.evaluator.node import EvaluatorNode, EvaluatorNodeConfig
+from pipeline import bus, codecs
+
+CAR = np.array([[10.0, 2.0, 0.8, 4.0, 1.8, 1.6, 0.1]])
+
+
+def header(cls, frame: int, source: str) -> codecs.Header:
+    return codecs.Header(cls.SCHEMA, cls.VERSION, "0000", frame, time.time_ns(), frame, source, "ego")
+
+
+def groundtruth(frame: int) -> codecs.GroundTruth:
+    return codecs.GroundTruth(header(codecs.GroundTruth, frame, "detector_replay"), ids=np.array([1]), boxes=CAR, classes=["Car"],
+                              truncation=np.zeros(1), occlusion=np.zeros(1), alpha=np.zeros(1), bbox2d=np.array([[0.0, 0.0, 50.0, 50.0]]),
+                              dontcare_bbox2d=np.zeros((0, 4)))
+
+
+def tracks(frame: int) -> codecs.Tracks:
+    return codecs.Tracks(header(codecs.Tracks, frame, "tracker"), ids=np.array([4]), boxes=CAR, velocities=np.zeros((1, 3)),
+                         scores=np.ones(1), classes=["Car"], hits=np.array([frame + 1]), time_since_update=np.zeros(1, dtype=np.int64),
+                         bbox2d=np.array([[0.0, 0.0, 50.0, 50.0]]), alpha=np.zeros(1))
+
+
+def end_of_stream(frames: int) -> codecs.EndOfStream:
+    return codecs.EndOfStream(header(codecs.EndOfStream, -1, "tracker"), frames=frames, streams=["0000"])
+
+
+@pytest.fixture
+def evaluator():
+    endpoint = bus.free_endpoint()
+    hub = bus.open_hub(endpoint)
+    node = bus.BusNode("evaluator", endpoint, announce=False)
+    yield EvaluatorNode(EvaluatorNodeConfig(categories="Car", endpoint=endpoint), node)
+    node.close()
+    hub.close()
+
+
+@pytest.mark.pipeline
+def test_a_frame_whose_ground_truth_was_lost_is_skipped_and_the_stream_still_ends(evaluator):
+    for frame in (0, 1, 3, 4):  # frame 2's ground truth never arrives
+        evaluator.handle(groundtruth(frame))
+    for frame in range(5):
+        evaluator.handle(tracks(frame))
+    evaluator.handle(end_of_stream(5))
+    assert evaluator.all_done()
+    state = evaluator.streams["0000"]
+    assert (state.next_frame, state.without_groundtruth, state.without_tracks) == (5, 1, 0)
+    assert evaluator.node.extra["frames_without_groundtruth"] == 1
+    car = evaluator.engine.metrics().metrics["car"]
+    # four frames evaluated, each with its car matched by the same track; frame 2's track is not a false positive
+    assert (car["TP"], car["FP"], car["FN"], car["IDS"]) == (4, 0, 0, 0)
+
+
+@pytest.mark.pipeline
+def test_the_newest_frame_waits_for_its_ground_truth_until_the_stream_ends(evaluator):
+    evaluator.handle(groundtruth(0))
+    evaluator.handle(tracks(0))
+    evaluator.handle(tracks(1))  # its ground truth may still be on the way
+    state = evaluator.streams["0000"]
+    assert (state.next_frame, state.without_groundtruth) == (1, 0)
+    evaluator.handle(groundtruth(1))
+    evaluator.handle(end_of_stream(2))
+    assert evaluator.all_done() and (state.next_frame, state.without_groundtruth) == (2, 0)
