@@ -125,8 +125,8 @@ def test_mot3d_run_with_kiss_icp_poses_tracks_as_well_as_with_the_true_poses(lid
 
     out = {ego: tmp_path / ego for ego in ("kiss-icp", "orbslam3")}
     for ego, folder in out.items():
-        # at the LiDAR's 10 Hz: flat out, scans were occasionally lost on the bus (see the report of bench ego --tracking)
-        done = run_cli("run", "--data", str(lidar_data), "--ego", ego, "--out", str(folder), "--quiet", "--no-record", "--rate", "10")
+        # flat out: the replay goes at the pace of the ego_motion node (back-pressure on the point clouds)
+        done = run_cli("run", "--data", str(lidar_data), "--ego", ego, "--out", str(folder), "--quiet", "--no-record")
         assert done.returncode == 0, done.stdout + done.stderr
     launch = yaml.safe_load((out["kiss-icp"] / "launch.yaml").read_text())
     nodes = {n["name"]: n for n in launch["nodes"]}
@@ -139,6 +139,7 @@ def test_mot3d_run_with_kiss_icp_poses_tracks_as_well_as_with_the_true_poses(lid
     assert health["ego_motion"]["published"]["mot3d.ego_pose"] == TURN_FRAMES
     assert health["tracker"]["received"]["mot3d.ego_pose"] == TURN_FRAMES
     assert health["tracker"]["extra"].get("unreliable_poses", 0) == 0
+    assert health["ego_motion"]["gaps"] == {} and health["tracker"]["gaps"] == {}
     kiss, truth = (json.loads((folder / "metrics.json").read_text()) for folder in out.values())
     for cls in ("car", "pedestrian", "cyclist"):
         assert abs(kiss[cls]["sAMOTA"] - truth[cls]["sAMOTA"]) < 0.01, (cls, kiss[cls]["sAMOTA"], truth[cls]["sAMOTA"])

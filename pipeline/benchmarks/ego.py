@@ -26,7 +26,7 @@ def add_arguments(p) -> None:
                    help="instead: tracking sAMOTA per class through the streaming pipeline with KISS-ICP poses, with the true "
                         "poses (the synth's exact --ego orbslam3) and without ego compensation")
     p.add_argument("--rate", type=float, default=10.0,
-                   help="with --tracking: replay frames/s (default: 10, the LiDAR's rate; flat out (0), scans were lost on the bus here)")
+                   help="with --tracking: replay frames/s (default: 10, the LiDAR's rate; 0 = as fast as ego_motion takes the scans)")
     p.add_argument("--out", default="out/bench-ego", help="with --tracking: folder for the scenario (cached) and the runs (default: out/bench-ego)")
 
 
