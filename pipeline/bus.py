@@ -312,6 +312,12 @@ def setup_node_logging() -> None:
     logging.basicConfig(stream=sys.stdout, level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", force=True)
 
 
+def add_node_arguments(parser, name: str, endpoint: str = DEFAULT_ENDPOINT) -> None:
+    """--name and --endpoint, which every node takes (the launcher passes both)."""
+    parser.add_argument("--name", default=name, help=f"node name on the bus (default: {name})")
+    parser.add_argument("--endpoint", default=endpoint, help=f"hub endpoint (default: {endpoint})")
+
+
 def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None) -> int:
     """Entry point of a node process: parse its arguments, set up logging, run; bad input is
     one error line and exit code 2."""

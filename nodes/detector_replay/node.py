@@ -157,8 +157,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-timeout", type=float, default=d.wait_timeout, help=f"seconds (default: {d.wait_timeout:.0f})")
     p.add_argument("--linger-timeout", type=float, default=d.linger_timeout,
                    help=f"seconds to wait, after the last frame, for the --wait-for nodes to finish (default: {d.linger_timeout:.0f})")
-    p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
-    p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
+    bus.add_node_arguments(p, d.name, d.endpoint)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -136,8 +136,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--source", default=d.source, help=f"pose source name to publish under (default: {d.source})")
     p.add_argument("--eos-from", default=d.eos_from, help=f"node whose end-of-stream ends ours (default: {d.eos_from})")
     p.add_argument("--inbox", type=int, default=d.inbox, help=f"messages queued before the publishers wait (default: {d.inbox})")
-    p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
-    p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
+    bus.add_node_arguments(p, d.name, d.endpoint)
 
 
 def main(argv: list[str] | None = None) -> int:

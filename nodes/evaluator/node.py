@@ -279,8 +279,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--end-timeout", type=float, default=d.end_timeout,
                    help=f"seconds to wait for the tracker's end of stream after the replay's (default: {d.end_timeout})")
     p.add_argument("--inbox", type=int, default=d.inbox, help=f"inbox size in messages (default: {d.inbox})")
-    p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
-    p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
+    bus.add_node_arguments(p, d.name, d.endpoint)
 
 
 def main(argv: list[str] | None = None) -> int:

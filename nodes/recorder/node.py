@@ -214,8 +214,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--until-gone", default=d.until_gone, metavar="NODES",
                    help="comma-separated node names: stop once they were all seen and then all left the bus")
     p.add_argument("--linger", type=float, default=d.linger, help=f"seconds they must stay away before stopping (default: {d.linger})")
-    p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
-    p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
+    bus.add_node_arguments(p, d.name, d.endpoint)
 
 
 def main(argv: list[str] | None = None) -> int:

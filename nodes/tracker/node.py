@@ -286,8 +286,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", default=d.mode, choices=["default", "reference"], help="tracker mode (default: default)")
     p.add_argument("--ego", default=d.ego, help="pose source for ego-motion compensation, or none (default: none)")
     p.add_argument("--eos-from", default=d.eos_from, help=f"node whose end-of-stream ends ours (default: {d.eos_from})")
-    p.add_argument("--name", default=d.name, help=f"node name (default: {d.name})")
-    p.add_argument("--endpoint", default=d.endpoint, help=f"hub endpoint (default: {d.endpoint})")
+    bus.add_node_arguments(p, d.name, d.endpoint)
 
 
 def main(argv: list[str] | None = None) -> int:
