@@ -1,6 +1,7 @@
 """The benchmark commands' own measurements, at a tiny size (the figures are printed by `mot3d bench ...`)."""
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -15,9 +16,14 @@ def test_echo_baseline_returns_every_payload_with_its_latency():
 
 
 def test_sleep_overshoot_is_measured_per_sleep():
+    start = time.perf_counter()
     overshoot = echo.sleep_overshoot_ms(0.2, sleep_s=0.001)
-    assert 20 <= len(overshoot) <= 200  # each sleep takes at least 1 ms
+    elapsed_ms = (time.perf_counter() - start) * 1e3
+    assert 1 <= len(overshoot) <= 200  # each sleep takes at least 1 ms
     assert (overshoot >= 0).all()
+    # the sleeps and their overshoots account for the time spent, bar the loop's own few microseconds each
+    slept_ms = len(overshoot) * 1.0 + overshoot.sum()
+    assert 200.0 <= slept_ms + 1.0 and slept_ms <= elapsed_ms
 
 
 @pytest.mark.pipeline
