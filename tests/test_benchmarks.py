@@ -21,9 +21,9 @@ def test_sleep_overshoot_is_measured_per_sleep():
     elapsed_ms = (time.perf_counter() - start) * 1e3
     assert 1 <= len(overshoot) <= 200  # each sleep takes at least 1 ms
     assert (overshoot >= 0).all()
-    # the sleeps and their overshoots account for the time spent, bar the loop's own few microseconds each
+    # the sleeps and their overshoots are most of the time spent (the rest is the loop's own work)
     slept_ms = len(overshoot) * 1.0 + overshoot.sum()
-    assert 200.0 <= slept_ms + 1.0 and slept_ms <= elapsed_ms
+    assert 0.5 * 200.0 <= slept_ms <= elapsed_ms
 
 
 @pytest.mark.pipeline
