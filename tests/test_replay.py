@@ -10,6 +10,7 @@ import time
 import pytest
 
 from nodes.recorder.mcap_writer import RecordingWriter
+from pipeline.mcap_io import Recording
 from pipeline import bus, codecs
 from pipeline.commands.replay import KeyFilter, parse_rate, parse_remap, remapped
 from test_record import detections
@@ -46,7 +47,7 @@ def write_recording(path, n: int, spacing_ns: int) -> list[bytes]:
 
 
 @pytest.mark.pipeline
-@pytest.mark.parametrize("rate, min_s, max_s", [("2", 0.45, 1.5), ("max", 0.0, 0.4)])
+@pytest.mark.parametrize("rate, min_s, max_s", [("2", 0.45, 1.5), ("max", 0.0, 0.3)])
 def test_replay_keeps_timing_scaled_and_remaps_keys(tmp_path, rate, min_s, max_s):
     payloads = write_recording(tmp_path / "in.mcap", 21, spacing_ns=50_000_000)  # 1 s of messages
     procs = Processes(tmp_path)
@@ -54,28 +55,20 @@ def test_replay_keeps_timing_scaled_and_remaps_keys(tmp_path, rate, min_s, max_s
         with hub() as endpoint:
             procs.node("recorder", "recorder", endpoint, "--out", str(tmp_path / "out.mcap"))
             wait_alive(endpoint, ["recorder"])
-            start = time.monotonic()
             out = subprocess.run([sys.executable, "-m", "pipeline.cli", "replay", str(tmp_path / "in.mcap"), "--rate", rate,
                                   "--remap", "mot/0000/detections/a=mot/0000/detections/b", "--endpoint", endpoint],
                                  capture_output=True, text=True, cwd=REPO, timeout=60)
-            elapsed = time.monotonic() - start
             assert out.returncode == 0, out.stderr
             assert "replayed 21 messages" in out.stdout
             time.sleep(0.3)
             procs.stop("recorder")
     finally:
         procs.kill_all()
-    got = recorded_payloads(tmp_path / "out.mcap", "mot/0000/detections/")
-    assert got == [("mot/0000/detections/b", p) for p in payloads]
-    # the command's own start-up (imports, session) comes on top of the replay's duration
-    assert elapsed >= min_s
-    assert elapsed - startup_seconds() <= max_s
-
-
-def startup_seconds() -> float:
-    start = time.monotonic()
-    subprocess.run([sys.executable, "-c", "import zenoh, mcap, pipeline.bus"], check=True, cwd=REPO)
-    return time.monotonic() - start
+    got = [m for m in Recording(tmp_path / "out.mcap").messages() if m.topic.startswith("mot/0000/detections/")]
+    assert [(m.topic, m.data) for m in got] == [("mot/0000/detections/b", p) for p in payloads]
+    # the 1 s of the recording as received again (so the command's own start-up does not count)
+    span_s = (got[-1].log_time - got[0].log_time) / 1e9
+    assert min_s <= span_s <= max_s
 
 
 @pytest.mark.pipeline
