@@ -28,12 +28,14 @@ def echo_latency_ms(rate: float, frames: int) -> np.ndarray:
     """Per payload, publish -> echo received on the hub session, in ms."""
     endpoint = bus.free_endpoint()
     hub = bus.open_hub(endpoint)
+    import zenoh  # after the bus opened a session: it set zenoh's runtime up
+
     latencies: list[float] = []
 
     def on_echo(sample) -> None:
         latencies.append((time.time_ns() - struct.unpack_from("<q", sample.payload.to_bytes())[0]) / 1e6)
 
-    subscriber = hub.declare_subscriber(OUT_KEY, bus._zenoh().handlers.Callback(on_echo, indirect=False))
+    subscriber = hub.declare_subscriber(OUT_KEY, zenoh.handlers.Callback(on_echo, indirect=False))
     command = [sys.executable, "-m", "pipeline.benchmarks.echo", "--endpoint", endpoint]
     processes = [subprocess.Popen(command + ["--role", "echo"])]
     try:
@@ -82,12 +84,18 @@ def run_source(endpoint: str, rate: float, frames: int) -> None:
 
 def run_echo(endpoint: str) -> None:
     session = bus.open_client(endpoint)
+    import zenoh  # after the bus opened a session: it set zenoh's runtime up
+
     publisher = session.declare_publisher(OUT_KEY, **bus.delivery_options(reliable=True))
-    handler = bus._zenoh().handlers.Callback(lambda sample: publisher.put(sample.payload.to_bytes()), indirect=False)
+    handler = zenoh.handlers.Callback(lambda sample: publisher.put(sample.payload.to_bytes()), indirect=False)
     subscriber = session.declare_subscriber(IN_KEY, handler)
     token = session.liveliness().declare_token(f"{bus.ALIVE_PREFIX}/bench_echo")  # after the subscription: nothing is missed
-    while subscriber is not None and token is not None:  # both are undeclared once dropped
-        time.sleep(3600)
+    try:
+        while True:
+            time.sleep(3600)
+    finally:
+        token.undeclare()
+        subscriber.undeclare()
 
 
 def main(argv: list[str] | None = None) -> int:
