@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test clean
+.PHONY: setup demo test test-fast lint clean
 
 $(STAMP): pyproject.toml scripts/setup-system.sh
 	bash scripts/setup-system.sh
@@ -18,8 +18,16 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/mot3d demo
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: lint
 	$(PY) -m pytest -q
+
+# the development lane: no node processes, no full reproduction matrix (about a minute)
+test-fast: lint
+	$(PY) -m pytest -q -m "not pipeline and not full"
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -12,6 +12,7 @@ for it (tracker --eos-from <name>). With --switch-tracker, once it has published
 --switch-at-frame of a stream it asks that tracker to switch to <output> (pipeline/control.py):
 the detector swap happens mid-run, from another program, without restarting anything.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,7 +43,9 @@ def perturb(dets: codecs.Detections, noise: NoiseConfig, rng: np.random.Generato
     boxes = dets.boxes[keep].copy()
     boxes[:, 0:3] += rng.normal(0.0, noise.sigma, (len(boxes), 3))
     boxes[:, 6] += rng.normal(0.0, noise.yaw_sigma, len(boxes))
-    out = dict(boxes=boxes, scores=dets.scores[keep] - noise.score_drop, classes=[c for c, k in zip(dets.classes, keep) if k])
+    out = dict(
+        boxes=boxes, scores=dets.scores[keep] - noise.score_drop, classes=[c for c, k in zip(dets.classes, keep) if k]
+    )
     for name in ("bbox2d", "alpha"):
         value = getattr(dets, name)
         out[name] = None if value is None else value[keep]
@@ -59,8 +62,13 @@ def run(args) -> int:
     expected: set[str] | None = None
     switched = args.switch_tracker is None
     try:
-        log.info("republishing detections/%s as detections/%s (sigma %.2f m, drop %.0f%%)", args.input, args.output, noise.sigma,
-                 100 * noise.drop)
+        log.info(
+            "republishing detections/%s as detections/%s (sigma %.2f m, drop %.0f%%)",
+            args.input,
+            args.output,
+            noise.sigma,
+            100 * noise.drop,
+        )
         while expected is None or not expected <= ended:
             received = node.receive(timeout=1.0)
             if received is None:
@@ -70,15 +78,29 @@ def run(args) -> int:
             if isinstance(message, codecs.EndOfStream):
                 ended.add(h.stream)
                 expected = set(message.streams)
-                node.publish(bus.eos_key(h.stream, node.name), codecs.EndOfStream(node.header(codecs.EndOfStream, h.stream, -1),
-                                                                                  frames=message.frames, streams=message.streams))
+                node.publish(
+                    bus.eos_key(h.stream, node.name),
+                    codecs.EndOfStream(
+                        node.header(codecs.EndOfStream, h.stream, -1), frames=message.frames, streams=message.streams
+                    ),
+                )
                 continue
-            node.publish(bus.detections_key(h.stream, args.output),
-                         codecs.Detections(node.header(codecs.Detections, h.stream, h.frame, h.stamp_ns), **perturb(message, noise, rng)))
+            node.publish(
+                bus.detections_key(h.stream, args.output),
+                codecs.Detections(
+                    node.header(codecs.Detections, h.stream, h.frame, h.stamp_ns), **perturb(message, noise, rng)
+                ),
+            )
             if not switched and h.frame >= args.switch_at_frame:
                 reply = control.request_switch(node.session, args.switch_tracker, args.output)
-                log.info("asked %s to switch to detections/%s after frame %d of %s; reply: %s", args.switch_tracker, args.output,
-                         h.frame, h.stream, json.dumps(reply))
+                log.info(
+                    "asked %s to switch to detections/%s after frame %d of %s; reply: %s",
+                    args.switch_tracker,
+                    args.output,
+                    h.frame,
+                    h.stream,
+                    json.dumps(reply),
+                )
                 switched = True
     finally:
         node.close()
@@ -92,12 +114,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--output", default="noisy", help="detection source to publish as (default: noisy)")
     p.add_argument("--sigma", type=float, default=d.sigma, help=f"box centre noise per axis, m (default: {d.sigma})")
     p.add_argument("--yaw-sigma", type=float, default=d.yaw_sigma, help=f"yaw noise, rad (default: {d.yaw_sigma})")
-    p.add_argument("--drop", type=float, default=d.drop, help=f"probability of dropping a detection (default: {d.drop})")
-    p.add_argument("--score-drop", type=float, default=d.score_drop, help=f"subtracted from the scores (default: {d.score_drop})")
+    p.add_argument(
+        "--drop", type=float, default=d.drop, help=f"probability of dropping a detection (default: {d.drop})"
+    )
+    p.add_argument(
+        "--score-drop", type=float, default=d.score_drop, help=f"subtracted from the scores (default: {d.score_drop})"
+    )
     p.add_argument("--seed", type=int, default=d.seed, help=f"noise seed (default: {d.seed})")
-    p.add_argument("--eos-from", default="detector_replay", help="node whose end of stream ends ours (default: detector_replay)")
+    p.add_argument(
+        "--eos-from", default="detector_replay", help="node whose end of stream ends ours (default: detector_replay)"
+    )
     p.add_argument("--switch-tracker", default=None, help="tracker node to switch to --output mid-run (default: none)")
-    p.add_argument("--switch-at-frame", type=int, default=80, help="frame after which to ask for the switch (default: 80)")
+    p.add_argument(
+        "--switch-at-frame", type=int, default=80, help="frame after which to ask for the switch (default: 80)"
+    )
     bus.add_node_arguments(p, "noisy_detector")
     args = p.parse_args(argv)
     bus.setup_node_logging()

@@ -20,6 +20,7 @@ undecodable payloads) in about half the runs. With it off, every run records eve
 
 Logs. Zenoh's own log goes to stdout only when RUST_LOG is set; node stdout is for node logs.
 """
+
 from __future__ import annotations
 
 import json
@@ -152,7 +153,9 @@ class BusNode:
     """A node's bus endpoint: one client session, its liveliness token, typed publishers and
     subscriptions, the health counters, and the periodic health message."""
 
-    def __init__(self, name: str, endpoint: str = DEFAULT_ENDPOINT, inbox_size: int = 256, session=None, announce: bool = True):
+    def __init__(
+        self, name: str, endpoint: str = DEFAULT_ENDPOINT, inbox_size: int = 256, session=None, announce: bool = True
+    ):
         """`announce=False`: the liveliness token is declared only by `announce()`, which a node
         calls once it subscribed (and warmed up), so that whoever waits for it loses nothing."""
         self.name = name
@@ -180,9 +183,19 @@ class BusNode:
         self._token = self.session.liveliness().declare_token(f"{ALIVE_PREFIX}/{self.name}")
 
     # -- publishing ------------------------------------------------------------------------
-    def header(self, cls: type, stream: str, frame: int, stamp_ns: int | None = None, frame_id: str | None = None) -> codecs.Header:
-        return codecs.Header(cls.SCHEMA, cls.VERSION, stream, frame, time.time_ns() if stamp_ns is None else stamp_ns, 0, self.name,
-                             frame_id or cls.FRAME_ID or "none")
+    def header(
+        self, cls: type, stream: str, frame: int, stamp_ns: int | None = None, frame_id: str | None = None
+    ) -> codecs.Header:
+        return codecs.Header(
+            cls.SCHEMA,
+            cls.VERSION,
+            stream,
+            frame,
+            time.time_ns() if stamp_ns is None else stamp_ns,
+            0,
+            self.name,
+            frame_id or cls.FRAME_ID or "none",
+        )
 
     def publish(self, key: str, message: codecs.Message, reliable: bool = True) -> None:
         publisher = self._publishers.get(key)
@@ -279,9 +292,19 @@ class BusNode:
     # -- health ----------------------------------------------------------------------------
     def health_message(self, state: str = "running") -> codecs.Health:
         return codecs.Health(
-            header=self.header(codecs.Health, RUN_STREAM, -1), node=self.name, pid=os.getpid(), restarts=self.restarts,
-            uptime_s=time.monotonic() - self.started, state=state, received=dict(self.received), published=dict(self.published),
-            rejected=dict(self.rejected), gaps=dict(self.gaps), publisher_resets=dict(self.publisher_resets), extra=dict(self.extra))
+            header=self.header(codecs.Health, RUN_STREAM, -1),
+            node=self.name,
+            pid=os.getpid(),
+            restarts=self.restarts,
+            uptime_s=time.monotonic() - self.started,
+            state=state,
+            received=dict(self.received),
+            published=dict(self.published),
+            rejected=dict(self.rejected),
+            gaps=dict(self.gaps),
+            publisher_resets=dict(self.publisher_resets),
+            extra=dict(self.extra),
+        )
 
     def maybe_publish_health(self) -> None:
         now = time.monotonic()
@@ -309,7 +332,9 @@ class BusNode:
 
 def setup_node_logging() -> None:
     """Node logs: one line per event on stdout (the launcher prefixes them with the node name)."""
-    logging.basicConfig(stream=sys.stdout, level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", force=True)
+    logging.basicConfig(
+        stream=sys.stdout, level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", force=True
+    )
 
 
 def add_node_arguments(parser, name: str, endpoint: str = DEFAULT_ENDPOINT) -> None:

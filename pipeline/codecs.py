@@ -7,13 +7,14 @@ counts, row counts shared by the arrays of a message, finite floats) and raises 
 with a short reason a node counts in its health message. The schemas stay the reference: tests
 validate every encoded message against them with `validate_against_schema`.
 """
+
 from __future__ import annotations
 
 import base64
 import json
 import math
 from dataclasses import dataclass, field, fields
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -22,10 +23,25 @@ import numpy as np
 
 SCHEMA_DIR = Path(__file__).resolve().parents[1] / "schemas"
 FRAME_IDS = ("ego", "camera", "world", "velodyne", "none")
-DTYPES = {"float32": np.dtype("<f4"), "float64": np.dtype("<f8"), "int32": np.dtype("<i4"), "int64": np.dtype("<i8"), "uint8": np.dtype("u1")}
+DTYPES = {
+    "float32": np.dtype("<f4"),
+    "float64": np.dtype("<f8"),
+    "int32": np.dtype("<i4"),
+    "int64": np.dtype("<i8"),
+    "uint8": np.dtype("u1"),
+}
 
 # reasons a payload is rejected (the keys of a health message's `rejected` counters)
-REJECT_REASONS = ("not_msgpack", "wrong_schema", "schema_version", "missing_field", "unknown_field", "bad_type", "non_finite", "bad_shape")
+REJECT_REASONS = (
+    "not_msgpack",
+    "wrong_schema",
+    "schema_version",
+    "missing_field",
+    "unknown_field",
+    "bad_type",
+    "non_finite",
+    "bad_shape",
+)
 
 
 class MessageError(ValueError):
@@ -52,7 +68,16 @@ class Header:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-_HEADER_TYPES = {"schema": str, "version": int, "stream": str, "frame": int, "stamp_ns": int, "seq": int, "source": str, "frame_id": str}
+_HEADER_TYPES = {
+    "schema": str,
+    "version": int,
+    "stream": str,
+    "frame": int,
+    "stamp_ns": int,
+    "seq": int,
+    "source": str,
+    "frame_id": str,
+}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -77,21 +102,32 @@ class Array:
         dtype, shape, data = obj["dtype"], obj["shape"], obj["data"]
         if dtype != self.dtype:
             raise MessageError("bad_type", f"field '{name}' must have dtype {self.dtype}, found {dtype!r}")
-        if not isinstance(shape, list) or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape):
+        if not isinstance(shape, list) or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape
+        ):
             raise MessageError("bad_type", f"field '{name}' shape must be a list of non-negative integers")
         if not isinstance(data, bytes):
             raise MessageError("bad_type", f"field '{name}' data must be msgpack bin")
         if len(shape) != len(self.shape):
-            raise MessageError("bad_shape", f"field '{name}' must have {len(self.shape)} dimensions, found shape {shape}")
+            raise MessageError(
+                "bad_shape", f"field '{name}' must have {len(self.shape)} dimensions, found shape {shape}"
+            )
         for got, want in zip(shape, self.shape):
             if isinstance(want, int) and got != want:
-                raise MessageError("bad_shape", f"field '{name}' must have shape {_shape_text(self.shape)}, found {shape}")
+                raise MessageError(
+                    "bad_shape", f"field '{name}' must have shape {_shape_text(self.shape)}, found {shape}"
+                )
             if want == "N":
                 if rows.setdefault("N", (got, name))[0] != got:
-                    raise MessageError("bad_shape", f"field '{name}' has {got} rows but '{rows['N'][1]}' has {rows['N'][0]}")
+                    raise MessageError(
+                        "bad_shape", f"field '{name}' has {got} rows but '{rows['N'][1]}' has {rows['N'][0]}"
+                    )
         itemsize = DTYPES[dtype].itemsize
         if len(data) != math.prod(shape) * itemsize:
-            raise MessageError("bad_shape", f"field '{name}' holds {len(data)} bytes, shape {shape} needs {math.prod(shape) * itemsize}")
+            raise MessageError(
+                "bad_shape",
+                f"field '{name}' holds {len(data)} bytes, shape {shape} needs {math.prod(shape) * itemsize}",
+            )
         arr = np.frombuffer(data, dtype=DTYPES[dtype]).reshape(shape)
         if arr.dtype.kind == "f" and not np.isfinite(arr).all():
             raise MessageError("non_finite", f"field '{name}' contains NaN or infinite values")
@@ -115,7 +151,9 @@ class Names:
         if not isinstance(obj, list) or not all(isinstance(v, str) and v for v in obj):
             raise MessageError("bad_type", f"field '{name}' must be a list of non-empty strings")
         if rows.setdefault("N", (len(obj), name))[0] != len(obj):
-            raise MessageError("bad_shape", f"field '{name}' has {len(obj)} entries but '{rows['N'][1]}' has {rows['N'][0]} rows")
+            raise MessageError(
+                "bad_shape", f"field '{name}' has {len(obj)} entries but '{rows['N'][1]}' has {rows['N'][0]} rows"
+            )
         return obj
 
 
@@ -132,9 +170,14 @@ class Value:
 
     def decode(self, name: str, obj, rows: dict):
         if isinstance(obj, bool) and bool not in self.types:
-            raise MessageError("bad_type", f"field '{name}' must be {'/'.join(t.__name__ for t in self.types)}, found a boolean")
+            raise MessageError(
+                "bad_type", f"field '{name}' must be {'/'.join(t.__name__ for t in self.types)}, found a boolean"
+            )
         if not isinstance(obj, self.types):
-            raise MessageError("bad_type", f"field '{name}' must be {'/'.join(t.__name__ for t in self.types)}, found {type(obj).__name__}")
+            raise MessageError(
+                "bad_type",
+                f"field '{name}' must be {'/'.join(t.__name__ for t in self.types)}, found {type(obj).__name__}",
+            )
         if self.finite and isinstance(obj, float) and not math.isfinite(obj):
             raise MessageError("non_finite", f"field '{name}' is {obj}")
         return obj
@@ -150,7 +193,9 @@ class Counters:
         return {str(k): int(v) for k, v in value.items()}
 
     def decode(self, name: str, obj, rows: dict) -> dict:
-        if not isinstance(obj, dict) or not all(isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v >= 0 for k, v in obj.items()):
+        if not isinstance(obj, dict) or not all(
+            isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v >= 0 for k, v in obj.items()
+        ):
             raise MessageError("bad_type", f"field '{name}' must map names to non-negative integers")
         return obj
 
@@ -352,7 +397,8 @@ class SourceSwitch(Message):
 
 
 MESSAGE_TYPES: dict[str, type] = {
-    cls.SCHEMA: cls for cls in (Detections, Tracks, GroundTruth, EgoPose, PointCloud, Metrics, Health, EndOfStream, SourceSwitch)
+    cls.SCHEMA: cls
+    for cls in (Detections, Tracks, GroundTruth, EgoPose, PointCloud, Metrics, Health, EndOfStream, SourceSwitch)
 }
 
 
@@ -385,7 +431,9 @@ def encode(message: Message) -> bytes:
 def _decode_header(obj) -> Header:
     header = obj.get("header")
     if not isinstance(header, dict):
-        raise MessageError("missing_field", "field 'header' is missing" if header is None else "field 'header' must be a map")
+        raise MessageError(
+            "missing_field", "field 'header' is missing" if header is None else "field 'header' must be a map"
+        )
     for name, typ in _HEADER_TYPES.items():
         if name not in header:
             raise MessageError("missing_field", f"header field '{name}' is missing")
@@ -396,7 +444,9 @@ def _decode_header(obj) -> Header:
     if unknown:
         raise MessageError("unknown_field", f"unknown header field(s) {', '.join(sorted(map(str, unknown)))}")
     if header["frame_id"] not in FRAME_IDS:
-        raise MessageError("bad_type", f"header frame_id must be one of {', '.join(FRAME_IDS)}, found {header['frame_id']!r}")
+        raise MessageError(
+            "bad_type", f"header frame_id must be one of {', '.join(FRAME_IDS)}, found {header['frame_id']!r}"
+        )
     for name in ("stamp_ns", "seq"):
         if header[name] < 0:
             raise MessageError("bad_type", f"header field '{name}' must be non-negative")
@@ -407,7 +457,9 @@ def unpack(payload: bytes) -> dict:
     try:
         obj = msgpack.unpackb(payload, raw=False)
     except Exception as exc:  # msgpack raises several unrelated exception types
-        raise MessageError("not_msgpack", f"payload of {len(payload)} bytes is not msgpack ({type(exc).__name__})") from None
+        raise MessageError(
+            "not_msgpack", f"payload of {len(payload)} bytes is not msgpack ({type(exc).__name__})"
+        ) from None
     if not isinstance(obj, dict):
         raise MessageError("not_msgpack", f"payload is msgpack {type(obj).__name__}, not a map")
     return obj
@@ -418,7 +470,10 @@ def from_obj(cls: type, obj: dict) -> Message:
     if header.schema != cls.SCHEMA:
         raise MessageError("wrong_schema", f"expected a {cls.SCHEMA} message, found {header.schema}")
     if header.version != cls.VERSION and header.version not in cls.READS_VERSIONS:
-        raise MessageError("schema_version", f"{cls.SCHEMA} version {header.version} is not supported (this node reads version {cls.VERSION})")
+        raise MessageError(
+            "schema_version",
+            f"{cls.SCHEMA} version {header.version} is not supported (this node reads version {cls.VERSION})",
+        )
     if cls.FRAME_ID is not None and header.frame_id != cls.FRAME_ID:
         raise MessageError("bad_type", f"{cls.SCHEMA} must be in frame '{cls.FRAME_ID}', found '{header.frame_id}'")
     unknown = set(obj) - set(cls.FIELDS) - {"header"}
@@ -464,7 +519,7 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
-@lru_cache(maxsize=None)
+@cache
 def _validator(schema_name: str):
     import jsonschema
     from referencing import Registry, Resource

@@ -10,6 +10,7 @@ frame — so consumers (the evaluator's per-source segments, recordings) know wh
 frame's tracks came from; it arrives before those tracks because both go out in order over the
 tracker's one session.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,13 +38,18 @@ class SwitchRequest:
     stream: str | None = None  # None: every stream
 
     @classmethod
-    def parse(cls, payload: bytes) -> "SwitchRequest":
+    def parse(cls, payload: bytes) -> SwitchRequest:
         """Raises ValueError with a short reason for a malformed request."""
         try:
             obj = json.loads(payload)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ValueError(f"a switch request is JSON: {exc}") from None
-        if not isinstance(obj, dict) or not isinstance(obj.get("detector"), str) or not obj["detector"] or "/" in obj["detector"]:
+        if (
+            not isinstance(obj, dict)
+            or not isinstance(obj.get("detector"), str)
+            or not obj["detector"]
+            or "/" in obj["detector"]
+        ):
             raise ValueError('a switch request is {"detector": "<source>"} with an optional "stream"')
         stream = obj.get("stream")
         if stream is not None and not isinstance(stream, str):

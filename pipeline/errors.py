@@ -1,4 +1,5 @@
 """Errors about bad input that name where the problem is."""
+
 from __future__ import annotations
 
 

@@ -10,6 +10,7 @@ footprint intersection is an exact convex polygon clip (Sutherland-Hodgman) and 
 an exact convex hull (monotone chain), so results agree with a general polygon library to
 rounding error.
 """
+
 from __future__ import annotations
 
 import math

@@ -17,6 +17,7 @@ Each node's output lines are printed prefixed with its name. The launch ends whe
 has exited by itself (nodes stop at the end of their streams), on Ctrl-C, or when a node failed
 more often than it may be restarted; the exit code is non-zero in the last two cases.
 """
+
 from __future__ import annotations
 
 import os
@@ -41,7 +42,11 @@ class NodeSpec:
     max_restarts: int = 2
 
     def command(self, endpoint: str) -> list[str]:
-        cmd = [sys.executable, str(program_path(self.node))] if self.node.endswith(".py") else [sys.executable, "-m", f"nodes.{self.node}"]
+        cmd = (
+            [sys.executable, str(program_path(self.node))]
+            if self.node.endswith(".py")
+            else [sys.executable, "-m", f"nodes.{self.node}"]
+        )
         for key, value in self.args.items():
             flag = "--" + key.replace("_", "-")
             if value is True:
@@ -75,7 +80,9 @@ def load_launch_file(path: str | os.PathLike) -> LaunchConfig:
         raise InputError(f"cannot read: {exc.strerror}", path) from None
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        raise InputError(f"not valid YAML: {getattr(exc, 'problem', exc)}", path, None if line is None else line + 1) from None
+        raise InputError(
+            f"not valid YAML: {getattr(exc, 'problem', exc)}", path, None if line is None else line + 1
+        ) from None
     return parse_launch_config(raw, path)
 
 
@@ -93,8 +100,14 @@ def parse_launch_config(raw: Any, path: str = "<launch config>") -> LaunchConfig
         _check_keys(entry, {f.name for f in fields(NodeSpec)}, path, where)
         if not isinstance(entry.get("args", {}), dict):
             raise InputError(f"{where}.args must be a mapping of option -> value", path)
-        nodes.append(NodeSpec(name=str(entry.get("name", entry["node"])), node=str(entry["node"]), args=dict(entry.get("args") or {}),
-                              max_restarts=int(entry.get("max_restarts", 2))))
+        nodes.append(
+            NodeSpec(
+                name=str(entry.get("name", entry["node"])),
+                node=str(entry["node"]),
+                args=dict(entry.get("args") or {}),
+                max_restarts=int(entry.get("max_restarts", 2)),
+            )
+        )
     names = [n.name for n in nodes]
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
@@ -105,15 +118,23 @@ def parse_launch_config(raw: Any, path: str = "<launch config>") -> LaunchConfig
         raise InputError(f"unknown node type(s) {', '.join(unknown)} (known: {', '.join(known)})", path)
     missing = sorted({n.node for n in nodes if n.node.endswith(".py") and not program_path(n.node).is_file()})
     if missing:
-        raise InputError(f"program(s) not found: {', '.join(missing)} (paths are relative to {program_path('.')})", path)
-    return LaunchConfig(nodes=nodes, endpoint=str(raw.get("endpoint", bus.DEFAULT_ENDPOINT)), log_dir=raw.get("log_dir"),
-                        shutdown_timeout_s=float(raw.get("shutdown_timeout_s", 5.0)))
+        raise InputError(
+            f"program(s) not found: {', '.join(missing)} (paths are relative to {program_path('.')})", path
+        )
+    return LaunchConfig(
+        nodes=nodes,
+        endpoint=str(raw.get("endpoint", bus.DEFAULT_ENDPOINT)),
+        log_dir=raw.get("log_dir"),
+        shutdown_timeout_s=float(raw.get("shutdown_timeout_s", 5.0)),
+    )
 
 
 def _check_keys(mapping: dict, allowed: set, path: str, where: str) -> None:
     unknown = sorted(set(map(str, mapping)) - allowed)
     if unknown:
-        raise InputError(f"unknown key(s) {', '.join(unknown)} in {where} (allowed: {', '.join(sorted(allowed))})", path)
+        raise InputError(
+            f"unknown key(s) {', '.join(unknown)} in {where} (allowed: {', '.join(sorted(allowed))})", path
+        )
 
 
 def program_path(node: str) -> Path:
@@ -161,13 +182,23 @@ class Launcher:
     # -- children --------------------------------------------------------------------------
     def _start(self, child: ChildState) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1", **{bus.RESTARTS_ENV: str(child.restarts)})
-        child.process = subprocess.Popen(child.spec.command(self.endpoint), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                                         text=True, bufsize=1, start_new_session=True, preexec_fn=_die_with_parent)
+        child.process = subprocess.Popen(
+            child.spec.command(self.endpoint),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=env,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
         child.exit_code = None
         pump = threading.Thread(target=self._pump, args=(child.spec.name, child.process.stdout), daemon=True)
         pump.start()
         self._pumps.append(pump)
-        self._event(f"started {child.spec.name} (pid {child.process.pid}{f', restart {child.restarts}' if child.restarts else ''})")
+        self._event(
+            f"started {child.spec.name} (pid {child.process.pid}{f', restart {child.restarts}' if child.restarts else ''})"
+        )
 
     def _pump(self, name: str, stream) -> None:
         for line in stream:
@@ -230,12 +261,16 @@ class Launcher:
                     self._event(f"{child.spec.name} finished")
                 elif child.restarts < child.spec.max_restarts:
                     child.restarts += 1
-                    self._event(f"{child.spec.name} exited with code {code}: restarting ({child.restarts}/{child.spec.max_restarts})")
+                    self._event(
+                        f"{child.spec.name} exited with code {code}: restarting ({child.restarts}/{child.spec.max_restarts})"
+                    )
                     self._start(child)
                     running += 1
                 else:
                     child.failed = True
-                    self._event(f"{child.spec.name} failed with code {code} (restarted {child.restarts} time(s)): shutting down")
+                    self._event(
+                        f"{child.spec.name} failed with code {code} (restarted {child.restarts} time(s)): shutting down"
+                    )
                     self.shutdown()
                     return 1
             if running == 0:

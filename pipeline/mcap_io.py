@@ -6,14 +6,15 @@ each message keeps its receive time (MCAP log_time), the header's stamp_ns (publ
 the header's per-publisher sequence number (sequence). Reading is linear and tolerates a file
 that ends early (a recorder that was killed): everything up to the last complete chunk is read.
 """
+
 from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
-from typing import Iterator
 
 import msgpack
 
@@ -25,7 +26,7 @@ SCHEMA_ENCODING = "jsonschema"
 COMMON_SCHEMA = "common.schema.json"
 
 
-@lru_cache(maxsize=None)
+@cache
 def bundled_schema(schema_name: str) -> bytes:
     """The JSON Schema of message type `schema_name` (e.g. mot3d.detections) with the common
     definitions embedded under $defs as a resource with their own $id, so the `$ref`s to
@@ -108,7 +109,9 @@ class Recording:
                     channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
                 elif isinstance(record, Message):
                     topic, schema_name = channels[record.channel_id]
-                    yield RecordedMessage(topic, schema_name, record.log_time, record.publish_time, record.sequence, record.data)
+                    yield RecordedMessage(
+                        topic, schema_name, record.log_time, record.publish_time, record.sequence, record.data
+                    )
                 elif isinstance(record, Footer):
                     footer = True
 
@@ -167,10 +170,18 @@ class RecordingSummary:
 
     def to_json(self) -> dict:
         return {
-            "path": self.path, "truncated": self.truncated, "messages": self.messages, "bytes": self.bytes,
-            "duration_s": self.duration_s, "unreadable_headers": self.unreadable_headers,
-            "channels": {t: {"schema": c.schema_name, "messages": c.messages, "bytes": c.bytes} for t, c in self.channels.items()},
-            "publishers": [{"topic": t, "source": s, **vars(p), "complete": p.complete} for (t, s), p in self.publishers.items()],
+            "path": self.path,
+            "truncated": self.truncated,
+            "messages": self.messages,
+            "bytes": self.bytes,
+            "duration_s": self.duration_s,
+            "unreadable_headers": self.unreadable_headers,
+            "channels": {
+                t: {"schema": c.schema_name, "messages": c.messages, "bytes": c.bytes} for t, c in self.channels.items()
+            },
+            "publishers": [
+                {"topic": t, "source": s, **vars(p), "complete": p.complete} for (t, s), p in self.publishers.items()
+            ],
         }
 
 
@@ -182,7 +193,9 @@ def summarize(path: str | Path) -> RecordingSummary:
         summary.bytes += len(m.data)
         summary.start_ns = m.log_time if summary.start_ns is None else min(summary.start_ns, m.log_time)
         summary.end_ns = m.log_time if summary.end_ns is None else max(summary.end_ns, m.log_time)
-        channel = summary.channels.get(m.topic) or summary.channels.setdefault(m.topic, ChannelSummary(m.topic, m.schema_name))
+        channel = summary.channels.get(m.topic) or summary.channels.setdefault(
+            m.topic, ChannelSummary(m.topic, m.schema_name)
+        )
         channel.messages += 1
         channel.bytes += len(m.data)
         header = peek_header(m.data)

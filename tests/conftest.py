@@ -1,4 +1,5 @@
 """Shared test fixtures: the real KITTI data in ../shared (skipped with a clear message when absent)."""
+
 from __future__ import annotations
 
 from pathlib import Path

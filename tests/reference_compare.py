@@ -1,4 +1,5 @@
 """Compare KITTI tracking result files row for row, up to a consistent renumbering of ids."""
+
 from __future__ import annotations
 
 from collections import defaultdict

@@ -1,11 +1,12 @@
 """The benchmark commands' own measurements, at a tiny size (the figures are printed by `mot3d bench ...`)."""
+
 import subprocess
 import sys
 import time
 
 import pytest
 
-from pipeline.benchmarks import echo
+from mot3d.benchmarks import echo
 
 
 @pytest.mark.pipeline
@@ -28,8 +29,28 @@ def test_sleep_overshoot_is_measured_per_sleep():
 
 @pytest.mark.pipeline
 def test_bench_record_loses_nothing_with_point_clouds(kitti_root, tmp_path):
-    done = subprocess.run([sys.executable, "-m", "pipeline.cli", "bench", "record", "--data", str(kitti_root), "--seqs", "0003",
-                           "--points", "100000", "--repeats", "1", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mot3d.cli",
+            "bench",
+            "record",
+            "--data",
+            str(kitti_root),
+            "--seqs",
+            "0003",
+            "--points",
+            "100000",
+            "--repeats",
+            "1",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     # 144 frames: one point cloud and one detections message each
     assert "288 messages" in done.stdout and "messages lost or duplicated per run: 0;" in done.stdout, done.stdout

@@ -1,5 +1,6 @@
 """pipeline.bus over a real Zenoh hub on 127.0.0.1: typed publishing, sequence gaps and resets,
 rejected payloads, order across subscriptions under back-pressure, liveliness, flush."""
+
 from __future__ import annotations
 
 import logging
@@ -23,8 +24,12 @@ def hub():
 
 
 def detections(node: bus.BusNode, stream: str, frame: int, n: int = 2) -> codecs.Detections:
-    return codecs.Detections(node.header(codecs.Detections, stream, frame), boxes=np.full((n, 7), float(frame)), scores=np.ones(n),
-                             classes=["Car"] * n)
+    return codecs.Detections(
+        node.header(codecs.Detections, stream, frame),
+        boxes=np.full((n, 7), float(frame)),
+        scores=np.ones(n),
+        classes=["Car"] * n,
+    )
 
 
 def receive_all(node: bus.BusNode, count: int, timeout: float = 10.0) -> list[bus.Received]:
@@ -75,11 +80,18 @@ def test_gaps_and_publisher_restarts_are_counted(hub, caplog):
     consumer.close()
 
 
-@pytest.mark.parametrize("payload, reason", [
-    (b"\x00\xff garbage", "not_msgpack"),
-    (codecs.encode(codecs.EndOfStream(codecs.Header("mot3d.end_of_stream", 1, "0000", -1, 0, 0, "x", "none"), 3, ["0000"])),
-     "wrong_schema"),
-])
+@pytest.mark.parametrize(
+    "payload, reason",
+    [
+        (b"\x00\xff garbage", "not_msgpack"),
+        (
+            codecs.encode(
+                codecs.EndOfStream(codecs.Header("mot3d.end_of_stream", 1, "0000", -1, 0, 0, "x", "none"), 3, ["0000"])
+            ),
+            "wrong_schema",
+        ),
+    ],
+)
 def test_rejected_payloads_are_counted_and_the_node_keeps_going(hub, payload, reason, caplog):
     consumer = bus.BusNode("consumer", hub)
     consumer.subscribe("mot/*/detections/*", codecs.Detections)
@@ -110,7 +122,10 @@ def test_order_across_subscriptions_is_kept_under_back_pressure(hub):
     def produce():
         for f in range(300):
             producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f, n=40))
-        producer.publish(bus.eos_key("0000", "producer"), codecs.EndOfStream(producer.header(codecs.EndOfStream, "0000", -1), 300, ["0000"]))
+        producer.publish(
+            bus.eos_key("0000", "producer"),
+            codecs.EndOfStream(producer.header(codecs.EndOfStream, "0000", -1), 300, ["0000"]),
+        )
 
     thread = threading.Thread(target=produce)
     thread.start()

@@ -1,5 +1,6 @@
 """The demo path (the project's main job) at a reduced size: synthetic LiDAR, the whole
 multi-process pipeline with KISS-ICP poses, the monitor's lines, the report."""
+
 import json
 import subprocess
 import sys
@@ -12,7 +13,7 @@ FRAMES = 36
 
 
 def demo(out, *extra):
-    cmd = [sys.executable, "-m", "pipeline.cli", "demo", "--out", str(out), "--frames", str(FRAMES), *extra]
+    cmd = [sys.executable, "-m", "mot3d.cli", "demo", "--out", str(out), "--frames", str(FRAMES), *extra]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
 
 

@@ -1,4 +1,5 @@
 """The ego_motion core: KISS-ICP odometry on simulated scans, deskewing, the reliability checks."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +9,7 @@ from nodes.detector_replay.synth.lidar import LidarSimulator
 from nodes.detector_replay.synth.scene import SCENES, build_scene
 from nodes.ego_motion.core import EgoMotionConfig, EgoMotionEstimator
 from nodes.ego_motion.lie import apply_twist_fractions, orthonormalize, rotation_angle, se3_exp, se3_log
-from pipeline.odometry_metrics import rigid_alignment, trajectory_metrics
+from nodes.ego_motion.odometry_metrics import rigid_alignment, trajectory_metrics
 
 
 def drive(scene_name: str, frames: int, start: float = 0.0):
@@ -57,8 +58,11 @@ def test_town_drive_is_tracked_and_reliable():
     assert travelled > 25.0
     # frame-to-frame motion after the first second matches the truth to a few centimetres (6.4 cm at
     # most with max_points_per_voxel 10, while the whole-run drift improves: see mot3d bench ego)
-    steps = [np.linalg.inv(np.linalg.inv(truth[k - 1]) @ truth[k]) @ (np.linalg.inv(estimates[k - 1].pose) @ estimates[k].pose)
-             for k in range(10, len(truth))]
+    steps = [
+        np.linalg.inv(np.linalg.inv(truth[k - 1]) @ truth[k])
+        @ (np.linalg.inv(estimates[k - 1].pose) @ estimates[k].pose)
+        for k in range(10, len(truth))
+    ]
     assert max(np.linalg.norm(s[:3, 3]) for s in steps) < 0.07
     assert max(np.degrees(rotation_angle(s)) for s in steps) < 0.3
     end_error = np.linalg.norm(estimates[-1].pose[:3, 3] - truth[-1][:3, 3])

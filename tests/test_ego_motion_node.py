@@ -1,16 +1,17 @@
 """The ego_motion node: poses per scan with validity, end-of-stream forwarding, over a real hub."""
+
 from __future__ import annotations
 
 import time
 
 import numpy as np
 import pytest
+from test_record_support import Processes, hub
 
 from nodes.detector_replay.synth.lidar import LidarConfig, LidarSimulator
 from nodes.detector_replay.synth.scene import SCENES, build_scene
 from nodes.ego_motion.node import EgoMotionNode, EgoMotionNodeConfig
 from pipeline import bus, codecs
-from test_record_support import Processes, hub
 
 
 class RecordingBus:
@@ -23,7 +24,9 @@ class RecordingBus:
         self.messages: list[tuple[str, codecs.Message]] = []
 
     def header(self, cls, stream, frame, stamp_ns=None, frame_id=None):
-        return codecs.Header(cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none")
+        return codecs.Header(
+            cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none"
+        )
 
     def publish(self, key, message, reliable=True) -> None:
         codecs.validate_against_schema(codecs.unpack(codecs.encode(message)))
@@ -36,8 +39,11 @@ def clouds(scene_name: str, frames: int, stream: str, with_times: bool = True):
     header = RecordingBus().header
     for frame in range(frames):
         scan = simulator.scan(1.0 + frame / 10.0)
-        yield codecs.PointCloud(header(codecs.PointCloud, stream, frame, 1_000 + frame, "velodyne"), scan.points,
-                                scan.times if with_times else None)
+        yield codecs.PointCloud(
+            header(codecs.PointCloud, stream, frame, 1_000 + frame, "velodyne"),
+            scan.points,
+            scan.times if with_times else None,
+        )
 
 
 def test_node_publishes_a_pose_per_scan_and_forwards_the_end():
@@ -54,7 +60,10 @@ def test_node_publishes_a_pose_per_scan_and_forwards_the_end():
     ego.handle(codecs.EndOfStream(recorder.header(codecs.EndOfStream, "0001", -1), frames=6, streams=["0000", "0001"]))
     assert ego.done()
     keys = [key for key, _ in recorder.messages]
-    assert keys == ["mot/0000/pose/kiss-icp"] * 6 + ["mot/0001/pose/kiss-icp"] * 6 + ["mot/0000/eos/ego_motion", "mot/0001/eos/ego_motion"]
+    assert keys == ["mot/0000/pose/kiss-icp"] * 6 + ["mot/0001/pose/kiss-icp"] * 6 + [
+        "mot/0000/eos/ego_motion",
+        "mot/0001/eos/ego_motion",
+    ]
     town = [m for k, m in recorder.messages if k == "mot/0000/pose/kiss-icp"]
     corridor = [m for k, m in recorder.messages if k == "mot/0001/pose/kiss-icp"]
     assert [m.header.frame for m in town] == list(range(6))
@@ -98,8 +107,10 @@ def test_node_process_over_a_hub(tmp_path):
                     scan = simulator.scan(1.0 + frame / 10.0)
                     header = client.header(codecs.PointCloud, "0000", frame, frame_id="velodyne")
                     client.publish(bus.points_key("0000"), codecs.PointCloud(header, scan.points, scan.times))
-                client.publish(bus.eos_key("0000", "detector_replay"),
-                               codecs.EndOfStream(client.header(codecs.EndOfStream, "0000", -1), frames=5, streams=["0000"]))
+                client.publish(
+                    bus.eos_key("0000", "detector_replay"),
+                    codecs.EndOfStream(client.header(codecs.EndOfStream, "0000", -1), frames=5, streams=["0000"]),
+                )
                 received = []
                 deadline = time.monotonic() + 60.0
                 while time.monotonic() < deadline and not any(isinstance(m, codecs.EndOfStream) for m in received):

@@ -1,11 +1,12 @@
 """`mot3d eval`: output files, and bad input named by file and line with a non-zero exit."""
+
 from __future__ import annotations
 
 import json
 
 import pytest
 
-from pipeline.cli import main
+from mot3d.cli import main
 
 GT_ROWS = [
     "0 1 Car 0 0 -1.5 100 100 200 200 1.5 1.8 4.0 0.0 1.6 10.0 0.0",
@@ -41,7 +42,9 @@ def _eval(capsys, data, results, *extra):
 def test_json_and_plots_written(tmp_path, capsys):
     data, results = _dataset(tmp_path)
     out_json, plots = tmp_path / "m.json", tmp_path / "plots"
-    code, stdout, _ = _eval(capsys, data, results, "--categories", "Car,Pedestrian", "--json", str(out_json), "--plots", str(plots))
+    code, stdout, _ = _eval(
+        capsys, data, results, "--categories", "Car,Pedestrian", "--json", str(out_json), "--plots", str(plots)
+    )
     assert code == 0
     metrics = json.loads(out_json.read_text())
     assert set(metrics) == {"car", "pedestrian"}
@@ -58,23 +61,40 @@ def test_json_and_plots_written(tmp_path, capsys):
 def test_reference_mode_json_matches_the_reference_file(kitti_root, tmp_path, capsys):
     out_json = tmp_path / "m.json"
     run = kitti_root / "reference" / "ab3dmot_ego_orbslam3"
-    code, _, _ = _eval(capsys, kitti_root, run / "data_0", "--mode", "reference", "--iou", "2d", "--json", str(out_json))
+    code, _, _ = _eval(
+        capsys, kitti_root, run / "data_0", "--mode", "reference", "--iou", "2d", "--json", str(out_json)
+    )
     assert code == 0
     ours, ref = json.loads(out_json.read_text()), json.loads((run / "metrics" / "2D_0.5.json").read_text())
     assert set(ours) == set(ref)
     for cls in ref:
         assert set(ours[cls]) == set(ref[cls])
-        assert {k: round(v, 4) if isinstance(v, float) and k != "best_thr" else v for k, v in ours[cls].items() if k != "best_thr"} == \
-            {k: v for k, v in ref[cls].items() if k != "best_thr"}
+        assert {
+            k: round(v, 4) if isinstance(v, float) and k != "best_thr" else v
+            for k, v in ours[cls].items()
+            if k != "best_thr"
+        } == {k: v for k, v in ref[cls].items() if k != "best_thr"}
 
 
 @pytest.mark.parametrize(
     "rows,message,line",
     [
-        (RESULT_ROWS + ["1 7 Car 0 0 -1.5 100 100 200 200 1.5 1.8 4.0 0.0 1.6 10.5 0.0 3.5"], "track id 7 occurs twice in frame 1", 4),
+        (
+            RESULT_ROWS + ["1 7 Car 0 0 -1.5 100 100 200 200 1.5 1.8 4.0 0.0 1.6 10.5 0.0 3.5"],
+            "track id 7 occurs twice in frame 1",
+            4,
+        ),
         (RESULT_ROWS[:1] + ["1 7 Car 0 0 -1.5 100 100 200 200 1.5 1.8 4.0 0.0 1.6 10.5 0.0"], "expected 18 fields", 2),
-        (RESULT_ROWS + ["1 9 Bus 0 0 -1.5 100 100 200 200 1.5 1.8 4.0 0.0 1.6 10.5 0.0 3.5"], "unknown object type 'Bus'", 4),
-        (RESULT_ROWS + ["5 9 Car 0 0 -1.5 100 100 200 200 1.5 1.8 4.0 0.0 1.6 10.5 0.0 3.5"], "beyond the sequence's 2 frames", 4),
+        (
+            RESULT_ROWS + ["1 9 Bus 0 0 -1.5 100 100 200 200 1.5 1.8 4.0 0.0 1.6 10.5 0.0 3.5"],
+            "unknown object type 'Bus'",
+            4,
+        ),
+        (
+            RESULT_ROWS + ["5 9 Car 0 0 -1.5 100 100 200 200 1.5 1.8 4.0 0.0 1.6 10.5 0.0 3.5"],
+            "beyond the sequence's 2 frames",
+            4,
+        ),
     ],
 )
 def test_bad_result_rows_named_by_file_and_line(tmp_path, capsys, rows, message, line):

@@ -1,4 +1,5 @@
 """The incremental evaluator: metrics of the frames fed so far equal an offline evaluation of exactly those frames."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -31,7 +32,14 @@ def sequences(kitti_root):
     layout = KittiLayout(kitti_root)
     counts = layout.frame_counts()
     results = kitti_root / "reference" / "ab3dmot_ego_off" / "data_0"
-    return {s: (counts[s], load_ground_truth(layout.label_path(s), counts[s]), load_results(results / f"{s}.txt", counts[s])) for s in SEQS}
+    return {
+        s: (
+            counts[s],
+            load_ground_truth(layout.label_path(s), counts[s]),
+            load_results(results / f"{s}.txt", counts[s]),
+        )
+        for s in SEQS
+    }
 
 
 def _offline_prefix(sequences, frames_seen, config):

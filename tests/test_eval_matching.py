@@ -1,4 +1,5 @@
 """Component-wise, cached assignment = one optimal assignment of each frame's whole gated matrix."""
+
 from __future__ import annotations
 
 import numpy as np

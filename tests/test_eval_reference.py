@@ -1,6 +1,7 @@
 """Reference mode reproduces the original AB3DMOT KITTI evaluation on the shared train split:
 every number of its JSON (counts exactly, fractions to the 4 printed decimals) and every
 per-threshold line of its printout."""
+
 from __future__ import annotations
 
 import json
@@ -14,7 +15,22 @@ from nodes.evaluator.offline import evaluate_kitti
 RUNS = ("ab3dmot_ego_off", "ab3dmot_ego_orbslam3")
 SETTINGS = ("3D_0.25", "3D_0.5", "3D_0.7", "2D_0.5")
 FAST = {("ab3dmot_ego_off", "3D_0.25"), ("ab3dmot_ego_orbslam3", "2D_0.5"), ("ab3dmot_ego_orbslam3", "3D_0.7")}
-LINE_COLUMNS = ("sMOTA", "MOTA", "MOTP", "MT", "ML", "IDS", "FRAG", "F1", "precision", "recall", "FAR", "TP", "FP", "FN")
+LINE_COLUMNS = (
+    "sMOTA",
+    "MOTA",
+    "MOTP",
+    "MT",
+    "ML",
+    "IDS",
+    "FRAG",
+    "F1",
+    "precision",
+    "recall",
+    "FAR",
+    "TP",
+    "FP",
+    "FN",
+)
 COUNTS = {"IDS", "FRAG", "TP", "FP", "FN"}
 
 

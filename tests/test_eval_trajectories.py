@@ -1,4 +1,5 @@
 """The vectorised trajectory metrics agree with a frame-by-frame walk of the documented rules."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -55,7 +56,11 @@ def test_matches_frame_by_frame_walk_on_random_trajectories():
             classes.append(cls)
         assert got.id_switches == want_ids
         assert got.fragmentations == want_frag
-        assert (got.mostly_tracked, got.partly_tracked, got.mostly_lost) == (classes.count("MT"), classes.count("PT"), classes.count("ML"))
+        assert (got.mostly_tracked, got.partly_tracked, got.mostly_lost) == (
+            classes.count("MT"),
+            classes.count("PT"),
+            classes.count("ML"),
+        )
         assert got.counted == sum(c is not None for c in classes)
 
 

@@ -3,6 +3,7 @@
 Boxes: ego boxes `x y z l w h yaw`; a result on the ground truth's box has IoU 1, one 1 m further
 along x has 3D IoU 3/5 (overlap 3 of length 4) and one 20 m away IoU 0. 2D boxes are 100 px tall
 unless a case needs otherwise."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,8 +19,16 @@ REFERENCE = EvalConfig.reference("3d", 0.25)
 
 
 def row(frame, track_id, obj_type="Car", x=10.0, bbox=(100.0, 100.0, 200.0, 200.0), score=1.0, truncated=0, occluded=0):
-    return dict(frame=frame, track_id=track_id, obj_type=obj_type, box=[x, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0],
-                bbox=bbox, score=score, truncated=truncated, occluded=occluded)
+    return dict(
+        frame=frame,
+        track_id=track_id,
+        obj_type=obj_type,
+        box=[x, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0],
+        bbox=bbox,
+        score=score,
+        truncated=truncated,
+        occluded=occluded,
+    )
 
 
 def objects(rows) -> Objects:
@@ -103,8 +112,10 @@ def test_neighbouring_classes_are_neither_missed_nor_false():
     m = evaluate({"0000": (1, gt, res)}).metrics["car"]
     # the van ground truth is ignored (unmatched, not FN); the unmatched van result is ignored (not FP)
     assert (m["TP"], m["FP"], m["FN"], m["GT_ignored"], m["TR_ignored"]) == (1, 0, 0, 1, 1)
-    ped = evaluate({"0000": (1, [row(0, 5, "Pedestrian"), row(0, 6, "Person_sitting", x=30.0)], [row(0, 15, "Person_sitting")])},
-                   categories=("pedestrian",)).metrics["pedestrian"]
+    ped = evaluate(
+        {"0000": (1, [row(0, 5, "Pedestrian"), row(0, 6, "Person_sitting", x=30.0)], [row(0, 15, "Person_sitting")])},
+        categories=("pedestrian",),
+    ).metrics["pedestrian"]
     # a person_sitting result on a pedestrian is a true positive; the sitting ground truth is ignored
     assert (ped["TP"], ped["FP"], ped["FN"], ped["GT_ignored"]) == (1, 0, 0, 1)
 
@@ -141,7 +152,13 @@ def test_empty_sequence_only_adds_frames():
 def test_class_without_ground_truth():
     res = [row(f, 20, "Cyclist") for f in range(3)]
     default = evaluate({"0000": (3, [], res)}, categories=("cyclist",)).metrics["cyclist"]
-    assert (default["FP"], default["TP"], default["FN"], default["GT_total"], default["n_thresholds"]) == (3, 0, 0, 0, 0)
+    assert (default["FP"], default["TP"], default["FN"], default["GT_total"], default["n_thresholds"]) == (
+        3,
+        0,
+        0,
+        0,
+        0,
+    )
     assert default["MOTA"] is None and default["recall"] is None and default["sAMOTA"] is None
     assert default["precision"] == 0.0
     reference = evaluate({"0000": (3, [], res)}, REFERENCE, categories=("cyclist",)).metrics["cyclist"]
@@ -164,8 +181,12 @@ def test_box_matched_in_an_earlier_pass_is_never_ignored_again_in_reference_mode
     region = row(0, -1, "DontCare", bbox=(600.0, 90.0, 720.0, 210.0))
     gt = [row(0, 1, x=0.0), row(0, 2, x=3.0), region, row(1, 3, x=0.0)]
     b_box = (610.0, 100.0, 700.0, 200.0)
-    res = [row(0, 10, x=1.0, score=3.0), row(0, 11, x=-2.0, score=2.0, bbox=b_box), row(0, 12, x=3.0, score=1.0),
-           row(1, 11, x=0.0, score=2.0)]
+    res = [
+        row(0, 10, x=1.0, score=3.0),
+        row(0, 11, x=-2.0, score=2.0, bbox=b_box),
+        row(0, 12, x=3.0, score=1.0),
+        row(1, 11, x=0.0, score=2.0),
+    ]
     default = evaluate({"0000": (2, gt, res)})
     reference = evaluate({"0000": (2, gt, res)}, REFERENCE)
     for ev in (default, reference):

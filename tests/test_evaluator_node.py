@@ -1,4 +1,5 @@
 """The evaluator node's frame bookkeeping, fed messages directly (its session is on a real hub)."""
+
 import time
 
 import numpy as np
@@ -15,15 +16,32 @@ def header(cls, frame: int, source: str) -> codecs.Header:
 
 
 def groundtruth(frame: int) -> codecs.GroundTruth:
-    return codecs.GroundTruth(header(codecs.GroundTruth, frame, "detector_replay"), ids=np.array([1]), boxes=CAR, classes=["Car"],
-                              truncation=np.zeros(1), occlusion=np.zeros(1), alpha=np.zeros(1), bbox2d=np.array([[0.0, 0.0, 50.0, 50.0]]),
-                              dontcare_bbox2d=np.zeros((0, 4)))
+    return codecs.GroundTruth(
+        header(codecs.GroundTruth, frame, "detector_replay"),
+        ids=np.array([1]),
+        boxes=CAR,
+        classes=["Car"],
+        truncation=np.zeros(1),
+        occlusion=np.zeros(1),
+        alpha=np.zeros(1),
+        bbox2d=np.array([[0.0, 0.0, 50.0, 50.0]]),
+        dontcare_bbox2d=np.zeros((0, 4)),
+    )
 
 
 def tracks(frame: int) -> codecs.Tracks:
-    return codecs.Tracks(header(codecs.Tracks, frame, "tracker"), ids=np.array([4]), boxes=CAR, velocities=np.zeros((1, 3)),
-                         scores=np.ones(1), classes=["Car"], hits=np.array([frame + 1]), time_since_update=np.zeros(1, dtype=np.int64),
-                         bbox2d=np.array([[0.0, 0.0, 50.0, 50.0]]), alpha=np.zeros(1))
+    return codecs.Tracks(
+        header(codecs.Tracks, frame, "tracker"),
+        ids=np.array([4]),
+        boxes=CAR,
+        velocities=np.zeros((1, 3)),
+        scores=np.ones(1),
+        classes=["Car"],
+        hits=np.array([frame + 1]),
+        time_since_update=np.zeros(1, dtype=np.int64),
+        bbox2d=np.array([[0.0, 0.0, 50.0, 50.0]]),
+        alpha=np.zeros(1),
+    )
 
 
 def end_of_stream(frames: int) -> codecs.EndOfStream:

@@ -6,6 +6,7 @@ import pytest
 
 from pipeline.errors import InputError
 from pipeline.formats import kitti
+from pipeline.formats.dataset import KittiLayout, read_detection_frames
 
 GOOD_ROW = "0,2,298.3125,165.1800,458.2292,293.4391,8.2981,1.9605,1.8137,4.7549,-4.5720,1.8435,13.5308,-2.1125,-1.7867"
 
@@ -33,9 +34,28 @@ def test_read_detections(tmp_path):
     dets = kitti.read_detections(path)
     assert len(dets) == 2 and list(dets.frame) == [0, 3] and list(dets.type_id) == [2, 1]
     assert dets.hwl[0].tolist() == [1.9605, 1.8137, 4.7549]
-    frames = kitti.detection_frames(dets, 5)
-    assert [len(f[0]) for f in frames] == [1, 0, 0, 1, 0]
-    np.testing.assert_allclose(frames[0][2][0], [-1.7867, 298.3125, 165.18, 458.2292, 293.4391])
+    rows = kitti.frame_rows(dets.frame, 5)
+    assert [list(r) for r in rows] == [[0], [], [], [1], []]
+    np.testing.assert_allclose(dets.bbox2d[0], [298.3125, 165.18, 458.2292, 293.4391])
+    assert dets.alpha[0] == -1.7867
+
+
+def test_detection_frames_merge_categories_in_order(tmp_path):
+    (tmp_path / "label_02").mkdir()
+    (tmp_path / "label_02" / "0000.txt").write_text("")
+    for category, type_id in (("Car", 2), ("Pedestrian", 1)):
+        folder = tmp_path / "detections" / f"pointrcnn_{category}"
+        folder.mkdir(parents=True)
+        (folder / "0000.txt").write_text(GOOD_ROW.replace("0,2,", f"1,{type_id},", 1) + "\n")
+    frames = read_detection_frames(KittiLayout(tmp_path), "0000", "pointrcnn", ["Pedestrian", "Car"], 3)
+    assert [f.classes for f in frames] == [[], ["Pedestrian", "Car"], []]
+    assert (
+        frames[1].boxes.shape == (2, 7)
+        and frames[1].bbox2d.shape == (2, 4)
+        and frames[1].alpha.tolist() == [-1.7867] * 2
+    )
+    with pytest.raises(InputError, match="beyond the sequence's 1 frames"):
+        read_detection_frames(KittiLayout(tmp_path), "0000", "pointrcnn", ["Car"], 1)
 
 
 @pytest.mark.parametrize(
@@ -58,7 +78,9 @@ def test_malformed_detection_rows_name_file_and_line(tmp_path, bad_row, message)
 
 def test_tracking_file_column_count(tmp_path):
     path = tmp_path / "0000.txt"
-    path.write_text("0 1 Car 0 0 -1 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1 0.5\n0 2 Car 0 0 -1 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1\n")
+    path.write_text(
+        "0 1 Car 0 0 -1 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1 0.5\n0 2 Car 0 0 -1 1 2 3 4 1.5 1.6 3.9 1 2 10 0.1\n"
+    )
     with pytest.raises(InputError, match=r"0000.txt:2: expected 18 fields"):
         kitti.read_tracking_file(path, results=True)
     table = kitti.read_tracking_file(path, results=False)
@@ -101,8 +123,11 @@ def test_track_cli_rejects_bad_detections_and_writes_nothing(tmp_path, kitti_roo
     lines[40] = ",".join(fields)
     (det_dir / "0002.txt").write_text("\n".join(lines) + "\n")
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "track", "--data", str(data), "--categories", "Car", "--out", str(out)],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mot3d.cli", "track", "--data", str(data), "--categories", "Car", "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2
     assert f"{det_dir / '0002.txt'}:41: column 'l' (box size) must be positive, found -1.5" in proc.stderr
     assert not out.exists()

@@ -36,7 +36,12 @@ def exact_overlaps(a, b):
 def test_agrees_with_exact_polygon_computation(seed):
     rng = np.random.default_rng(seed)
     a, b = random_boxes(rng, 25), random_boxes(rng, 30)
-    ours = {"iou3d": g.boxes_iou3d(a, b), "giou3d": g.boxes_giou3d(a, b), "iou_bev": g.boxes_iou_bev(a, b), "giou_bev": g.boxes_giou_bev(a, b)}
+    ours = {
+        "iou3d": g.boxes_iou3d(a, b),
+        "giou3d": g.boxes_giou3d(a, b),
+        "iou_bev": g.boxes_iou_bev(a, b),
+        "giou_bev": g.boxes_giou_bev(a, b),
+    }
     overlapping = 0
     for i in range(len(a)):
         for j in range(len(b)):

@@ -1,4 +1,5 @@
 """The simulated spinning LiDAR and the velodyne scan files."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -116,7 +117,12 @@ def test_occlusion_levels_from_ray_counts():
     c, s = np.cos(yaw), np.sin(yaw)
 
     def parked(actor_id, ahead, left):
-        return Actor(actor_id, "Car", (4.2, 1.8, 1.5), Trajectory.stationary(x0 + c * ahead - s * left, y0 + s * ahead + c * left, yaw))
+        return Actor(
+            actor_id,
+            "Car",
+            (4.2, 1.8, 1.5),
+            Trajectory.stationary(x0 + c * ahead - s * left, y0 + s * ahead + c * left, yaw),
+        )
 
     # 0: in plain view; 1: right behind it (hidden); 2: half hidden behind 0; 3: beyond the range
     actors = (parked(0, 12.0, 0.0), parked(1, 20.0, 0.0), parked(2, 24.0, 1.6), parked(3, 200.0, 0.0))
@@ -181,7 +187,14 @@ def test_synth_sequence_scans_sample_the_scene_the_writer_labels(tmp_path):
     config = SynthConfig(frames=3)
     total = write_sequence_scans(tmp_path, config, seed=5, name="0000", config=SMALL)
     files = sorted((tmp_path / "velodyne" / "0000").iterdir())
-    assert [f.name for f in files] == ["000000.bin", "000000.time.npy", "000001.bin", "000001.time.npy", "000002.bin", "000002.time.npy"]
+    assert [f.name for f in files] == [
+        "000000.bin",
+        "000000.time.npy",
+        "000001.bin",
+        "000001.time.npy",
+        "000002.bin",
+        "000002.time.npy",
+    ]
     points, times = velodyne.read_scan(files[2])
     expected = LidarSimulator(synthesize(config, seed=5).scene, SMALL, seed=5).scan(0.1)
     assert np.array_equal(points, expected.points) and np.array_equal(times, expected.times)

@@ -1,5 +1,6 @@
 """The live monitor: its state and view, a killed node shown dead within a second over a real
 hub, and `mot3d monitor --once` on a live `mot3d run`."""
+
 from __future__ import annotations
 
 import json
@@ -10,11 +11,11 @@ import time
 
 import pytest
 from rich.console import Console
-
-from pipeline import bus, codecs
-from pipeline.commands.monitor import BusFeed
-from pipeline.monitor import MonitorState, render
 from test_record_support import REPO, Processes, hub, wait_alive
+
+from mot3d.commands.monitor import BusFeed
+from mot3d.monitor_view import MonitorState, render
+from pipeline import bus, codecs
 
 
 def header(cls, source: str, stream: str = bus.RUN_STREAM, frame: int = -1, stamp_ns: int = 0) -> codecs.Header:
@@ -22,15 +23,43 @@ def header(cls, source: str, stream: str = bus.RUN_STREAM, frame: int = -1, stam
 
 
 def metrics(frames: int) -> codecs.Metrics:
-    car = {"sAMOTA": 0.9, "AMOTA": 0.4, "AMOTP": 0.7, "MOTA": 0.85, "MOTP": 0.76, "IDS": 2, "FRAG": 5, "FP": 10, "FN": 20}
-    return codecs.Metrics(header(codecs.Metrics, "evaluator"), final=False, iou="3d", threshold=0.25, frames_evaluated={"0000": frames},
-                          frames_without_tracks={"0000": 1}, classes={"car": car})
+    car = {
+        "sAMOTA": 0.9,
+        "AMOTA": 0.4,
+        "AMOTP": 0.7,
+        "MOTA": 0.85,
+        "MOTP": 0.76,
+        "IDS": 2,
+        "FRAG": 5,
+        "FP": 10,
+        "FN": 20,
+    }
+    return codecs.Metrics(
+        header(codecs.Metrics, "evaluator"),
+        final=False,
+        iou="3d",
+        threshold=0.25,
+        frames_evaluated={"0000": frames},
+        frames_without_tracks={"0000": 1},
+        classes={"car": car},
+    )
 
 
 def health(node: str, dropped: int = 0) -> codecs.Health:
-    return codecs.Health(header(codecs.Health, node), node=node, pid=123, restarts=0, uptime_s=3.0, state="running",
-                         received={"mot3d.detections": 7}, published={"mot3d.tracks": 7}, rejected={"not_msgpack": 1}, gaps={},
-                         publisher_resets={}, extra={"dropped": dropped})
+    return codecs.Health(
+        header(codecs.Health, node),
+        node=node,
+        pid=123,
+        restarts=0,
+        uptime_s=3.0,
+        state="running",
+        received={"mot3d.detections": 7},
+        published={"mot3d.tracks": 7},
+        rejected={"not_msgpack": 1},
+        gaps={},
+        publisher_resets={},
+        extra={"dropped": dropped},
+    )
 
 
 def text_of(renderable) -> str:
@@ -59,8 +88,19 @@ def test_state_snapshot_and_view():
     assert snap["streams"]["0000"]["frames_evaluated"] == 40 and snap["streams"]["0000"]["frames_without_tracks"] == 1
     assert snap["streams"]["0000"]["fps"] == pytest.approx(11.0)
     assert snap["streams"]["0000"]["latency_p50_ms"] == pytest.approx(5.0)
-    assert snap["nodes"]["evaluator"] == {"alive": True, "state": "running", "pid": 123, "restarts": 0, "uptime_s": 3.0, "received": 7,
-                                          "published": 7, "dropped": 3, "rejected": 1, "gaps": 0, "health_age_s": 1.0}
+    assert snap["nodes"]["evaluator"] == {
+        "alive": True,
+        "state": "running",
+        "pid": 123,
+        "restarts": 0,
+        "uptime_s": 3.0,
+        "received": 7,
+        "published": 7,
+        "dropped": 3,
+        "rejected": 1,
+        "gaps": 0,
+        "health_age_s": 1.0,
+    }
     state.on_alive("tracker", False)
     text = text_of(render(state.snapshot(now=1.0)))
     assert "85.00" in text and "76.00" in text  # MOTA, MOTP in %
@@ -104,14 +144,55 @@ def test_a_killed_node_is_shown_dead_within_a_second(tmp_path):
 @pytest.mark.pipeline
 def test_monitor_once_prints_the_running_metrics_of_a_live_run(tmp_path, kitti_root):
     endpoint = bus.free_endpoint()
-    run = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "run", "--data", str(kitti_root), "--seqs", "0000,0003", "--rate", "40",
-                            "--out", str(tmp_path / "run"), "--endpoint", endpoint, "--quiet"], cwd=REPO, stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True)
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mot3d.cli",
+            "run",
+            "--data",
+            str(kitti_root),
+            "--seqs",
+            "0000,0003",
+            "--rate",
+            "40",
+            "--out",
+            str(tmp_path / "run"),
+            "--endpoint",
+            endpoint,
+            "--quiet",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
-        out = subprocess.run([sys.executable, "-m", "pipeline.cli", "monitor", "--once", "--json", "--endpoint", endpoint, "--timeout", "20"],
-                             capture_output=True, text=True, cwd=REPO, timeout=60)
-        text = subprocess.run([sys.executable, "-m", "pipeline.cli", "monitor", "--once", "--stream", "0000", "--endpoint", endpoint],
-                              capture_output=True, text=True, cwd=REPO, timeout=60)
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "mot3d.cli",
+                "monitor",
+                "--once",
+                "--json",
+                "--endpoint",
+                endpoint,
+                "--timeout",
+                "20",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=REPO,
+            timeout=60,
+        )
+        text = subprocess.run(
+            [sys.executable, "-m", "mot3d.cli", "monitor", "--once", "--stream", "0000", "--endpoint", endpoint],
+            capture_output=True,
+            text=True,
+            cwd=REPO,
+            timeout=60,
+        )
         assert run.wait(60) == 0, run.stdout.read()
     finally:
         if run.poll() is None:
@@ -124,6 +205,13 @@ def test_monitor_once_prints_the_running_metrics_of_a_live_run(tmp_path, kitti_r
     evaluated = snap["streams"]["0000"]["frames_evaluated"]
     assert 0 < evaluated < 154
     assert snap["streams"]["0000"]["tracks_seen"] > 0 and snap["streams"]["0000"]["latency_p50_ms"] > 0
-    assert {"detector_replay", "tracker", "evaluator"} <= {n for n, s in snap["nodes"].items() if s["alive"] and s["pid"]}
+    assert {"detector_replay", "tracker", "evaluator"} <= {
+        n for n, s in snap["nodes"].items() if s["alive"] and s["pid"]
+    }
     assert text.returncode == 0, text.stderr
-    assert "running metrics" in text.stdout and "car" in text.stdout and "0000" in text.stdout and "0003" not in text.stdout
+    assert (
+        "running metrics" in text.stdout
+        and "car" in text.stdout
+        and "0000" in text.stdout
+        and "0003" not in text.stdout
+    )

@@ -1,6 +1,7 @@
 """KISS-ICP ego poses on data in the KITTI velodyne layout: the frame conversion LiDAR -> boxes'
 frame (replay publishes the extrinsic, the ego_motion node conjugates), checked against the
 synthetic ground-truth poses."""
+
 from __future__ import annotations
 
 import json
@@ -9,13 +10,13 @@ import sys
 
 import numpy as np
 import pytest
+from test_ego_motion_node import RecordingBus
 
 from nodes.detector_replay.node import Replay, ReplayConfig, load_frames
 from nodes.ego_motion.node import EgoMotionNode, EgoMotionNodeConfig, in_ego_frame
 from pipeline import codecs
 from pipeline.formats import kitti
 from pipeline.formats.dataset import KittiLayout
-from test_ego_motion_node import RecordingBus
 
 TURN_FRAMES = 80  # the default scene's first 90-degree turn ends at about frame 80
 TURN_START = 35
@@ -31,8 +32,12 @@ class ReplayBus(RecordingBus):
 @pytest.fixture(scope="module")
 def lidar_data(tmp_path_factory):
     root = tmp_path_factory.mktemp("lidar") / "data"
-    done = subprocess.run([sys.executable, "-m", "pipeline.cli", "synth", "--out", str(root), "--frames", str(TURN_FRAMES), "--lidar"],
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-m", "mot3d.cli", "synth", "--out", str(root), "--frames", str(TURN_FRAMES), "--lidar"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     return root
 
@@ -84,8 +89,10 @@ def test_kiss_icp_poses_in_the_box_frame_agree_with_the_ground_truth(lidar_data)
     path = np.sum(np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1))
     end_error = np.linalg.norm(estimated[-1, :3, 3] - truth[-1, :3, 3])
     assert end_error < 0.015 * path  # KISS-ICP's drift (measured: 0.69 m of 66 m, most of it in the first frames)
-    rotation_error = [np.degrees(np.arccos(np.clip((np.trace(e.T @ t) - 1.0) / 2.0, -1, 1)))
-                      for e, t in zip(estimated[:, :3, :3], truth[:, :3, :3])]
+    rotation_error = [
+        np.degrees(np.arccos(np.clip((np.trace(e.T @ t) - 1.0) / 2.0, -1, 1)))
+        for e, t in zip(estimated[:, :3, :3], truth[:, :3, :3])
+    ]
     assert max(rotation_error) < 0.5
 
 
@@ -116,7 +123,7 @@ def test_a_version_1_point_cloud_still_decodes():
 
 
 def run_cli(*argv, timeout=180):
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *argv], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "mot3d.cli", *argv], capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.mark.pipeline
@@ -158,12 +165,18 @@ def test_mot3d_run_with_kiss_icp_needs_the_velodyne_folder(tmp_path):
 def test_bench_ego_tracking_reports_the_three_pose_sources_per_class(tmp_path):
     done = run_cli("bench", "ego", "--tracking", "--frames", "30", "--out", str(tmp_path), timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
-    rows = {line.split()[0]: line.split() for line in done.stdout.splitlines() if line.split()[:1] in (["car"], ["pedestrian"], ["cyclist"])}
+    rows = {
+        line.split()[0]: line.split()
+        for line in done.stdout.splitlines()
+        if line.split()[:1] in (["car"], ["pedestrian"], ["cyclist"])
+    }
     assert set(rows) == {"car", "pedestrian", "cyclist"}
     for cls, row in rows.items():
         kiss, truth, none = (float(v) for v in row[1:4])
-        metrics = {ego: json.loads((tmp_path / ego / "metrics.json").read_text())[cls]["sAMOTA"]
-                   for ego in ("kiss-icp", "orbslam3", "none")}
+        metrics = {
+            ego: json.loads((tmp_path / ego / "metrics.json").read_text())[cls]["sAMOTA"]
+            for ego in ("kiss-icp", "orbslam3", "none")
+        }
         assert (kiss, truth, none) == tuple(round(100 * metrics[e], 2) for e in ("kiss-icp", "orbslam3", "none"))
         assert float(row[4]) == pytest.approx(kiss - truth, abs=0.011)
     assert "targets:" in done.stdout

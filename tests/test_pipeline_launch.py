@@ -1,5 +1,6 @@
 """The launcher: launch-file checks, `mot3d launch` with prefixed logs, restart limit and exit
 codes, Ctrl-C; and the pipeline with ego-motion compensation (reference mode) over the bus."""
+
 from __future__ import annotations
 
 import os
@@ -12,9 +13,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.cli import main as mot3d
+from mot3d.cli import main as mot3d
+from mot3d.dataset_run import RunOptions, run_dataset, tracks_text
 from pipeline.errors import InputError
-from pipeline.kitti_pipeline import PipelineOptions, run_pipeline, tracks_text
 from pipeline.launcher import load_launch_file
 
 REPO = Path(__file__).resolve().parents[1]
@@ -33,14 +34,17 @@ def test_the_example_launch_files_are_valid():
     assert files["kitti_ego_orbslam3.yaml"].nodes[1].args["ego"] == "orbslam3"
 
 
-@pytest.mark.parametrize("config, message", [
-    ({"nodes": [{"node": "tracker", "colour": 1}]}, "unknown key(s) colour in nodes[0]"),
-    ({"nodes": [{"node": "teleporter"}]}, "unknown node type(s) teleporter"),
-    ({"nodes": [{"node": "tracker"}, {"node": "tracker"}]}, "node names must be unique: tracker"),
-    ({"nodes": []}, "'nodes' must be a non-empty list"),
-    ({"hub": "x", "nodes": [{"node": "tracker"}]}, "unknown key(s) hub in launch file"),
-    ("nodes: [\n  - {node: tracker\n", "not valid YAML"),
-])
+@pytest.mark.parametrize(
+    "config, message",
+    [
+        ({"nodes": [{"node": "tracker", "colour": 1}]}, "unknown key(s) colour in nodes[0]"),
+        ({"nodes": [{"node": "teleporter"}]}, "unknown node type(s) teleporter"),
+        ({"nodes": [{"node": "tracker"}, {"node": "tracker"}]}, "node names must be unique: tracker"),
+        ({"nodes": []}, "'nodes' must be a non-empty list"),
+        ({"hub": "x", "nodes": [{"node": "tracker"}]}, "unknown key(s) hub in launch file"),
+        ("nodes: [\n  - {node: tracker\n", "not valid YAML"),
+    ],
+)
 def test_bad_launch_files_name_the_problem(tmp_path, config, message):
     path = write(tmp_path, config)
     with pytest.raises(InputError) as err:
@@ -49,18 +53,32 @@ def test_bad_launch_files_name_the_problem(tmp_path, config, message):
 
 
 def launch(tmp_path: Path, config: dict) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "pipeline.cli", "launch", str(write(tmp_path, config))], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "mot3d.cli", "launch", str(write(tmp_path, config))],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
 
 
 @pytest.mark.pipeline
 def test_launch_runs_the_nodes_with_prefixed_logs(kitti_root, tmp_path):
-    config = {"endpoint": "auto", "log_dir": str(tmp_path / "logs"), "nodes": [
-        {"name": "evaluator", "node": "evaluator", "args": {"period": 0.2}},
-        {"name": "tracker", "node": "tracker"},
-        {"name": "detector_replay", "node": "detector_replay", "max_restarts": 0,
-         "args": {"data": str(kitti_root), "seqs": "0017", "wait_for": "tracker,evaluator"}},
-    ]}
+    config = {
+        "endpoint": "auto",
+        "log_dir": str(tmp_path / "logs"),
+        "nodes": [
+            {"name": "evaluator", "node": "evaluator", "args": {"period": 0.2}},
+            {"name": "tracker", "node": "tracker"},
+            {
+                "name": "detector_replay",
+                "node": "detector_replay",
+                "max_restarts": 0,
+                "args": {"data": str(kitti_root), "seqs": "0017", "wait_for": "tracker,evaluator"},
+            },
+        ],
+    }
     proc = launch(tmp_path, config)
     out, _ = proc.communicate(timeout=90)
     assert proc.returncode == 0, out
@@ -72,10 +90,18 @@ def test_launch_runs_the_nodes_with_prefixed_logs(kitti_root, tmp_path):
 
 @pytest.mark.pipeline
 def test_a_node_that_keeps_failing_is_restarted_up_to_its_limit_then_the_launch_fails(tmp_path):
-    config = {"endpoint": "auto", "nodes": [
-        {"name": "tracker", "node": "tracker"},
-        {"name": "broken", "node": "detector_replay", "max_restarts": 1, "args": {"data": str(tmp_path / "missing")}},
-    ]}
+    config = {
+        "endpoint": "auto",
+        "nodes": [
+            {"name": "tracker", "node": "tracker"},
+            {
+                "name": "broken",
+                "node": "detector_replay",
+                "max_restarts": 1,
+                "args": {"data": str(tmp_path / "missing")},
+            },
+        ],
+    }
     proc = launch(tmp_path, config)
     out, _ = proc.communicate(timeout=90)
     assert proc.returncode == 1, out
@@ -87,7 +113,10 @@ def test_a_node_that_keeps_failing_is_restarted_up_to_its_limit_then_the_launch_
 
 @pytest.mark.pipeline
 def test_ctrl_c_stops_every_node(tmp_path):
-    config = {"endpoint": "auto", "nodes": [{"name": "tracker", "node": "tracker"}, {"name": "evaluator", "node": "evaluator"}]}
+    config = {
+        "endpoint": "auto",
+        "nodes": [{"name": "tracker", "node": "tracker"}, {"name": "evaluator", "node": "evaluator"}],
+    }
     proc = launch(tmp_path, config)
     lines = []
     deadline = time.monotonic() + 60
@@ -105,10 +134,26 @@ def test_ctrl_c_stops_every_node(tmp_path):
 
 @pytest.mark.pipeline
 def test_ego_compensated_reference_tracks_over_the_bus_equal_mot3d_track(kitti_root, tmp_path):
-    assert mot3d(["track", "--data", str(kitti_root), "--seqs", "0017", "--ego", "orbslam3", "--mode", "reference",
-                  "--out", str(tmp_path / "offline")]) == 0
-    options = PipelineOptions(data=str(kitti_root), seqs=["0017"], ego="orbslam3", mode="reference", evaluate=False)
-    result = run_pipeline(options, echo=False)
+    assert (
+        mot3d(
+            [
+                "track",
+                "--data",
+                str(kitti_root),
+                "--seqs",
+                "0017",
+                "--ego",
+                "orbslam3",
+                "--mode",
+                "reference",
+                "--out",
+                str(tmp_path / "offline"),
+            ]
+        )
+        == 0
+    )
+    options = RunOptions(data=str(kitti_root), seqs=["0017"], ego="orbslam3", mode="reference", evaluate=False)
+    result = run_dataset(options, echo=False)
     assert result.exit_code == 0
     frames = {t.header.frame: t for t in result.collector.tracks()}
     assert len(frames) == 145

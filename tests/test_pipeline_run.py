@@ -1,5 +1,6 @@
 """The streaming pipeline end to end: real node processes over a real Zenoh hub on 127.0.0.1,
 on two shared KITTI train sequences, compared with the offline `mot3d track` and `mot3d eval`."""
+
 from __future__ import annotations
 
 import json
@@ -12,14 +13,14 @@ import time
 import numpy as np
 import pytest
 
+from mot3d.cli import main as mot3d
+from mot3d.dataset_run import RunOptions, run_dataset
 from nodes.evaluator.config import EvalConfig
 from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.loading import load_ground_truth, load_results
 from nodes.evaluator.offline import evaluate_kitti
 from nodes.evaluator.report import json_ready
 from pipeline import bus, codecs
-from pipeline.cli import main as mot3d
-from pipeline.kitti_pipeline import PipelineOptions, run_pipeline
 
 pytestmark = pytest.mark.pipeline
 
@@ -36,14 +37,33 @@ def offline_tracks(kitti_root, tmp_path_factory):
 
 
 def offline_metrics(kitti_root, results_dir) -> dict:
-    evaluation = evaluate_kitti(kitti_root, results_dir, SEQS, ("car", "pedestrian", "cyclist"), EvalConfig.from_mode("default"))
+    evaluation = evaluate_kitti(
+        kitti_root, results_dir, SEQS, ("car", "pedestrian", "cyclist"), EvalConfig.from_mode("default")
+    )
     return json.loads(json.dumps(json_ready(evaluation)))
 
 
 def test_mot3d_run_equals_offline_track_and_eval(kitti_root, offline_tracks, tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", "--data", str(kitti_root), "--seqs", ",".join(SEQS),
-                           "--out", str(out), "--quiet"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mot3d.cli",
+            "run",
+            "--data",
+            str(kitti_root),
+            "--seqs",
+            ",".join(SEQS),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for seq in SEQS:
         streamed = (out / "data_0" / f"{seq}.txt").read_text()
@@ -78,9 +98,14 @@ def _alive(pid: int) -> bool:
 @pytest.fixture(scope="module")
 def paced_run(kitti_root, tmp_path_factory):
     """The pipeline at 400 frames/s with metrics every 0.2 s, every message on the bus recorded."""
-    options = PipelineOptions(data=str(kitti_root), seqs=SEQS, rate=400.0, metrics_period=0.2,
-                              log_dir=str(tmp_path_factory.mktemp("paced") / "logs"))
-    result = run_pipeline(options, echo=False, record_all=True)
+    options = RunOptions(
+        data=str(kitti_root),
+        seqs=SEQS,
+        rate=400.0,
+        metrics_period=0.2,
+        log_dir=str(tmp_path_factory.mktemp("paced") / "logs"),
+    )
+    result = run_dataset(options, echo=False, record_all=True)
     assert result.exit_code == 0, result.launcher.events
     return result
 
@@ -88,7 +113,7 @@ def paced_run(kitti_root, tmp_path_factory):
 def test_every_published_message_matches_its_schema(paced_run):
     seen = {}
     for kind in ("all", "health", "metrics"):
-        for _, key, payload in paced_run.collector.received[kind]:
+        for _, _key, payload in paced_run.collector.received[kind]:
             obj = codecs.unpack(payload)
             codecs.validate_against_schema(obj)
             name = obj["header"]["schema"]
@@ -134,8 +159,8 @@ def test_killed_tracker_is_restarted_and_the_gap_shows(kitti_root, offline_track
             time.sleep(0.01)
         os.kill(launcher.pid("tracker"), signal.SIGKILL)
 
-    options = PipelineOptions(data=str(kitti_root), seqs=SEQS, rate=100.0, log_dir=str(tmp_path / "logs"))
-    result = run_pipeline(options, echo=False, on_start=kill_tracker_mid_stream)
+    options = RunOptions(data=str(kitti_root), seqs=SEQS, rate=100.0, log_dir=str(tmp_path / "logs"))
+    result = run_dataset(options, echo=False, on_start=kill_tracker_mid_stream)
     assert result.exit_code == 0, result.launcher.events
     assert result.launcher.children["tracker"].restarts == 1
     assert any(e.startswith("tracker exited with code -9: restarting") for e in result.launcher.events)
@@ -187,15 +212,23 @@ def malformed(good: codecs.Message, reason: str) -> bytes:
 
 def intruder_messages() -> dict[str, codecs.Message]:
     """A valid detections and ground-truth message of one object, the base of the malformed ones."""
+
     def header(cls):
         return codecs.Header(cls.SCHEMA, 1, "0000", 5, time.time_ns(), 0, "intruder", "ego")
 
     one = dict(boxes=np.ones((1, 7)), classes=["Car"])
     return {
         bus.detections_key("0000", "pointrcnn"): codecs.Detections(header(codecs.Detections), scores=np.ones(1), **one),
-        bus.groundtruth_key("0000"): codecs.GroundTruth(header(codecs.GroundTruth), ids=np.array([7]), truncation=np.zeros(1),
-                                                        occlusion=np.zeros(1), alpha=np.zeros(1), bbox2d=np.ones((1, 4)),
-                                                        dontcare_bbox2d=np.zeros((0, 4)), **one),
+        bus.groundtruth_key("0000"): codecs.GroundTruth(
+            header(codecs.GroundTruth),
+            ids=np.array([7]),
+            truncation=np.zeros(1),
+            occlusion=np.zeros(1),
+            alpha=np.zeros(1),
+            bbox2d=np.ones((1, 4)),
+            dontcare_bbox2d=np.zeros((0, 4)),
+            **one,
+        ),
     }
 
 
@@ -212,8 +245,8 @@ def test_malformed_payloads_are_logged_counted_and_skipped(kitti_root, offline_t
                 sent.append((key, reason))
         session.close()
 
-    options = PipelineOptions(data=str(kitti_root), seqs=SEQS, rate=200.0, log_dir=str(tmp_path / "logs"))
-    result = run_pipeline(options, echo=False, on_start=inject)
+    options = RunOptions(data=str(kitti_root), seqs=SEQS, rate=200.0, log_dir=str(tmp_path / "logs"))
+    result = run_dataset(options, echo=False, on_start=inject)
     assert result.exit_code == 0, result.launcher.events
     assert len(sent) == 2 * len(MALFORMED)
     health = result.collector.final_health()

@@ -1,5 +1,6 @@
 """The recorder: MCAP layout, self-contained schemas, truncated files, and real recorder processes
 over a Zenoh hub on loopback (everything recorded; a SIGKILLed recorder leaves a readable prefix)."""
+
 from __future__ import annotations
 
 import json
@@ -11,11 +12,11 @@ import time
 import jsonschema
 import numpy as np
 import pytest
+from test_record_support import REPO, Processes, hub, recorded_payloads, wait_alive, wait_until
 
 from nodes.recorder.mcap_writer import RecordingWriter, WriterConfig
 from pipeline import bus, codecs
 from pipeline.mcap_io import Recording, bundled_schema, summarize
-from test_record_support import REPO, Processes, hub, recorded_payloads, wait_alive, wait_until
 
 
 def detections(stream: str, frame: int, seq: int, n: int = 3) -> codecs.Detections:
@@ -79,7 +80,7 @@ def test_truncated_file_reads_up_to_the_last_complete_chunk(tmp_path):
         recording = Recording(tmp_path / "cut.mcap")
         got = [m.data for m in recording.messages()]
         assert recording.truncated
-        assert got == whole[:len(got)]
+        assert got == whole[: len(got)]
         assert len(got) >= expected
 
 
@@ -98,7 +99,9 @@ def test_summary_counts_missing_duplicate_and_reset_sequence_numbers(tmp_path):
 def test_record_info_names_a_file_that_is_not_mcap(tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")
-    out = subprocess.run([sys.executable, "-m", "pipeline.cli", "record", "--info", str(bad)], capture_output=True, text=True, cwd=REPO)
+    out = subprocess.run(
+        [sys.executable, "-m", "mot3d.cli", "record", "--info", str(bad)], capture_output=True, text=True, cwd=REPO
+    )
     assert out.returncode == 2
     assert f"{bad}: not an MCAP file" in out.stderr
 
@@ -117,7 +120,9 @@ def publish_frames(session, n_frames: int, streams=("0000", "0001"), points: int
                 header = codecs.Header(codecs.PointCloud.SCHEMA, 1, s, f, time.time_ns(), 0, "lidar", "velodyne")
                 items.append((bus.points_key(s), codecs.PointCloud(header, np.zeros((points, 4), np.float32))))
             for key, message in items:
-                publisher = publishers.get(key) or publishers.setdefault(key, bus.Publisher(session, key, reliable=True))
+                publisher = publishers.get(key) or publishers.setdefault(
+                    key, bus.Publisher(session, key, reliable=True)
+                )
                 sent.setdefault(key, []).append(publisher.put(message))
     return sent
 
@@ -133,7 +138,9 @@ def test_recorder_process_records_every_message(tmp_path):
             session = bus.open_client(endpoint)
             sent = publish_frames(session, 300, points=20_000)
             session.close()
-            wait_until(lambda: "recorded" in procs.log("recorder") or out.stat().st_size > 0, 10, "the recorder's first flush")
+            wait_until(
+                lambda: "recorded" in procs.log("recorder") or out.stat().st_size > 0, 10, "the recorder's first flush"
+            )
             time.sleep(0.5)
             procs.stop("recorder")
     finally:
@@ -176,10 +183,14 @@ def test_sigkilled_recorder_leaves_a_readable_prefix(tmp_path):
     got = [m.data for m in recording.messages() if m.topic == key]
     assert recording.truncated
     assert 500 < len(got) <= 2001
-    assert got == sent[:len(got)]
+    assert got == sent[: len(got)]
 
-    info = subprocess.run([sys.executable, "-m", "pipeline.cli", "record", "--info", str(out), "--json"], capture_output=True,
-                          text=True, cwd=REPO)
+    info = subprocess.run(
+        [sys.executable, "-m", "mot3d.cli", "record", "--info", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+    )
     assert info.returncode == 0, info.stderr
     report = json.loads(info.stdout)
     assert report["truncated"] is True

@@ -1,5 +1,6 @@
 """`mot3d run` records by default: every message of the run is in OUT/recording.mcap — per publisher
 complete sequence numbers, no duplicates, as many messages as each node says it published."""
+
 from __future__ import annotations
 
 import json
@@ -8,10 +9,10 @@ import sys
 from collections import Counter
 
 import pytest
-
-from pipeline.mcap_io import Recording, peek_header, summarize
 from test_record_support import REPO, recorded
 from test_replay import track_file
+
+from pipeline.mcap_io import Recording, peek_header, summarize
 
 SEQS = ("0000", "0003")
 
@@ -19,8 +20,25 @@ SEQS = ("0000", "0003")
 @pytest.mark.pipeline
 def test_mot3d_run_records_every_message(tmp_path, kitti_root):
     out = tmp_path / "run"
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", "--data", str(kitti_root), "--seqs", ",".join(SEQS), "--out", str(out),
-                          "--quiet"], capture_output=True, text=True, cwd=REPO, timeout=180)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mot3d.cli",
+            "run",
+            "--data",
+            str(kitti_root),
+            "--seqs",
+            ",".join(SEQS),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=180,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     recording = out / "recording.mcap"
     summary = summarize(recording)
@@ -44,5 +62,7 @@ def test_mot3d_run_records_every_message(tmp_path, kitti_root):
     # the recorded tracks are the tracks of the run's result files, and the final metrics its metrics.json
     for seq in SEQS:
         assert track_file(recording, seq) == (out / "data_0" / f"{seq}.txt").read_text()
-    (final,) = [m for t, m in recorded(recording, "mot/@metrics/evaluator") if t == "mot/@metrics/evaluator" and m.final]
+    (final,) = [
+        m for t, m in recorded(recording, "mot/@metrics/evaluator") if t == "mot/@metrics/evaluator" and m.final
+    ]
     assert final.classes == json.loads((out / "metrics.json").read_text())

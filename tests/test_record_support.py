@@ -1,5 +1,6 @@
 """Helpers (no tests) for the recording, replay, swap and monitor tests: a real Zenoh hub on a
 free loopback port, node processes started with `python -m`, and reading recordings."""
+
 from __future__ import annotations
 
 import os
@@ -75,12 +76,13 @@ def wait_alive(endpoint: str, names: list[str], timeout: float = 30.0) -> None:
         probe.close()
 
 
-
-
 def recorded(path: Path, topic_prefix: str = "") -> list:
     """(topic, decoded message) of every recorded message whose topic starts with the prefix."""
-    return [(m.topic, codecs.decode(codecs.MESSAGE_TYPES[m.schema_name], m.data)) for m in Recording(path).messages()
-            if m.topic.startswith(topic_prefix)]
+    return [
+        (m.topic, codecs.decode(codecs.MESSAGE_TYPES[m.schema_name], m.data))
+        for m in Recording(path).messages()
+        if m.topic.startswith(topic_prefix)
+    ]
 
 
 def recorded_payloads(path: Path, topic_prefix: str = "") -> list[tuple[str, bytes]]:

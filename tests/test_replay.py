@@ -1,5 +1,6 @@
 """`mot3d replay`: options, timing, and the regression workflow — a recorded run's detections
 replayed into a fresh tracker give byte-identical tracks (real processes over a Zenoh hub)."""
+
 from __future__ import annotations
 
 import argparse
@@ -8,13 +9,13 @@ import sys
 import time
 
 import pytest
-
-from nodes.recorder.mcap_writer import RecordingWriter
-from pipeline.mcap_io import Recording
-from pipeline import bus, codecs
-from pipeline.commands.replay import KeyFilter, parse_rate, parse_remap, remapped
 from test_record import detections
 from test_record_support import REPO, Processes, hub, recorded, recorded_payloads, wait_alive
+
+from mot3d.commands.replay import KeyFilter, parse_rate, parse_remap, remapped
+from nodes.recorder.mcap_writer import RecordingWriter
+from pipeline import codecs
+from pipeline.mcap_io import Recording
 
 SEQS = "0000,0003"
 
@@ -25,7 +26,10 @@ def test_options():
     for bad in ("0", "-1", "fast"):
         with pytest.raises(argparse.ArgumentTypeError):
             parse_rate(bad)
-    assert parse_remap("mot/0000/detections/a=mot/0000/detections/b/") == ("mot/0000/detections/a", "mot/0000/detections/b")
+    assert parse_remap("mot/0000/detections/a=mot/0000/detections/b/") == (
+        "mot/0000/detections/a",
+        "mot/0000/detections/b",
+    )
     with pytest.raises(argparse.ArgumentTypeError):
         parse_remap("no-equals-sign")
     rules = [("mot/0000/detections/a", "mot/0000/detections/b")]
@@ -55,9 +59,25 @@ def test_replay_keeps_timing_scaled_and_remaps_keys(tmp_path, rate, min_s, max_s
         with hub() as endpoint:
             procs.node("recorder", "recorder", endpoint, "--out", str(tmp_path / "out.mcap"))
             wait_alive(endpoint, ["recorder"])
-            out = subprocess.run([sys.executable, "-m", "pipeline.cli", "replay", str(tmp_path / "in.mcap"), "--rate", rate,
-                                  "--remap", "mot/0000/detections/a=mot/0000/detections/b", "--endpoint", endpoint],
-                                 capture_output=True, text=True, cwd=REPO, timeout=60)
+            out = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "mot3d.cli",
+                    "replay",
+                    str(tmp_path / "in.mcap"),
+                    "--rate",
+                    rate,
+                    "--remap",
+                    "mot/0000/detections/a=mot/0000/detections/b",
+                    "--endpoint",
+                    endpoint,
+                ],
+                capture_output=True,
+                text=True,
+                cwd=REPO,
+                timeout=60,
+            )
             assert out.returncode == 0, out.stderr
             assert "replayed 21 messages" in out.stdout
             time.sleep(0.3)
@@ -78,20 +98,65 @@ def test_replayed_detections_give_byte_identical_tracks_and_identical_metrics(tm
     first, second = Processes(tmp_path), Processes(tmp_path / "run2")
     try:
         with hub() as endpoint:
-            first.node("recorder", "recorder", endpoint, "--out", str(original), "--until-gone", "tracker,evaluator", "--linger", "0.3")
+            first.node(
+                "recorder",
+                "recorder",
+                endpoint,
+                "--out",
+                str(original),
+                "--until-gone",
+                "tracker,evaluator",
+                "--linger",
+                "0.3",
+            )
             first.node("evaluator", "evaluator", endpoint)
             first.node("tracker", "tracker", endpoint)
-            first.node("detector_replay", "detector_replay", endpoint, "--data", str(kitti_root), "--seqs", SEQS,
-                       "--wait-for", "tracker,evaluator,recorder")
+            first.node(
+                "detector_replay",
+                "detector_replay",
+                endpoint,
+                "--data",
+                str(kitti_root),
+                "--seqs",
+                SEQS,
+                "--wait-for",
+                "tracker,evaluator,recorder",
+            )
             for name in ("detector_replay", "tracker", "evaluator", "recorder"):
                 first.wait(name, 120)
-        with hub() as endpoint:  # a fresh bus and fresh tracker and evaluator processes: nothing of the first run is around
-            second.node("recorder", "recorder", endpoint, "--out", str(replayed), "--until-gone", "tracker,evaluator", "--linger", "0.3")
+        with (
+            hub() as endpoint
+        ):  # a fresh bus and fresh tracker and evaluator processes: nothing of the first run is around
+            second.node(
+                "recorder",
+                "recorder",
+                endpoint,
+                "--out",
+                str(replayed),
+                "--until-gone",
+                "tracker,evaluator",
+                "--linger",
+                "0.3",
+            )
             second.node("evaluator", "evaluator", endpoint)
             second.node("tracker", "tracker", endpoint)
-            second.start("replay", "-m", "pipeline.cli", "replay", str(original), "--rate", "max", "--endpoint", endpoint,
-                         "--keys", "mot/*/detections/**,mot/*/groundtruth,mot/*/eos/detector_replay",
-                         "--wait-for", "tracker,evaluator,recorder", "--linger-for", "tracker,evaluator")
+            second.start(
+                "replay",
+                "-m",
+                "mot3d.cli",
+                "replay",
+                str(original),
+                "--rate",
+                "max",
+                "--endpoint",
+                endpoint,
+                "--keys",
+                "mot/*/detections/**,mot/*/groundtruth,mot/*/eos/detector_replay",
+                "--wait-for",
+                "tracker,evaluator,recorder",
+                "--linger-for",
+                "tracker,evaluator",
+            )
             for name in ("replay", "tracker", "evaluator", "recorder"):
                 second.wait(name, 120)
     finally:
@@ -101,7 +166,9 @@ def test_replayed_detections_give_byte_identical_tracks_and_identical_metrics(tm
     tracks = [m for m in original_payloads if m[0].endswith("/tracks")]
     assert len(tracks) == 154 + 144
     assert [m for m in replayed_payloads if m[0].endswith("/tracks")] == tracks
-    assert [m for m in replayed_payloads if "/detections/" in m[0]] == [m for m in original_payloads if "/detections/" in m[0]]
+    assert [m for m in replayed_payloads if "/detections/" in m[0]] == [
+        m for m in original_payloads if "/detections/" in m[0]
+    ]
     for seq in SEQS.split(","):
         assert track_file(replayed, seq) == track_file(original, seq) != ""
 
@@ -115,6 +182,6 @@ def test_replayed_detections_give_byte_identical_tracks_and_identical_metrics(tm
 
 def track_file(path, seq: str) -> str:
     """The KITTI result file `mot3d run` writes from the recorded tracks of one stream."""
-    from pipeline.kitti_pipeline import tracks_text
+    from mot3d.dataset_run import tracks_text
 
     return tracks_text({m.header.frame: m for t, m in recorded(path, f"mot/{seq}/tracks")})

@@ -1,4 +1,5 @@
 """The message schemas, their golden examples, and the codecs checked against both."""
+
 from __future__ import annotations
 
 import json
@@ -15,7 +16,17 @@ NAMES = sorted(cls.SCHEMA.split(".", 1)[1] for cls in codecs.MESSAGE_TYPES.value
 
 
 def test_every_message_type_has_a_valid_schema_and_a_golden_example():
-    assert NAMES == ["detections", "ego_pose", "end_of_stream", "groundtruth", "health", "metrics", "point_cloud", "source_switch", "tracks"]
+    assert NAMES == [
+        "detections",
+        "ego_pose",
+        "end_of_stream",
+        "groundtruth",
+        "health",
+        "metrics",
+        "point_cloud",
+        "source_switch",
+        "tracks",
+    ]
     for path in codecs.SCHEMA_DIR.glob("*.schema.json"):
         jsonschema.Draft202012Validator.check_schema(json.loads(path.read_text()))
     for name in NAMES:

@@ -1,6 +1,7 @@
 """Detector swap mid-run: examples/noisy_detector.py republishes the PointRCNN detections perturbed
 as another source and asks the running tracker to switch to it; the tracker follows within 2
 frames and the evaluator reports both sources' segments (real processes over a Zenoh hub)."""
+
 from __future__ import annotations
 
 import json
@@ -8,9 +9,9 @@ import re
 from pathlib import Path
 
 import pytest
+from test_record_support import Processes, hub, recorded
 
 from pipeline import codecs, control
-from test_record_support import Processes, hub, recorded
 
 SWITCH_AT = 80
 
@@ -18,7 +19,14 @@ SWITCH_AT = 80
 def test_switch_request_parsing():
     assert control.SwitchRequest.parse(b'{"detector": "noisy"}') == control.SwitchRequest("noisy")
     assert control.SwitchRequest.parse(b'{"detector": "noisy", "stream": "0000"}').stream == "0000"
-    for bad in (b"", b"[]", b'{"detector": ""}', b'{"detector": "a/b"}', b'{"detector": "x", "frame": 3}', b'{"detector": "x", "stream": 1}'):
+    for bad in (
+        b"",
+        b"[]",
+        b'{"detector": ""}',
+        b'{"detector": "a/b"}',
+        b'{"detector": "x", "frame": 3}',
+        b'{"detector": "x", "stream": 1}',
+    ):
         with pytest.raises(ValueError):
             control.SwitchRequest.parse(bad)
     request = control.SwitchRequest("noisy", "0003")
@@ -31,13 +39,42 @@ def test_detector_swap_mid_run_is_followed_and_evaluated_per_source(tmp_path, ki
     procs = Processes(tmp_path)
     try:
         with hub() as endpoint:
-            procs.node("recorder", "recorder", endpoint, "--out", str(out), "--until-gone", "tracker,evaluator", "--linger", "0.3")
+            procs.node(
+                "recorder",
+                "recorder",
+                endpoint,
+                "--out",
+                str(out),
+                "--until-gone",
+                "tracker,evaluator",
+                "--linger",
+                "0.3",
+            )
             procs.node("evaluator", "evaluator", endpoint, "--period", "0.5")
             procs.node("tracker", "tracker", endpoint, "--eos-from", "noisy_detector")
-            procs.start("noisy_detector", "examples/noisy_detector.py", "--endpoint", endpoint, "--switch-tracker", "tracker",
-                        "--switch-at-frame", str(SWITCH_AT))
-            procs.node("detector_replay", "detector_replay", endpoint, "--data", str(kitti_root), "--seqs", "0000,0003", "--rate", "100",
-                       "--wait-for", "tracker,evaluator,noisy_detector,recorder")
+            procs.start(
+                "noisy_detector",
+                "examples/noisy_detector.py",
+                "--endpoint",
+                endpoint,
+                "--switch-tracker",
+                "tracker",
+                "--switch-at-frame",
+                str(SWITCH_AT),
+            )
+            procs.node(
+                "detector_replay",
+                "detector_replay",
+                endpoint,
+                "--data",
+                str(kitti_root),
+                "--seqs",
+                "0000,0003",
+                "--rate",
+                "100",
+                "--wait-for",
+                "tracker,evaluator,noisy_detector,recorder",
+            )
             for name in ("detector_replay", "noisy_detector", "tracker", "evaluator", "recorder"):
                 procs.wait(name, 90)
     finally:
@@ -49,9 +86,17 @@ def test_detector_swap_mid_run_is_followed_and_evaluated_per_source(tmp_path, ki
     assert reply["previous"]["0000"]["source"] == "pointrcnn"
 
     messages = recorded(out)
-    switches = [(m.header.stream, m.header.frame, m.detector, m.previous) for t, m in messages if isinstance(m, control.SourceSwitch)]
+    switches = [
+        (m.header.stream, m.header.frame, m.detector, m.previous)
+        for t, m in messages
+        if isinstance(m, control.SourceSwitch)
+    ]
     (switch_frame,) = [f for s, f, d, p in switches if s == "0000" and d == "noisy"]
-    assert switches == [("0000", 0, "pointrcnn", ""), ("0000", switch_frame, "noisy", "pointrcnn"), ("0003", 0, "noisy", "")]
+    assert switches == [
+        ("0000", 0, "pointrcnn", ""),
+        ("0000", switch_frame, "noisy", "pointrcnn"),
+        ("0003", 0, "noisy", ""),
+    ]
     assert 40 <= asked_after < switch_frame <= asked_after + 2  # mid-run, and followed within 2 frames
 
     tracks = [m for t, m in messages if isinstance(m, codecs.Tracks) and m.header.stream == "0000"]
@@ -60,7 +105,11 @@ def test_detector_swap_mid_run_is_followed_and_evaluated_per_source(tmp_path, ki
     def final(key):
         return [m for t, m in messages if t == key and isinstance(m, codecs.Metrics) and m.final][-1]
 
-    overall, pointrcnn, noisy = final("mot/@metrics/evaluator"), final("mot/@metrics/evaluator/pointrcnn"), final("mot/@metrics/evaluator/noisy")
+    overall, pointrcnn, noisy = (
+        final("mot/@metrics/evaluator"),
+        final("mot/@metrics/evaluator/pointrcnn"),
+        final("mot/@metrics/evaluator/noisy"),
+    )
     assert overall.frames_evaluated == {"0000": 154, "0003": 144}
     assert pointrcnn.frames_evaluated == {"0000": switch_frame}
     assert noisy.frames_evaluated == {"0000": 154 - switch_frame, "0003": 144}

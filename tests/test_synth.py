@@ -1,5 +1,6 @@
 """`mot3d synth`: determinism, the KITTI layout, label/calib/pose consistency with the scene,
 detector noise statistics, the class mix and the scene's own invariants."""
+
 from __future__ import annotations
 
 import math
@@ -8,10 +9,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from mot3d.cli import main
 from nodes.detector_replay.synth.detector import CLASS_DEFAULTS, DetectorModelConfig
 from nodes.detector_replay.synth.poses import PoseSensorConfig
 from nodes.detector_replay.synth.writer import SynthConfig, synthesize, write_dataset
-from pipeline.cli import main
 from pipeline.formats import kitti
 from pipeline.formats.dataset import CATEGORIES, KittiLayout
 from pipeline.geometry import box_corners, boxes_iou_bev
@@ -113,7 +114,9 @@ def test_label_2d_boxes_are_the_projection_of_the_3d_boxes(written):
     np.testing.assert_allclose(labels.bbox2d[rows[inside]], projected[inside], atol=1e-3)
     # boxes reaching out of the image are clipped to it, and at most 10% of a level-0 box is outside
     outside = ~inside
-    np.testing.assert_allclose(labels.bbox2d[rows[outside]], np.clip(projected[outside], 0, [1241, 374, 1241, 374]), atol=1e-3)
+    np.testing.assert_allclose(
+        labels.bbox2d[rows[outside]], np.clip(projected[outside], 0, [1241, 374, 1241, 374]), atol=1e-3
+    )
     area = (projected[:, 2] - projected[:, 0]) * (projected[:, 3] - projected[:, 1])
     kept = (labels.bbox2d[rows, 2] - labels.bbox2d[rows, 0]) * (labels.bbox2d[rows, 3] - labels.bbox2d[rows, 1])
     assert np.all(kept / area >= 0.9 - 1e-6)
@@ -298,7 +301,9 @@ def test_scene_exposes_ego_poses_static_geometry_and_scripted_situations(sequenc
 
 def test_pose_drift_perturbs_the_poses_but_keeps_them_rigid(tmp_path):
     exact = synthesize(SynthConfig(frames=80), seed=3)
-    drifting = synthesize(SynthConfig(frames=80, poses=PoseSensorConfig(translation_noise=0.01, yaw_noise_deg_per_m=0.02)), seed=3)
+    drifting = synthesize(
+        SynthConfig(frames=80, poses=PoseSensorConfig(translation_noise=0.01, yaw_noise_deg_per_m=0.02)), seed=3
+    )
     key = "poses_orbslam3/0000.txt"
     assert exact.files["label_02/0000.txt"] == drifting.files["label_02/0000.txt"]
     (tmp_path / "exact.txt").write_text(exact.files[key])

@@ -1,4 +1,5 @@
 """The tracking core on small hand-made scenes (ego frame: x forward, y left, z up)."""
+
 import numpy as np
 import pytest
 
@@ -147,7 +148,9 @@ def test_default_mode_rotates_the_covariance():
 
 def test_stream_tracker_ids_are_unique_across_categories():
     tracker = StreamTracker([TrackerConfig.for_category(c) for c in ("Car", "Pedestrian")])
-    out = tracker.update({"Car": dets(box(10, 0)), "Pedestrian": dets(box(5, 2, l=0.8, w=0.6, h=1.7), box(6, -2, l=0.8, w=0.6, h=1.7))})
+    out = tracker.update(
+        {"Car": dets(box(10, 0)), "Pedestrian": dets(box(5, 2, l=0.8, w=0.6, h=1.7), box(6, -2, l=0.8, w=0.6, h=1.7))}
+    )
     assert out["Car"].ids.tolist() == [1] and sorted(out["Pedestrian"].ids.tolist()) == [2, 3]
     out = tracker.update({"Car": dets(box(10.5, 0))})
     assert out["Car"].ids.tolist() == [1] and len(out["Pedestrian"]) == 2  # pedestrians coast (max_age 4)

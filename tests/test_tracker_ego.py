@@ -54,7 +54,9 @@ class StandInBus:
     def header(self, cls, stream, frame, stamp_ns=None, frame_id=None):
         from pipeline import codecs
 
-        return codecs.Header(cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none")
+        return codecs.Header(
+            cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none"
+        )
 
     def publish(self, key, message, reliable=True) -> None:
         self.messages.append((key, message))
@@ -77,8 +79,12 @@ def test_tracker_node_bridges_unreliable_poses_counts_and_logs_them(caplog):
             box = car_in_world.copy()
             box[0] -= 1.0 * frame  # the parked car, seen from the moving ego
             node.handle(codecs.EgoPose(bus.header(codecs.EgoPose, "0000", frame), matrix=measured, valid=valid))
-            node.handle(codecs.Detections(bus.header(codecs.Detections, "0000", frame), boxes=box[None], scores=np.ones(1),
-                                          classes=["Car"]), "mot/0000/detections/pointrcnn")
+            node.handle(
+                codecs.Detections(
+                    bus.header(codecs.Detections, "0000", frame), boxes=box[None], scores=np.ones(1), classes=["Car"]
+                ),
+                "mot/0000/detections/pointrcnn",
+            )
     tracks = [m for key, m in bus.messages if key == "mot/0000/tracks"]
     assert len(tracks) == len(reliable)
     # one track throughout, on the detection: the sideways slide was not followed

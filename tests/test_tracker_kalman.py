@@ -1,4 +1,5 @@
 """The compiled Kalman steps agree with filterpy's KalmanFilter, which AB3DMOT uses."""
+
 import numpy as np
 from filterpy.kalman import KalmanFilter
 

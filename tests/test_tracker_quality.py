@@ -1,13 +1,14 @@
 """The default mode tracks at least as well as the reference on the shared KITTI train split, and
 ego-motion compensation with the ORB-SLAM3 poses helps pedestrians and cyclists (sAMOTA, 3D IoU
 0.25, the reference evaluation)."""
+
 import pytest
 
 from nodes.evaluator.config import EvalConfig
 from nodes.evaluator.offline import evaluate_kitti
+from nodes.tracker.offline import load_sequence, results_text, track_sequence
 from pipeline.formats import kitti
 from pipeline.formats.dataset import CATEGORIES, KittiLayout
-from pipeline.kitti_tracking import format_results, load_sequence, track_sequence
 
 
 def samota(kitti_root, out_dir, mode, ego):
@@ -15,7 +16,7 @@ def samota(kitti_root, out_dir, mode, ego):
     for seq, n_frames in layout.frame_counts().items():
         inp = load_sequence(layout, seq, "pointrcnn", list(CATEGORIES), ego, n_frames)
         outputs, _ = track_sequence(inp, list(CATEGORIES), mode)
-        kitti.write_text_atomic(out_dir / f"{seq}.txt", format_results(outputs, list(CATEGORIES))[0])
+        kitti.write_text_atomic(out_dir / f"{seq}.txt", results_text(outputs))
     metrics = evaluate_kitti(kitti_root, out_dir, config=EvalConfig.reference("3d", 0.25)).metrics
     return {c: metrics[c]["sAMOTA"] for c in metrics}
 

@@ -1,10 +1,11 @@
 """Reference mode reproduces the original AB3DMOT outputs in ../shared/kitti/reference row for row."""
-import pytest
 
+import pytest
+from reference_compare import compare_results
+
+from nodes.tracker.offline import load_sequence, results_text, track_sequence
 from pipeline.formats import kitti
 from pipeline.formats.dataset import CATEGORIES, KittiLayout
-from pipeline.kitti_tracking import format_results, load_sequence, track_sequence
-from reference_compare import compare_results
 
 FAST_SEQS = ("0000", "0017")
 ALL_SEQS = ("0000", "0002", "0003", "0004", "0005", "0007", "0009", "0011", "0017", "0020")
@@ -17,7 +18,7 @@ def run_and_compare(kitti_root, tmp_path, ego, seqs):
     for seq in seqs:
         inp = load_sequence(layout, seq, "pointrcnn", list(CATEGORIES), ego, counts[seq])
         outputs, _ = track_sequence(inp, list(CATEGORIES), "reference")
-        text, n_rows, _ = format_results(outputs, list(CATEGORIES))
+        text = results_text(outputs)
         ours = tmp_path / f"{seq}.txt"
         kitti.write_text_atomic(ours, text)
         ref = kitti_root / "reference" / REFERENCES[ego] / "data_0" / f"{seq}.txt"

@@ -9,6 +9,7 @@ its end (mot/<s>/eos/<node name>). Before the first frame it waits for the nodes
 --wait-for, so nothing is published before they listen. With --rate 0 it goes as fast as the
 slowest reliable subscriber lets it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,9 +23,15 @@ import numpy as np
 from pipeline import bus, codecs
 from pipeline.errors import InputError
 from pipeline.formats import kitti
-from pipeline.formats.dataset import KittiLayout, parse_categories
+from pipeline.formats.dataset import (
+    DetectionFrame,
+    EgoPoses,
+    KittiLayout,
+    parse_categories,
+    read_detection_frames,
+    read_ego_poses,
+)
 from pipeline.formats.velodyne import read_scan
-from pipeline.kitti_tracking import load_sequence
 
 log = logging.getLogger("mot3d.detector_replay")
 
@@ -50,45 +57,50 @@ class SequenceFrames:
 
     seq: str
     n_frames: int
-    detections: list  # per frame: Detections fields (boxes, scores, classes, bbox2d, alpha)
+    detections: list[DetectionFrame]
     groundtruth: list  # per frame: GroundTruth fields
-    poses: np.ndarray | None
-    body_from_ego: np.ndarray | None
+    poses: EgoPoses | None
     velodyne: Path | None
     ego_from_velo: np.ndarray | None  # the boxes' frame <- LiDAR, from the calibration
 
 
 def load_frames(layout: KittiLayout, seq: str, config: ReplayConfig, n_frames: int) -> SequenceFrames:
-    categories = parse_categories(config.categories)
-    inp = load_sequence(layout, seq, config.detector, categories, config.poses, n_frames)
-    detections = []
-    for per_category in inp.frames:
-        dets = [per_category[c] for c in categories]
-        extras = np.concatenate([d.extras for d in dets])
-        detections.append(dict(boxes=np.concatenate([d.boxes for d in dets]), scores=np.concatenate([d.scores for d in dets]),
-                               classes=[c for c, d in zip(categories, dets) for _ in range(len(d))],
-                               alpha=extras[:, 0], bbox2d=extras[:, 1:5]))
+    detections = read_detection_frames(layout, seq, config.detector, parse_categories(config.categories), n_frames)
+    poses = read_ego_poses(layout, seq, config.poses, n_frames)
     velodyne = layout.velodyne_dir(seq) if layout.velodyne_dir(seq).is_dir() else None
     ego_from_velo = kitti.ego_from_velo(kitti.read_calib(layout.calib_path(seq))) if velodyne is not None else None
-    return SequenceFrames(seq, n_frames, detections, groundtruth_frames(layout.label_path(seq), n_frames), inp.ego_poses,
-                          inp.body_from_ego, velodyne, ego_from_velo)
+    return SequenceFrames(
+        seq, n_frames, detections, groundtruth_frames(layout.label_path(seq), n_frames), poses, velodyne, ego_from_velo
+    )
 
 
 def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
     table = kitti.read_tracking_file(path, results=False)
     beyond = table.frame >= n_frames
     if beyond.any():
-        raise InputError(f"label frame {int(table.frame[beyond][0])} is beyond the sequence's {n_frames} frames", str(path),
-                               int(table.line[beyond][0]))
+        raise InputError(
+            f"label frame {int(table.frame[beyond][0])} is beyond the sequence's {n_frames} frames",
+            str(path),
+            int(table.line[beyond][0]),
+        )
     dontcare = table.obj_type == "DontCare"
     objects = table.select(~dontcare)
     boxes = kitti.kitti_to_ego_boxes(objects.hwl, objects.xyz, objects.ry)
     out = []
     for f in range(n_frames):
         rows = objects.frame == f
-        out.append(dict(ids=objects.track_id[rows], boxes=boxes[rows], classes=list(objects.obj_type[rows]),
-                        truncation=objects.truncated[rows], occlusion=objects.occluded[rows], alpha=objects.alpha[rows],
-                        bbox2d=objects.bbox2d[rows], dontcare_bbox2d=table.bbox2d[dontcare & (table.frame == f)]))
+        out.append(
+            dict(
+                ids=objects.track_id[rows],
+                boxes=boxes[rows],
+                classes=list(objects.obj_type[rows]),
+                truncation=objects.truncated[rows],
+                occlusion=objects.occluded[rows],
+                alpha=objects.alpha[rows],
+                bbox2d=objects.bbox2d[rows],
+                dontcare_bbox2d=table.bbox2d[dontcare & (table.frame == f)],
+            )
+        )
     return out
 
 
@@ -106,22 +118,50 @@ class Replay:
                 if delay > 0:
                     time.sleep(delay)
             stamp = time.time_ns()
-            node.publish(bus.groundtruth_key(seq), codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]))
+            node.publish(
+                bus.groundtruth_key(seq),
+                codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
+            )
             if frames.poses is not None:
-                pose = codecs.EgoPose(node.header(codecs.EgoPose, seq, f, stamp), matrix=frames.poses[f], body_from_ego=frames.body_from_ego)
+                pose = codecs.EgoPose(
+                    node.header(codecs.EgoPose, seq, f, stamp),
+                    matrix=frames.poses.matrices[f],
+                    body_from_ego=frames.poses.body_from_ego,
+                )
                 node.publish(bus.pose_key(seq, cfg.poses), pose)
             if frames.velodyne is not None:
                 path = frames.velodyne / f"{f:06d}.bin"
                 if path.is_file():
                     points, times = read_scan(path)
-                    cloud = codecs.PointCloud(node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo)
+                    cloud = codecs.PointCloud(
+                        node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo
+                    )
                     node.publish(bus.points_key(seq), cloud)
-            node.publish(bus.detections_key(seq, cfg.detector), codecs.Detections(node.header(codecs.Detections, seq, f, stamp), **frames.detections[f]))
+            dets = frames.detections[f]
+            node.publish(
+                bus.detections_key(seq, cfg.detector),
+                codecs.Detections(
+                    node.header(codecs.Detections, seq, f, stamp),
+                    dets.boxes,
+                    dets.scores,
+                    dets.classes,
+                    bbox2d=dets.bbox2d,
+                    alpha=dets.alpha,
+                ),
+            )
             node.maybe_publish_health()
-        node.publish(bus.eos_key(seq, node.name), codecs.EndOfStream(node.header(codecs.EndOfStream, seq, -1), frames=frames.n_frames, streams=streams))
+        node.publish(
+            bus.eos_key(seq, node.name),
+            codecs.EndOfStream(node.header(codecs.EndOfStream, seq, -1), frames=frames.n_frames, streams=streams),
+        )
         seconds = time.monotonic() - start
-        log.info("published sequence %s: %d frames in %.2f s (%.0f frames/s)", seq, frames.n_frames, seconds,
-                 frames.n_frames / seconds if seconds > 0 else float("inf"))
+        log.info(
+            "published sequence %s: %d frames in %.2f s (%.0f frames/s)",
+            seq,
+            frames.n_frames,
+            seconds,
+            frames.n_frames / seconds if seconds > 0 else float("inf"),
+        )
 
 
 def run(config: ReplayConfig) -> int:
@@ -139,7 +179,11 @@ def run(config: ReplayConfig) -> int:
         for frames in sequences:
             replay.publish_sequence(frames, seqs)
         if wait_for and not node.wait_gone(wait_for, config.linger_timeout):
-            log.warning("nodes %s still running %.0f s after the end of the replay; leaving", ", ".join(wait_for), config.linger_timeout)
+            log.warning(
+                "nodes %s still running %.0f s after the end of the replay; leaving",
+                ", ".join(wait_for),
+                config.linger_timeout,
+            )
     finally:
         node.close()
     return 0
@@ -148,15 +192,29 @@ def run(config: ReplayConfig) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = ReplayConfig(data="")
     p.add_argument("--data", required=True, help="KITTI-layout dataset folder")
-    p.add_argument("--detector", default=d.detector, help=f"detection set detections/<detector>_<Category>/ (default: {d.detector})")
+    p.add_argument(
+        "--detector",
+        default=d.detector,
+        help=f"detection set detections/<detector>_<Category>/ (default: {d.detector})",
+    )
     p.add_argument("--categories", default=d.categories, help=f"comma-separated (default: {d.categories})")
     p.add_argument("--seqs", default=d.seqs, help="comma-separated sequences (default: all in label_02/)")
-    p.add_argument("--poses", default=d.poses, choices=["none", "orbslam3"], help="pose source to publish (default: none)")
+    p.add_argument(
+        "--poses", default=d.poses, choices=["none", "orbslam3"], help="pose source to publish (default: none)"
+    )
     p.add_argument("--rate", type=float, default=d.rate, help="frames per second; 0 = as fast as possible (default: 0)")
-    p.add_argument("--wait-for", default=d.wait_for, help="comma-separated node names to wait for before the first frame")
-    p.add_argument("--wait-timeout", type=float, default=d.wait_timeout, help=f"seconds (default: {d.wait_timeout:.0f})")
-    p.add_argument("--linger-timeout", type=float, default=d.linger_timeout,
-                   help=f"seconds to wait, after the last frame, for the --wait-for nodes to finish (default: {d.linger_timeout:.0f})")
+    p.add_argument(
+        "--wait-for", default=d.wait_for, help="comma-separated node names to wait for before the first frame"
+    )
+    p.add_argument(
+        "--wait-timeout", type=float, default=d.wait_timeout, help=f"seconds (default: {d.wait_timeout:.0f})"
+    )
+    p.add_argument(
+        "--linger-timeout",
+        type=float,
+        default=d.linger_timeout,
+        help=f"seconds to wait, after the last frame, for the --wait-for nodes to finish (default: {d.linger_timeout:.0f})",
+    )
     bus.add_node_arguments(p, d.name, d.endpoint)
 
 

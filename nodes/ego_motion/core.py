@@ -19,6 +19,7 @@ predicted motion or slides. Two checks mark such poses unreliable:
   constrains some translation direction);
 - prediction jump: the registration moved the pose far from the constant-velocity prediction.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -78,7 +79,9 @@ class EgoMotionEstimator:
         xyz = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float64)
         if times is not None:
             times = np.asarray(times, dtype=np.float64).reshape(-1)
-        finite = np.isfinite(xyz.sum(axis=1) + (0.0 if times is None else times))  # finite sum <=> finite terms (bar overflow)
+        finite = np.isfinite(
+            xyz.sum(axis=1) + (0.0 if times is None else times)
+        )  # finite sum <=> finite terms (bar overflow)
         if not finite.all():
             xyz = xyz[finite]
             times = None if times is None else times[finite]
@@ -105,8 +108,15 @@ class EgoMotionEstimator:
         pose = orthonormalize(prediction)  # KISS-ICP aborts on a non-orthonormal pose
         self.odometry.last_pose = pose
         self.frames += 1
-        return EgoPoseEstimate(pose.copy(), False, 0.0, 0.0, 0.0, n_points,
-                               f"only {n_points} valid points (< {self.config.min_points}); pose predicted")
+        return EgoPoseEstimate(
+            pose.copy(),
+            False,
+            0.0,
+            0.0,
+            0.0,
+            n_points,
+            f"only {n_points} valid points (< {self.config.min_points}); pose predicted",
+        )
 
 
 def translation_observability(points: np.ndarray, neighbours: int) -> float:
@@ -124,7 +134,8 @@ def _kiss_config(c: EgoMotionConfig) -> KISSConfig:
     return KISSConfig(
         data=DataConfig(max_range=c.max_range, min_range=c.min_range, deskew=False),  # deskewed here
         mapping=MappingConfig(voxel_size=c.voxel_size, max_points_per_voxel=c.max_points_per_voxel),
-        registration=RegistrationConfig(max_num_iterations=c.max_iterations, convergence_criterion=c.convergence,
-                                        max_num_threads=c.threads),
+        registration=RegistrationConfig(
+            max_num_iterations=c.max_iterations, convergence_criterion=c.convergence, max_num_threads=c.threads
+        ),
         adaptive_threshold=AdaptiveThresholdConfig(),
     )

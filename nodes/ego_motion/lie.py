@@ -1,5 +1,6 @@
 """SE(3) exponential and logarithm (twist = (omega, v): rotation vector, then translation part),
 and moving many points along fractions of one twist at once (for deskewing)."""
+
 from __future__ import annotations
 
 import math
@@ -8,15 +9,16 @@ import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
+
 def _series(theta: np.ndarray):
     """(sin t)/t, (1 - cos t)/t^2, (t - sin t)/t^3, with their Taylor limits near t = 0."""
     theta = np.asarray(theta, dtype=float)
     small = theta < 1e-4
     t = np.where(small, 1.0, theta)
     t2 = t * t
-    a = np.where(small, 1.0 - theta ** 2 / 6.0, np.sin(t) / t)
-    b = np.where(small, 0.5 - theta ** 2 / 24.0, (1.0 - np.cos(t)) / t2)
-    c = np.where(small, 1.0 / 6.0 - theta ** 2 / 120.0, (t - np.sin(t)) / (t2 * t))
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(t)) / t2)
+    c = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (t - np.sin(t)) / (t2 * t))
     return a, b, c
 
 
@@ -46,8 +48,12 @@ def se3_exp(twist: np.ndarray) -> np.ndarray:
 def apply_twist_fractions(points: np.ndarray, fractions: np.ndarray, twist: np.ndarray) -> np.ndarray:
     """exp(fractions[i] * twist) applied to points[i], for all points at once (N, 3)."""
     twist = np.asarray(twist, dtype=np.float64)
-    return _twist_fractions(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(fractions, dtype=np.float64),
-                            twist[:3].copy(), twist[3:].copy())
+    return _twist_fractions(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(fractions, dtype=np.float64),
+        twist[:3].copy(),
+        twist[3:].copy(),
+    )
 
 
 @njit(cache=True)

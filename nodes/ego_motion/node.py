@@ -13,6 +13,7 @@ mot/<stream>/eos/<name> after the stream's last pose, so a tracker waiting for t
 (`--ego kiss-icp --eos-from ego_motion`) sees every pose before the end; it exits once every
 stream the upstream announced has ended.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -74,8 +75,12 @@ class EgoMotionNode:
         if state is None:
             state = self.streams[h.stream] = StreamOdometry(EgoMotionEstimator(self.config.core))
         if h.frame <= state.last_frame:
-            log.warning("stream %s: scan of frame %d after frame %d ignored (odometry needs scans in order)", h.stream, h.frame,
-                        state.last_frame)
+            log.warning(
+                "stream %s: scan of frame %d after frame %d ignored (odometry needs scans in order)",
+                h.stream,
+                h.frame,
+                state.last_frame,
+            )
             return
         state.last_frame = h.frame
         times = cloud.time if cloud.time is not None else azimuth_times(cloud.points)
@@ -92,19 +97,31 @@ class EgoMotionNode:
                 log.warning("stream %s frame %d: pose unreliable: %s", h.stream, h.frame, estimate.reason)
             state.was_reliable = estimate.reliable
         matrix = in_ego_frame(estimate.pose, cloud.ego_from_sensor)
-        pose = codecs.EgoPose(self.node.header(codecs.EgoPose, h.stream, h.frame, h.stamp_ns), matrix=matrix,
-                              valid=estimate.reliable, quality=float(min(max(estimate.observability, 0.0), 1.0)))
+        pose = codecs.EgoPose(
+            self.node.header(codecs.EgoPose, h.stream, h.frame, h.stamp_ns),
+            matrix=matrix,
+            valid=estimate.reliable,
+            quality=float(min(max(estimate.observability, 0.0), 1.0)),
+        )
         self.node.publish(bus.pose_key(h.stream, self.config.source), pose)
 
     def end_stream(self, eos: codecs.EndOfStream) -> None:
         stream = eos.header.stream
         self.ended.add(stream)
         self.expected_streams = set(eos.streams)
-        self.node.publish(bus.eos_key(stream, self.node.name),
-                          codecs.EndOfStream(self.node.header(codecs.EndOfStream, stream, -1), frames=eos.frames, streams=eos.streams))
+        self.node.publish(
+            bus.eos_key(stream, self.node.name),
+            codecs.EndOfStream(
+                self.node.header(codecs.EndOfStream, stream, -1), frames=eos.frames, streams=eos.streams
+            ),
+        )
         state = self.streams.get(stream)
-        log.info("stream %s ended: %d poses, %d unreliable", stream, state.last_frame + 1 if state else 0,
-                 state.unreliable if state else 0)
+        log.info(
+            "stream %s ended: %d poses, %d unreliable",
+            stream,
+            state.last_frame + 1 if state else 0,
+            state.unreliable if state else 0,
+        )
         self.streams.pop(stream, None)
 
 
@@ -125,7 +142,11 @@ def run(config: EgoMotionNodeConfig) -> int:
             received = node.receive(timeout=1.0)
             if received is not None:
                 ego.handle(received.message)
-        log.info("all %d stream(s) ended; %d poses published", len(ego.expected_streams), node.published.get(codecs.EgoPose.SCHEMA, 0))
+        log.info(
+            "all %d stream(s) ended; %d poses published",
+            len(ego.expected_streams),
+            node.published.get(codecs.EgoPose.SCHEMA, 0),
+        )
     finally:
         node.close()
     return 0
@@ -135,9 +156,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     d = EgoMotionNodeConfig()
     p.add_argument("--source", default=d.source, help=f"pose source name to publish under (default: {d.source})")
     p.add_argument("--eos-from", default=d.eos_from, help=f"node whose end-of-stream ends ours (default: {d.eos_from})")
-    p.add_argument("--inbox", type=int, default=d.inbox, help=f"messages queued before the publishers wait (default: {d.inbox})")
+    p.add_argument(
+        "--inbox", type=int, default=d.inbox, help=f"messages queued before the publishers wait (default: {d.inbox})"
+    )
     bus.add_node_arguments(p, d.name, d.endpoint)
 
 
 def main(argv: list[str] | None = None) -> int:
-    return bus.node_main("ego_motion", __doc__, add_arguments, lambda args: run(EgoMotionNodeConfig(**vars(args))), argv)
+    return bus.node_main(
+        "ego_motion", __doc__, add_arguments, lambda args: run(EgoMotionNodeConfig(**vars(args))), argv
+    )

@@ -1,4 +1,5 @@
 """Settings of the 3D MOT evaluation and the per-class rules of the KITTI tracking benchmark."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -35,7 +36,9 @@ class EvalConfig:
     min_height: float = 25.0  # unmatched results with a 2D box height <= this (px) are ignored
     max_occlusion: int = 2  # ground truth with a larger occlusion level is ignored
     max_truncation: int = 0  # ground truth with a larger truncation level is ignored
-    dontcare_overlap: float = 0.5  # unmatched results covering more than this of their own 2D area with a DontCare region are ignored
+    dontcare_overlap: float = (
+        0.5  # unmatched results covering more than this of their own 2D area with a DontCare region are ignored
+    )
     recall_points: int = 40  # sAMOTA / AMOTA / AMOTP integrate over recall targets 1/40 ... 40/40
     # --- flaws of the original script, True = reproduce it ---
     sticky_matched: bool = False  # a result box matched in ANY earlier pass is never ignored again
@@ -43,18 +46,22 @@ class EvalConfig:
     ignored_tp_counted: bool = False  # TP (precision, recall, MOTP, recall grid) includes matched ignored ground truth
     accumulated_recall_targets: bool = False  # recall targets built by adding 1/40 repeatedly (float drift)
     skip_class_without_results: bool = False  # a class with no result track is left out of the output
-    undefined_as_script: bool = False  # 0/0 ratios are 0 and MOTA/MODA/sMOTA without ground truth -inf (else None: undefined)
-    seqmap_extra_frame: bool = False  # a sequence of N frames counts N + 1 frames in FAR and MODP (seqmap read as last index)
+    undefined_as_script: bool = (
+        False  # 0/0 ratios are 0 and MOTA/MODA/sMOTA without ground truth -inf (else None: undefined)
+    )
+    seqmap_extra_frame: bool = (
+        False  # a sequence of N frames counts N + 1 frames in FAR and MODP (seqmap read as last index)
+    )
 
     @property
     def mode(self) -> str:
-        """"reference", "default", or "custom" for any other mix of the flags."""
+        """ "reference", "default", or "custom" for any other mix of the flags."""
         if self == EvalConfig.reference(self.iou, self.min_overlap):
             return "reference"
         return "default" if self == EvalConfig.for_iou(self.iou, self.min_overlap) else "custom"
 
     @staticmethod
-    def reference(iou: str = "3d", min_overlap: float | None = None) -> "EvalConfig":
+    def reference(iou: str = "3d", min_overlap: float | None = None) -> EvalConfig:
         """The original AB3DMOT KITTI evaluation, flaws included."""
         return replace(
             EvalConfig.for_iou(iou, min_overlap),
@@ -68,7 +75,7 @@ class EvalConfig:
         )
 
     @staticmethod
-    def for_iou(iou: str = "3d", min_overlap: float | None = None) -> "EvalConfig":
+    def for_iou(iou: str = "3d", min_overlap: float | None = None) -> EvalConfig:
         """Default-mode settings for an IoU kind; `min_overlap` None = 0.25 for 3D, 0.5 for 2D."""
         if iou not in ("3d", "2d"):
             raise ValueError(f"iou must be '3d' or '2d', got {iou!r}")
@@ -79,7 +86,7 @@ class EvalConfig:
         return EvalConfig(iou=iou, min_overlap=float(min_overlap))
 
     @staticmethod
-    def from_mode(mode: str, iou: str = "3d", min_overlap: float | None = None) -> "EvalConfig":
+    def from_mode(mode: str, iou: str = "3d", min_overlap: float | None = None) -> EvalConfig:
         if mode == "reference":
             return EvalConfig.reference(iou, min_overlap)
         if mode == "default":

@@ -28,6 +28,7 @@ tracks: pass 1 keeps all and collects the (mean) scores of the true positives; t
 score thresholds (recall targets 1/40 ... 1); one pass per threshold gives sMOTA / MOTA / MOTP at
 that recall; a final pass at the best-MOTA threshold gives the reported CLEAR MOT numbers.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -91,7 +92,11 @@ class _ClassData:
         self.track_scores.extend([] for _ in range(len(self.tracks) - n_tracks))
         order = np.argsort(tracks, kind="stable")
         sorted_tracks = tracks[order]
-        starts = np.flatnonzero(np.r_[True, sorted_tracks[1:] != sorted_tracks[:-1]]) if len(order) else np.zeros(0, np.int64)
+        starts = (
+            np.flatnonzero(np.r_[True, sorted_tracks[1:] != sorted_tracks[:-1]])
+            if len(order)
+            else np.zeros(0, np.int64)
+        )
         for t, chunk in zip(sorted_tracks[starts].tolist(), np.split(b.res_score[order], starts[1:])):
             self.track_scores[t].extend(chunk.tolist())
         self.graph.add(b.pair_gt, b.pair_res, b.pair_cost, self.n_gt, self.n_res)
@@ -174,15 +179,26 @@ class IncrementalEvaluator:
             gt_local = np.cumsum(in_gt) - 1
             res_local = np.cumsum(in_res) - 1
             keep = in_gt[iou_gt] & in_res[iou_res]
-            gt_ignored = (gt.occluded[in_gt] > cfg.max_occlusion) | (gt.truncated[in_gt] > cfg.max_truncation) | np.isin(gt_type[in_gt], _codes(spec.neighbours))
+            gt_ignored = (
+                (gt.occluded[in_gt] > cfg.max_occlusion)
+                | (gt.truncated[in_gt] > cfg.max_truncation)
+                | np.isin(gt_type[in_gt], _codes(spec.neighbours))
+            )
             res_ignorable = np.isin(res_type[in_res], _codes(spec.neighbours)) | small[in_res] | covered[in_res]
-            self._data[c].add(_ClassBatch(
-                seq=seq,
-                gt_frame=gt.frame[in_gt] + frame_offset, gt_id=gt.track_id[in_gt], gt_ignored=gt_ignored,
-                res_id=results.track_id[in_res],
-                res_score=results.score[in_res], res_ignorable=res_ignorable,
-                pair_gt=gt_local[iou_gt[keep]], pair_res=res_local[iou_res[keep]], pair_cost=cost[keep],
-            ))
+            self._data[c].add(
+                _ClassBatch(
+                    seq=seq,
+                    gt_frame=gt.frame[in_gt] + frame_offset,
+                    gt_id=gt.track_id[in_gt],
+                    gt_ignored=gt_ignored,
+                    res_id=results.track_id[in_res],
+                    res_score=results.score[in_res],
+                    res_ignorable=res_ignorable,
+                    pair_gt=gt_local[iou_gt[keep]],
+                    pair_res=res_local[iou_res[keep]],
+                    pair_cost=cost[keep],
+                )
+            )
         self.n_frames += len(frames)
 
     def metrics(self) -> Evaluation:
@@ -241,7 +257,9 @@ def _check_unique_ids(seq, frame, track_id, category) -> None:
     dup = np.flatnonzero((f[1:] == f[:-1]) & (t[1:] == t[:-1]))
     if len(dup):
         i = order[dup[0]]
-        raise InputError(f"sequence {seq}: track id {int(track_id[i])} occurs twice in frame {int(frame[i])} ({category})")
+        raise InputError(
+            f"sequence {seq}: track id {int(track_id[i])} occurs twice in frame {int(frame[i])} ({category})"
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -303,11 +321,20 @@ class _Passes:
         track_of_gt = np.full(len(match), -1, dtype=np.int64)
         track_of_gt[matched] = self.res_track[match[matched]]
         return _PassCounts(
-            tp=tp, itp=itp, fp=n_tr - tp - n_itr, fn=int((~matched & ~self.gt_ignored).sum()),
-            n_gt=int((~self.gt_ignored).sum()), n_igt=int(self.gt_ignored.sum()), n_tr=n_tr, n_itr=n_itr,
-            cost_all=float(overlap[matched].sum()), cost_counted=float(overlap[counted].sum()), modp_sum=float(modp.sum()),
+            tp=tp,
+            itp=itp,
+            fp=n_tr - tp - n_itr,
+            fn=int((~matched & ~self.gt_ignored).sum()),
+            n_gt=int((~self.gt_ignored).sum()),
+            n_igt=int(self.gt_ignored.sum()),
+            n_tr=n_tr,
+            n_itr=n_itr,
+            cost_all=float(overlap[matched].sum()),
+            cost_counted=float(overlap[counted].sum()),
+            modp_sum=float(modp.sum()),
             traj=self.layout.counts(track_of_gt),
-            tp_scores=box_mean[match[matched]], tp_scores_counted=box_mean[match[counted]],
+            tp_scores=box_mean[match[matched]],
+            tp_scores_counted=box_mean[match[counted]],
         )
 
 
@@ -338,19 +365,46 @@ def _clear(p: _PassCounts, config: EvalConfig, recall_target: float, n_frames: i
     motp = _ratio(p.cost_all if config.ignored_tp_counted else p.cost_counted, tp, undefined)
     den = p.traj.counted
     return {
-        "sMOTA": smota, "MOTA": mota, "MOTP": motp, "MODA": moda,
+        "sMOTA": smota,
+        "MOTA": mota,
+        "MOTP": motp,
+        "MODA": moda,
         "MODP": _ratio(p.modp_sum, n_frames, undefined),
-        "recall": recall, "precision": precision, "F1": f1,
+        "recall": recall,
+        "precision": precision,
+        "F1": f1,
         "FAR": _ratio(p.fp, n_frames, undefined),
         "MT": _ratio(p.traj.mostly_tracked, den, undefined),
         "PT": _ratio(p.traj.partly_tracked, den, undefined),
         "ML": _ratio(p.traj.mostly_lost, den, undefined),
-        "TP": tp, "FP": p.fp, "FN": p.fn, "IDS": p.traj.id_switches, "FRAG": p.traj.fragmentations,
+        "TP": tp,
+        "FP": p.fp,
+        "FN": p.fn,
+        "IDS": p.traj.id_switches,
+        "FRAG": p.traj.fragmentations,
     }
 
 
-CURVE_KEYS = ("threshold", "recall_target", "sMOTA", "MOTA", "MOTP", "MODA", "MT", "PT", "ML", "IDS", "FRAG",
-              "F1", "precision", "recall", "FAR", "TP", "FP", "FN")
+CURVE_KEYS = (
+    "threshold",
+    "recall_target",
+    "sMOTA",
+    "MOTA",
+    "MOTP",
+    "MODA",
+    "MT",
+    "PT",
+    "ML",
+    "IDS",
+    "FRAG",
+    "F1",
+    "precision",
+    "recall",
+    "FAR",
+    "TP",
+    "FP",
+    "FN",
+)
 
 
 def _evaluate_class(data: _ClassData, config: EvalConfig, n_frames: int) -> tuple[dict, list[dict]]:
@@ -375,10 +429,32 @@ def _evaluate_class(data: _ClassData, config: EvalConfig, n_frames: int) -> tupl
         final = best[3] if best else first
     m = _clear(final, config, 1.0, n_frames)
     points = float(config.recall_points)
-    summary = {k: m[k] for k in ("MOTA", "MOTP", "MODA", "recall", "precision", "F1", "MT", "PT", "ML", "TP", "FP", "FN", "IDS", "FRAG")}
+    summary = {
+        k: m[k]
+        for k in (
+            "MOTA",
+            "MOTP",
+            "MODA",
+            "recall",
+            "precision",
+            "F1",
+            "MT",
+            "PT",
+            "ML",
+            "TP",
+            "FP",
+            "FN",
+            "IDS",
+            "FRAG",
+        )
+    }
     summary.update(
-        GT_total=final.n_gt + final.n_igt, GT_ignored=final.n_igt, GT_traj=len(data.trajectories),
-        TR_total=final.n_tr, TR_ignored=final.n_itr, TR_traj=len(data.tracks),
+        GT_total=final.n_gt + final.n_igt,
+        GT_ignored=final.n_igt,
+        GT_traj=len(data.trajectories),
+        TR_total=final.n_tr,
+        TR_ignored=final.n_itr,
+        TR_traj=len(data.tracks),
     )
     if first.n_gt or config.undefined_as_script:
         summary.update(

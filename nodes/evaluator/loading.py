@@ -1,4 +1,5 @@
 """Reading and checking ground truth and tracker results for the evaluation (errors name file and line)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,7 +30,11 @@ def load_results(path: Path, n_frames: int) -> Objects:
     if np.any(unknown):
         i = int(np.flatnonzero(unknown)[0])
         known = ", ".join(k for k in KITTI_TYPES if k != DONTCARE)
-        raise InputError(f"unknown object type '{table.obj_type[i]}' in a result row (known: {known}; case-insensitive)", table.path, int(table.line[i]))
+        raise InputError(
+            f"unknown object type '{table.obj_type[i]}' in a result row (known: {known}; case-insensitive)",
+            table.path,
+            int(table.line[i]),
+        )
     bad = np.flatnonzero(table.track_id < -1)
     if len(bad):
         raise InputError(f"negative track id {int(table.track_id[bad[0]])}", table.path, int(table.line[bad[0]]))
@@ -42,7 +47,11 @@ def load_results(path: Path, n_frames: int) -> Objects:
 def _check_frames(table: TrackingTable, n_frames: int) -> None:
     bad = np.flatnonzero(table.frame >= n_frames)
     if len(bad):
-        raise InputError(f"frame {int(table.frame[bad[0]])} is beyond the sequence's {n_frames} frames (seqmap)", table.path, int(table.line[bad[0]]))
+        raise InputError(
+            f"frame {int(table.frame[bad[0]])} is beyond the sequence's {n_frames} frames (seqmap)",
+            table.path,
+            int(table.line[bad[0]]),
+        )
 
 
 def _check_unique_ids(table: TrackingTable, rows: np.ndarray) -> None:
@@ -54,5 +63,6 @@ def _check_unique_ids(table: TrackingTable, rows: np.ndarray) -> None:
         first, second = order[dup[0]], order[dup[0] + 1]
         raise InputError(
             f"track id {int(t[dup[0]])} occurs twice in frame {int(f[dup[0]])} (also on line {int(table.line[first])})",
-            table.path, int(table.line[second]),
+            table.path,
+            int(table.line[second]),
         )

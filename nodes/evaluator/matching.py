@@ -8,6 +8,7 @@ kept); the others are solved with scipy's linear_sum_assignment on their gated s
 solution is cached by the set of the component's results that a pass keeps. A score threshold
 only changes the components that contain a track it removes.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -20,6 +20,7 @@ source's frames), so the effect of a detector switch is visible.
 Tracks are evaluated at the precision of a KITTI result file (each written value rounded as
 "%f" does), so the streamed metrics equal `mot3d eval` of the result files `mot3d run` writes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -92,7 +93,9 @@ def result_objects(frame: int, tracks: codecs.Tracks | None) -> Objects:
         return Objects.of_frame(frame, [], [], np.zeros((0, 4)), np.zeros((0, 7)), score=[])
     hwl, xyz, ry = kitti.ego_to_kitti_boxes(tracks.boxes)
     boxes = kitti.kitti_to_ego_boxes(kitti_precision(hwl), kitti_precision(xyz), kitti_precision(ry))
-    return Objects.of_frame(frame, tracks.ids, tracks.classes, kitti_precision(tracks.bbox2d), boxes, score=kitti_precision(tracks.scores))
+    return Objects.of_frame(
+        frame, tracks.ids, tracks.classes, kitti_precision(tracks.bbox2d), boxes, score=kitti_precision(tracks.scores)
+    )
 
 
 def groundtruth_objects(frame: int, gt: codecs.GroundTruth) -> Objects:
@@ -189,7 +192,9 @@ class EvaluatorNode:
         self.node.extra["frames_without_groundtruth"] = sum(s.without_groundtruth for s in self.streams.values())
         log.warning("stream %s frame %d: its ground truth never arrived; the frame is not evaluated", state.name, frame)
 
-    def add_to_source(self, state: StreamState, frame: int, gt: Objects, results: Objects, without_tracks: bool) -> None:
+    def add_to_source(
+        self, state: StreamState, frame: int, gt: Objects, results: Objects, without_tracks: bool
+    ) -> None:
         """Evaluate the frame in its source's evaluation too (before the overall engine has it)."""
         segment = state.source_at(frame)
         if segment is None:
@@ -203,7 +208,9 @@ class EvaluatorNode:
         if self.source_engines:
             engine = self.source_engines.get(source)
             if engine is None:
-                engine = self.source_engines[source] = IncrementalEvaluator(self.eval_config, list(self.engine.categories))
+                engine = self.source_engines[source] = IncrementalEvaluator(
+                    self.eval_config, list(self.engine.categories)
+                )
             engine.add_frame(state.name if start == 0 else f"{state.name}@{start}", frame, gt, results)
         frames = self.source_frames.setdefault(source, {})
         frames[state.name] = frames.get(state.name, 0) + 1
@@ -216,7 +223,9 @@ class EvaluatorNode:
         return state.replay_ended_at is not None and time.monotonic() - state.replay_ended_at > self.config.end_timeout
 
     def all_done(self) -> bool:
-        return self.expected_streams is not None and all(s in self.streams and self.streams[s].done for s in self.expected_streams)
+        return self.expected_streams is not None and all(
+            s in self.streams and self.streams[s].done for s in self.expected_streams
+        )
 
     def tick(self) -> None:
         """Periodic work: time-outs of streams whose tracker never ended, and running metrics."""
@@ -229,17 +238,25 @@ class EvaluatorNode:
     def publish_metrics(self, final: bool) -> None:
         evaluation = self.engine.metrics()
         message = codecs.Metrics(
-            header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1), final=final, iou=self.eval_config.iou,
+            header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1),
+            final=final,
+            iou=self.eval_config.iou,
             threshold=self.eval_config.min_overlap,
             frames_evaluated={s.name: s.next_frame for s in self.streams.values()},
             frames_without_tracks={s.name: s.without_tracks for s in self.streams.values()},
-            classes=json_ready(evaluation))
+            classes=json_ready(evaluation),
+        )
         self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}", message)
         for source, engine in self.source_engines.items():
             per_source = codecs.Metrics(
-                header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1), final=final, iou=self.eval_config.iou,
-                threshold=self.eval_config.min_overlap, frames_evaluated=dict(self.source_frames.get(source, {})),
-                frames_without_tracks=dict(self.source_without_tracks.get(source, {})), classes=json_ready(engine.metrics()))
+                header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1),
+                final=final,
+                iou=self.eval_config.iou,
+                threshold=self.eval_config.min_overlap,
+                frames_evaluated=dict(self.source_frames.get(source, {})),
+                frames_without_tracks=dict(self.source_without_tracks.get(source, {})),
+                classes=json_ready(engine.metrics()),
+            )
             self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source)
         self.node.extra["frames_without_tracks"] = sum(s.without_tracks for s in self.streams.values())
         self._next_metrics = time.monotonic() + self.config.period
@@ -251,8 +268,13 @@ def run(config: EvaluatorNodeConfig) -> int:
         evaluator = EvaluatorNode(config, node)
         evaluator.subscribe()
         node.announce()
-        log.info("evaluating %s (%s IoU %.2f, %s mode)", config.categories, evaluator.eval_config.iou, evaluator.eval_config.min_overlap,
-                 config.mode)
+        log.info(
+            "evaluating %s (%s IoU %.2f, %s mode)",
+            config.categories,
+            evaluator.eval_config.iou,
+            evaluator.eval_config.min_overlap,
+            config.mode,
+        )
         while not evaluator.all_done():
             received = node.receive(timeout=min(config.period, 0.25))
             if received is not None:
@@ -260,8 +282,12 @@ def run(config: EvaluatorNodeConfig) -> int:
             evaluator.tick()
         evaluator.publish_metrics(final=True)
         frames = sum(s.next_frame for s in evaluator.streams.values())
-        log.info("final metrics published: %d stream(s), %d frames, %d without tracks", len(evaluator.streams), frames,
-                 sum(s.without_tracks for s in evaluator.streams.values()))
+        log.info(
+            "final metrics published: %d stream(s), %d frames, %d without tracks",
+            len(evaluator.streams),
+            frames,
+            sum(s.without_tracks for s in evaluator.streams.values()),
+        )
     finally:
         node.close()
     return 0
@@ -271,13 +297,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     d = EvaluatorNodeConfig()
     p.add_argument("--categories", default=d.categories, help=f"comma-separated (default: {d.categories})")
     p.add_argument("--iou", default=d.iou, choices=["3d", "2d"], help="IoU kind (default: 3d)")
-    p.add_argument("--threshold", type=float, default=d.threshold, help="IoU threshold (default: 0.25 in 3D, 0.5 in 2D)")
-    p.add_argument("--mode", default=d.mode, choices=["default", "reference"], help="evaluation mode (default: default)")
-    p.add_argument("--period", type=float, default=d.period, help=f"seconds between running metrics (default: {d.period})")
-    p.add_argument("--tracks-from", default=d.tracks_from, help=f"node publishing the tracks (default: {d.tracks_from})")
+    p.add_argument(
+        "--threshold", type=float, default=d.threshold, help="IoU threshold (default: 0.25 in 3D, 0.5 in 2D)"
+    )
+    p.add_argument(
+        "--mode", default=d.mode, choices=["default", "reference"], help="evaluation mode (default: default)"
+    )
+    p.add_argument(
+        "--period", type=float, default=d.period, help=f"seconds between running metrics (default: {d.period})"
+    )
+    p.add_argument(
+        "--tracks-from", default=d.tracks_from, help=f"node publishing the tracks (default: {d.tracks_from})"
+    )
     p.add_argument("--eos-from", default=d.eos_from, help=f"node publishing the ground truth (default: {d.eos_from})")
-    p.add_argument("--end-timeout", type=float, default=d.end_timeout,
-                   help=f"seconds to wait for the tracker's end of stream after the replay's (default: {d.end_timeout})")
+    p.add_argument(
+        "--end-timeout",
+        type=float,
+        default=d.end_timeout,
+        help=f"seconds to wait for the tracker's end of stream after the replay's (default: {d.end_timeout})",
+    )
     p.add_argument("--inbox", type=int, default=d.inbox, help=f"inbox size in messages (default: {d.inbox})")
     bus.add_node_arguments(p, d.name, d.endpoint)
 

@@ -4,6 +4,7 @@ Every overlap is computed once, with one call of the shared geometry functions (
 per frame (per run of a few frames for the cheap 2D box functions), and flattened into
 (row, column, value) pair arrays.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -34,13 +35,17 @@ class Objects:
     def __len__(self) -> int:
         return len(self.frame)
 
-    def select(self, mask) -> "Objects":
+    def select(self, mask) -> Objects:
         return Objects(*(getattr(self, name)[mask] for name in _FIELDS))
 
     @staticmethod
-    def from_table(table: TrackingTable) -> "Objects":
+    def from_table(table: TrackingTable) -> Objects:
         """A KITTI tracking label / result table -> Objects (stable-sorted by frame)."""
-        t = table if np.all(table.frame[1:] >= table.frame[:-1]) else table.select(np.argsort(table.frame, kind="stable"))
+        t = (
+            table
+            if np.all(table.frame[1:] >= table.frame[:-1])
+            else table.select(np.argsort(table.frame, kind="stable"))
+        )
         return Objects(
             frame=t.frame.astype(np.int64),
             track_id=t.track_id.astype(np.int64),
@@ -53,7 +58,7 @@ class Objects:
         )
 
     @staticmethod
-    def of_frame(frame: int, track_id, obj_type, bbox2d, boxes, score=None, truncated=None, occluded=None) -> "Objects":
+    def of_frame(frame: int, track_id, obj_type, bbox2d, boxes, score=None, truncated=None, occluded=None) -> Objects:
         """The objects of one frame (e.g. decoded from a message). Missing levels are 0, missing scores nan."""
         track_id = np.asarray(track_id, dtype=np.int64).reshape(-1)
         n = len(track_id)
@@ -73,11 +78,12 @@ class Objects:
         )
 
     @staticmethod
-    def empty() -> "Objects":
+    def empty() -> Objects:
         return Objects.of_frame(0, [], [], np.zeros((0, 4)), np.zeros((0, 7)))
 
 
 IMAGE_BLOCK_ROWS = 64  # the 2D box functions are a few numpy calls: batch frames up to this many rows a call
+
 
 def lower_case(names: np.ndarray) -> np.ndarray:
     """Lower-cased copy of an array of strings (one .lower() per distinct name)."""
@@ -90,7 +96,9 @@ def lower_case(names: np.ndarray) -> np.ndarray:
 _FIELDS = ("frame", "track_id", "obj_type", "bbox2d", "boxes", "truncated", "occluded", "score")
 
 
-def same_frame_pairs(frame_a: np.ndarray, values_a: np.ndarray, frame_b: np.ndarray, values_b: np.ndarray, pair_fn, block_rows: int = 0):
+def same_frame_pairs(
+    frame_a: np.ndarray, values_a: np.ndarray, frame_b: np.ndarray, values_b: np.ndarray, pair_fn, block_rows: int = 0
+):
     """All (i, j) with frame_a[i] == frame_b[j] and their value pair_fn(a rows, b rows)[i, j].
 
     Both inputs sorted by frame. pair_fn is called once per frame that has rows on both sides, or,
@@ -104,7 +112,10 @@ def same_frame_pairs(frame_a: np.ndarray, values_a: np.ndarray, frame_b: np.ndar
     b0, b1 = np.searchsorted(frame_b, frames, "left"), np.searchsorted(frame_b, frames, "right")
     if block_rows > 0:
         return _blocked_pairs(frame_a, values_a, frame_b, values_b, pair_fn, (a0, a1, b0, b1), block_rows)
-    blocks = [pair_fn(values_a[s:e], values_b[u:w]).ravel() for s, e, u, w in zip(a0.tolist(), a1.tolist(), b0.tolist(), b1.tolist())]
+    blocks = [
+        pair_fn(values_a[s:e], values_b[u:w]).ravel()
+        for s, e, u, w in zip(a0.tolist(), a1.tolist(), b0.tolist(), b1.tolist())
+    ]
     na, nb = a1 - a0, b1 - b0
     sizes = na * nb
     start = np.repeat(np.cumsum(sizes) - sizes, sizes)
@@ -137,13 +148,21 @@ def iou_pairs(gt: Objects, results: Objects, kind: str):
     """Same-frame (gt row, result row, IoU) triples: 3D IoU of the boxes or IoU of the 2D boxes."""
     if kind == "3d":
         return same_frame_pairs(gt.frame, gt.boxes, results.frame, results.boxes, boxes_iou3d)
-    return same_frame_pairs(gt.frame, gt.bbox2d, results.frame, results.bbox2d, image_boxes_iou, block_rows=IMAGE_BLOCK_ROWS)
+    return same_frame_pairs(
+        gt.frame, gt.bbox2d, results.frame, results.bbox2d, image_boxes_iou, block_rows=IMAGE_BLOCK_ROWS
+    )
 
 
 def dontcare_covered(results: Objects, dontcare: Objects, min_fraction: float) -> np.ndarray:
     """Per result row: does a DontCare region of its frame cover more than `min_fraction` of its 2D box?"""
     covered = np.zeros(len(results), dtype=bool)
-    i, _, fraction = same_frame_pairs(results.frame, results.bbox2d, dontcare.frame, dontcare.bbox2d, image_boxes_overlap_of_first,
-                                      block_rows=IMAGE_BLOCK_ROWS)
+    i, _, fraction = same_frame_pairs(
+        results.frame,
+        results.bbox2d,
+        dontcare.frame,
+        dontcare.bbox2d,
+        image_boxes_overlap_of_first,
+        block_rows=IMAGE_BLOCK_ROWS,
+    )
     covered[i[fraction > min_fraction]] = True
     return covered

@@ -1,4 +1,5 @@
 """Offline evaluation of a folder of KITTI tracking results: what `mot3d eval` and the benchmarks call."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -18,8 +19,14 @@ def evaluation_sequences(layout: KittiLayout, seqs: str | list[str] | None) -> d
     return {s: counts.get(s) or layout.count_frames(s) for s in names}
 
 
-def evaluate_kitti(data_dir, results_dir, seqs=None, categories=("car", "pedestrian", "cyclist"),
-                   config: EvalConfig | None = None, progress=None) -> Evaluation:
+def evaluate_kitti(
+    data_dir,
+    results_dir,
+    seqs=None,
+    categories=("car", "pedestrian", "cyclist"),
+    config: EvalConfig | None = None,
+    progress=None,
+) -> Evaluation:
     """Evaluate RESULTS_DIR/SSSS.txt against DATA_DIR/label_02/SSSS.txt.
 
     `progress(seq, done, total)` is called after each sequence. Returns an Evaluation whose

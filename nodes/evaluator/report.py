@@ -1,4 +1,5 @@
 """Presenting an Evaluation: the papers' table, the JSON file and recall curves (PNG)."""
+
 from __future__ import annotations
 
 import json
@@ -10,7 +11,14 @@ from pipeline.formats.kitti import write_text_atomic
 
 TABLE_FRACTIONS = ("sAMOTA", "AMOTA", "AMOTP", "MOTA", "MOTP")
 TABLE_COUNTS = ("IDS", "FRAG", "FP", "FN")
-CURVE_METRICS = (("MOTA", "MOTA"), ("sMOTA", "sMOTA"), ("MOTP", "MOTP"), ("precision", "Precision"), ("FP", "False positives"), ("FN", "False negatives"))
+CURVE_METRICS = (
+    ("MOTA", "MOTA"),
+    ("sMOTA", "sMOTA"),
+    ("MOTP", "MOTP"),
+    ("precision", "Precision"),
+    ("FP", "False positives"),
+    ("FN", "False negatives"),
+)
 
 
 def table_rows(evaluation: Evaluation) -> list[tuple[str, list]]:
@@ -38,6 +46,7 @@ def format_value(key: str, value) -> str:
 
 def json_ready(evaluation: Evaluation) -> dict:
     """The per-class metrics with non-finite numbers as null (strict JSON)."""
+
     def clean(v):
         return None if isinstance(v, float) and not math.isfinite(v) else v
 

@@ -1,4 +1,5 @@
 """Track mean scores and the recall-threshold grid of the integral metrics (sAMOTA, AMOTA, AMOTP)."""
+
 from __future__ import annotations
 
 import math
@@ -52,7 +53,9 @@ class TrackMeans:
         return self._current
 
 
-def recall_thresholds(tp_scores: np.ndarray, num_gt: int, points: int, accumulated: bool) -> tuple[list[float], list[float]]:
+def recall_thresholds(
+    tp_scores: np.ndarray, num_gt: int, points: int, accumulated: bool
+) -> tuple[list[float], list[float]]:
     """Score thresholds for the recall targets 1/points ... 1 (those reached), and the targets.
 
     TP scores sorted descending; for each target in turn, take the first score whose recall

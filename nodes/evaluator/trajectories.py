@@ -12,6 +12,7 @@ result id per frame (-1 = unmatched) and `ign` the ignored flag:
 Here `last_id` before frame f is a forward fill over "events": frame 0 (value g[0]), ignored
 frames (value -1) and matched frames (value g[f]).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -5,6 +5,7 @@ Crash safety: messages go into small chunks, and `flush` (called by the node eve
 SIGKILL therefore leaves every chunk flushed before the kill readable; only the footer and the
 summary section are missing, which the linear reader in pipeline.mcap_io does not need.
 """
+
 from __future__ import annotations
 
 import time
@@ -30,7 +31,9 @@ class RecordingWriter:
             raise ValueError(f"compression must be one of {', '.join(COMPRESSIONS)}, not {config.compression!r}")
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         self._file = open(path, "wb")
-        compression = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}[config.compression]
+        compression = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}[
+            config.compression
+        ]
         self._writer = Writer(self._file, chunk_size=config.chunk_size, compression=compression)
         self._writer.start(profile="mot3d", library="mot3d recorder")
         self._schema_ids: dict[str, int] = {}
@@ -52,9 +55,13 @@ class RecordingWriter:
         if channel_id is None:
             channel_id = self._channel_ids[key] = self._register_channel(key, schema_name)
         stamp, seq = (header.get("stamp_ns"), header.get("seq")) if header is not None else (log_time, 0)
-        self._writer.add_message(channel_id, log_time=log_time, data=payload,
-                                 publish_time=stamp if _is_uint(stamp, 64) else log_time,
-                                 sequence=seq if _is_uint(seq, 32) else 0)
+        self._writer.add_message(
+            channel_id,
+            log_time=log_time,
+            data=payload,
+            publish_time=stamp if _is_uint(stamp, 64) else log_time,
+            sequence=seq if _is_uint(seq, 32) else 0,
+        )
         self.messages += 1
         self.bytes += len(payload)
         return header
@@ -64,7 +71,9 @@ class RecordingWriter:
         if schema_name:
             schema_id = self._schema_ids.get(schema_name)
             if schema_id is None:
-                schema_id = self._schema_ids[schema_name] = self._writer.register_schema(schema_name, SCHEMA_ENCODING, bundled_schema(schema_name))
+                schema_id = self._schema_ids[schema_name] = self._writer.register_schema(
+                    schema_name, SCHEMA_ENCODING, bundled_schema(schema_name)
+                )
         return self._writer.register_channel(key, MESSAGE_ENCODING, schema_id)
 
     def flush(self) -> None:
@@ -78,4 +87,4 @@ class RecordingWriter:
 
 
 def _is_uint(value, bits: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2 ** bits
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**bits

@@ -10,6 +10,7 @@ does --until-gone: once the named nodes were all seen on the bus and then all st
 --linger seconds (a launcher restarting one of them does not end the recording). Stopping, it
 stops listening, writes what is still in the inbox and finishes the file.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -125,8 +126,11 @@ class Recorder:
             pass
 
     def update_health(self) -> None:
-        self.node.extra.update(recorded_messages=self.writer.messages, recorded_bytes=self.writer.bytes,
-                               unreadable_headers=self.writer.unreadable_headers)
+        self.node.extra.update(
+            recorded_messages=self.writer.messages,
+            recorded_bytes=self.writer.bytes,
+            unreadable_headers=self.writer.unreadable_headers,
+        )
         self.node.maybe_publish_health()
 
 
@@ -145,7 +149,9 @@ class UntilGone:
         self._lock = threading.Lock()
         self._subscriber = None
         if self.names:
-            self._subscriber = session.liveliness().declare_subscriber(f"{bus.ALIVE_PREFIX}/*", self._on_token, history=True)
+            self._subscriber = session.liveliness().declare_subscriber(
+                f"{bus.ALIVE_PREFIX}/*", self._on_token, history=True
+            )
 
     def _on_token(self, sample) -> None:
         import zenoh
@@ -208,12 +214,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="MCAP file to write")
     p.add_argument("--keys", default=d.keys, help=f"comma-separated key expressions to record (default: {d.keys})")
     p.add_argument("--chunk-size", type=int, default=d.chunk_size, help=f"bytes per chunk (default: {d.chunk_size})")
-    p.add_argument("--compression", default=d.compression, choices=COMPRESSIONS, help=f"chunk compression (default: {d.compression})")
-    p.add_argument("--flush-interval", type=float, default=d.flush_interval, help=f"seconds between flushes (default: {d.flush_interval})")
-    p.add_argument("--inbox-size", type=int, default=d.inbox_size, help=f"messages buffered before delivery blocks (default: {d.inbox_size})")
-    p.add_argument("--until-gone", default=d.until_gone, metavar="NODES",
-                   help="comma-separated node names: stop once they were all seen and then all left the bus")
-    p.add_argument("--linger", type=float, default=d.linger, help=f"seconds they must stay away before stopping (default: {d.linger})")
+    p.add_argument(
+        "--compression",
+        default=d.compression,
+        choices=COMPRESSIONS,
+        help=f"chunk compression (default: {d.compression})",
+    )
+    p.add_argument(
+        "--flush-interval",
+        type=float,
+        default=d.flush_interval,
+        help=f"seconds between flushes (default: {d.flush_interval})",
+    )
+    p.add_argument(
+        "--inbox-size",
+        type=int,
+        default=d.inbox_size,
+        help=f"messages buffered before delivery blocks (default: {d.inbox_size})",
+    )
+    p.add_argument(
+        "--until-gone",
+        default=d.until_gone,
+        metavar="NODES",
+        help="comma-separated node names: stop once they were all seen and then all left the bus",
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=d.linger,
+        help=f"seconds they must stay away before stopping (default: {d.linger})",
+    )
     bus.add_node_arguments(p, d.name, d.endpoint)
 
 

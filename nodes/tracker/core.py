@@ -18,11 +18,13 @@ Modes (`TrackerConfig.mode`):
   the ego motion is applied as the exact rigid transform inv(T_k) T_{k-1} to position, heading,
   velocity and covariance; the Mahalanobis yaw difference is wrapped properly.
 """
+
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field, replace
-from typing import Iterator, Literal
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -67,13 +69,15 @@ class TrackerConfig:
     measurement_noise: float = 1.0
 
     @classmethod
-    def for_category(cls, category: str, mode: Mode = "default", **overrides) -> "TrackerConfig":
+    def for_category(cls, category: str, mode: Mode = "default", **overrides) -> TrackerConfig:
         """AB3DMOT's settings tuned for PointRCNN detections on KITTI (the coast penalty tuned on
         the KITTI train split; the reference mode has none)."""
         try:
             base = POINTRCNN_SETTINGS[category]
         except KeyError:
-            raise ValueError(f"no tracker settings for category '{category}' (known: {', '.join(POINTRCNN_SETTINGS)})") from None
+            raise ValueError(
+                f"no tracker settings for category '{category}' (known: {', '.join(POINTRCNN_SETTINGS)})"
+            ) from None
         if mode == "reference":
             base = replace(base, coast_score_penalty=0.0)
         return replace(base, mode=mode, **overrides)
@@ -81,7 +85,9 @@ class TrackerConfig:
 
 POINTRCNN_SETTINGS = {
     "Car": TrackerConfig("Car", "giou_3d", "hungar", -0.2, min_hits=3, max_age=2, coast_score_penalty=1.0),
-    "Pedestrian": TrackerConfig("Pedestrian", "giou_3d", "greedy", -0.4, min_hits=1, max_age=4, coast_score_penalty=2.0),
+    "Pedestrian": TrackerConfig(
+        "Pedestrian", "giou_3d", "greedy", -0.4, min_hits=1, max_age=4, coast_score_penalty=2.0
+    ),
     "Cyclist": TrackerConfig("Cyclist", "dist_3d", "hungar", -2.0, min_hits=3, max_age=4, coast_score_penalty=2.0),
 }
 
@@ -96,7 +102,7 @@ class FrameDetections:
     extras: np.ndarray | None = None
 
     @classmethod
-    def empty(cls, extra_dim: int = 0) -> "FrameDetections":
+    def empty(cls, extra_dim: int = 0) -> FrameDetections:
         return cls(np.zeros((0, 7)), np.zeros(0), np.zeros((0, extra_dim)))
 
     def __len__(self) -> int:
@@ -122,21 +128,37 @@ class TrackSet:
 
 def _track_dtype(extra_dim: int) -> np.dtype:
     """One record per live track; kept in creation order. Covariances are kept beside it."""
-    return np.dtype([("x", np.float64, STATE_DIM), ("id", np.int64), ("hits", np.int64), ("tsu", np.int64),
-                     ("age", np.int64), ("score", np.float64), ("extras", np.float64, (extra_dim,))])
+    return np.dtype(
+        [
+            ("x", np.float64, STATE_DIM),
+            ("id", np.int64),
+            ("hits", np.int64),
+            ("time_since_update", np.int64),
+            ("age", np.int64),
+            ("score", np.float64),
+            ("extras", np.float64, (extra_dim,)),
+        ]
+    )
 
 
 class Tracker:
     """AB3DMOT for one category. See the module docstring for frames and modes."""
 
-    def __init__(self, config: TrackerConfig, id_source: Iterator[int] | None = None, extra_dim: int = 0,
-                 reference_body_from_ego: np.ndarray | None = None):
+    def __init__(
+        self,
+        config: TrackerConfig,
+        id_source: Iterator[int] | None = None,
+        extra_dim: int = 0,
+        reference_body_from_ego: np.ndarray | None = None,
+    ):
         self.config = config
         self.id_source = id_source if id_source is not None else itertools.count(1)
         self.extra_dim = extra_dim
-        self.body_from_ego = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
+        self.body_from_ego = (
+            np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
+        )
         self.frame_count = 0
-        self.tracks = np.zeros(0, _track_dtype(extra_dim))  # time_since_update is "tsu"
+        self.tracks = np.zeros(0, _track_dtype(extra_dim))
         self.P = np.zeros((0, STATE_DIM, STATE_DIM))
         self._last_pose: np.ndarray | None = None
         self._F = np.eye(STATE_DIM)
@@ -147,7 +169,16 @@ class Tracker:
         self._P0[7:, 7:] *= config.initial_velocity_covariance_factor
         self._R = np.eye(MEAS_DIM) * config.measurement_noise
         e = self.tracks
-        self._no_tracks = TrackSet(e["id"], np.zeros((0, 7)), np.zeros((0, 3)), e["score"], e["extras"], e["hits"], e["tsu"], e["age"])
+        self._no_tracks = TrackSet(
+            e["id"],
+            np.zeros((0, 7)),
+            np.zeros((0, 3)),
+            e["score"],
+            e["extras"],
+            e["hits"],
+            e["time_since_update"],
+            e["age"],
+        )
 
     # -- per frame -------------------------------------------------------------------------
     def update(self, detections: FrameDetections, ego_pose: np.ndarray | None = None) -> TrackSet:
@@ -175,17 +206,28 @@ class Tracker:
         boxes, scores, extras = d.boxes, d.scores, d.extras
         if extras is None:
             extras = np.zeros((len(boxes), self.extra_dim))
-        shapes_ok = (isinstance(boxes, np.ndarray) and boxes.ndim == 2 and boxes.shape[1] == 7 and isinstance(scores, np.ndarray)
-                     and scores.shape == (len(boxes),) and isinstance(extras, np.ndarray) and extras.shape == (len(boxes), self.extra_dim))
+        shapes_ok = (
+            isinstance(boxes, np.ndarray)
+            and boxes.ndim == 2
+            and boxes.shape[1] == 7
+            and isinstance(scores, np.ndarray)
+            and scores.shape == (len(boxes),)
+            and isinstance(extras, np.ndarray)
+            and extras.shape == (len(boxes), self.extra_dim)
+        )
         if not shapes_ok:
-            raise ValueError(f"detections need boxes (N, 7), scores (N,) and extras (N, {self.extra_dim}) arrays; got "
-                             f"{np.shape(boxes)}, {np.shape(scores)}, {np.shape(extras)}")
-        return FrameDetections(boxes.astype(float, copy=False), scores.astype(float, copy=False), extras.astype(float, copy=False))
+            raise ValueError(
+                f"detections need boxes (N, 7), scores (N,) and extras (N, {self.extra_dim}) arrays; got "
+                f"{np.shape(boxes)}, {np.shape(scores)}, {np.shape(extras)}"
+            )
+        return FrameDetections(
+            boxes.astype(float, copy=False), scores.astype(float, copy=False), extras.astype(float, copy=False)
+        )
 
     def _predict(self) -> None:
         t = self.tracks
         kalman.predict(t["x"], self.P, self._Q)
-        t["tsu"] += 1
+        t["time_since_update"] += 1
         t["age"] += 1
 
     def _compensate_ego(self, pose: np.ndarray) -> None:
@@ -272,7 +314,7 @@ class Tracker:
         t = self.tracks
         d_idx, t_idx = matches[:, 0], matches[:, 1]
         kalman.update(t["x"], self.P, np.ascontiguousarray(t_idx), np.ascontiguousarray(det_meas[d_idx]), self._R)
-        t["tsu"][t_idx] = 0
+        t["time_since_update"][t_idx] = 0
         t["hits"][t_idx] += 1
         t["score"][t_idx] = dets.scores[d_idx]
         t["extras"][t_idx] = dets.extras[d_idx]
@@ -293,13 +335,24 @@ class Tracker:
 
     def _output_and_prune(self) -> TrackSet:
         t, cfg = self.tracks, self.config
-        tsu = t["tsu"]
-        shown = (tsu < cfg.max_age) & ((t["hits"] >= cfg.min_hits) | (self.frame_count <= cfg.min_hits))
+        since_update = t["time_since_update"]
+        shown = (since_update < cfg.max_age) & ((t["hits"] >= cfg.min_hits) | (self.frame_count <= cfg.min_hits))
         out = t[np.flatnonzero(shown)[::-1]]
         x = out["x"]
-        scores = out["score"] - cfg.coast_score_penalty * out["tsu"] if cfg.mode == "default" else out["score"]
-        result = TrackSet(out["id"], kalman.boxes_from_states(x), x[:, 7:], scores, out["extras"], out["hits"], out["tsu"], out["age"])
-        alive = tsu < cfg.max_age
+        scores = (
+            out["score"] - cfg.coast_score_penalty * out["time_since_update"] if cfg.mode == "default" else out["score"]
+        )
+        result = TrackSet(
+            out["id"],
+            kalman.boxes_from_states(x),
+            x[:, 7:],
+            scores,
+            out["extras"],
+            out["hits"],
+            out["time_since_update"],
+            out["age"],
+        )
+        alive = since_update < cfg.max_age
         if not alive.all():
             self.tracks, self.P = t[alive], self.P[alive]
         return result
@@ -330,8 +383,13 @@ class StreamTracker:
     """One `Tracker` per category of one stream, with track ids unique across the categories
     (one shared counter, as in AB3DMOT's result files)."""
 
-    def __init__(self, configs: list[TrackerConfig], extra_dim: int = 0, reference_body_from_ego: np.ndarray | None = None,
-                 first_id: int = 1):
+    def __init__(
+        self,
+        configs: list[TrackerConfig],
+        extra_dim: int = 0,
+        reference_body_from_ego: np.ndarray | None = None,
+        first_id: int = 1,
+    ):
         ids = itertools.count(first_id)
         self.trackers = {c.category: Tracker(c, ids, extra_dim, reference_body_from_ego) for c in configs}
 

@@ -6,6 +6,7 @@ poses built only from trusted frame-to-frame motion: between two consecutive rel
 measured motion; for an unreliable frame, and for the first reliable frame after one, the last
 trusted per-frame motion again (a constant-velocity ego prediction). Pure: no zenoh.
 """
+
 from __future__ import annotations
 
 import numpy as np

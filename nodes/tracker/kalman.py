@@ -4,6 +4,7 @@ State `x y z yaw l w h vx vy vz` (velocities per frame), measurement the first 7
 The arithmetic is filterpy's (`KalmanFilter.predict` / `update` with the Joseph-form covariance
 update), as AB3DMOT uses it, so estimates agree with it to rounding error.
 """
+
 from __future__ import annotations
 
 import math

@@ -13,6 +13,7 @@ upstream node (--eos-from) ends a stream, it forwards the end on mot/<stream>/eo
 exits once every stream the upstream announced has ended. A restarted tracker (the launcher
 sets MOT3D_RESTARTS) starts its ids at 1 + restarts * 1,000,000 so ids stay unique per stream.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,11 +27,11 @@ import numpy as np
 
 from nodes.tracker.core import FrameDetections, StreamTracker, TrackerConfig
 from nodes.tracker.ego import EgoPoseChain
+from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
 from pipeline import bus, codecs, control
 from pipeline.formats.dataset import parse_categories
 
 log = logging.getLogger("mot3d.tracker")
-EXTRA_DIM = 5  # per-detection alpha, x1, y1, x2, y2 carried to the tracks
 IDS_PER_RESTART = 1_000_000
 OTHER_SOURCE_FRAMES = 16  # frames kept per inactive detection source, for a switch to start from
 
@@ -84,7 +85,9 @@ class TrackerNode:
         self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
 
     def done(self) -> bool:
-        return self.expected_streams is not None and all(s in self.streams and self.streams[s].ended for s in self.expected_streams)
+        return self.expected_streams is not None and all(
+            s in self.streams and self.streams[s].ended for s in self.expected_streams
+        )
 
     def on_control(self, query) -> None:
         """A switch request (zenoh thread): queued for the main loop, answered at once."""
@@ -95,7 +98,9 @@ class TrackerNode:
             return
         with self._requests_lock:
             self._requests.append(request)
-        previous = {name: {"source": st.source, "last_frame": st.last_tracked} for name, st in list(self.streams.items())}
+        previous = {
+            name: {"source": st.source, "last_frame": st.last_tracked} for name, st in list(self.streams.items())
+        }
         reply = {"ok": True, "detector": request.detector, "stream": request.stream, "previous": previous}
         query.reply(query.key_expr, json.dumps(reply))
         log.info("switch to detections/%s requested (%s)", request.detector, request.stream or "every stream")
@@ -165,8 +170,11 @@ class TrackerNode:
             del frames[frame]
 
     def announce_source(self, state: StreamState, frame: int, stamp_ns: int) -> None:
-        message = control.SourceSwitch(self.node.header(control.SourceSwitch, state.name, frame, stamp_ns), detector=state.source,
-                                       previous=state.announce_previous)
+        message = control.SourceSwitch(
+            self.node.header(control.SourceSwitch, state.name, frame, stamp_ns),
+            detector=state.source,
+            previous=state.announce_previous,
+        )
         self.node.publish(control.source_key(state.name, self.node.name), message)
         state.announce_previous = None
 
@@ -178,10 +186,19 @@ class TrackerNode:
         if pose.valid != state.poses_reliable:
             state.poses_reliable = pose.valid
             if pose.valid:
-                log.info("stream %s frame %d: ego poses (%s) reliable again", state.name, pose.header.frame, self.config.ego)
+                log.info(
+                    "stream %s frame %d: ego poses (%s) reliable again", state.name, pose.header.frame, self.config.ego
+                )
             else:
-                log.warning("stream %s frame %d: ego poses (%s) unreliable; %s", state.name, pose.header.frame, self.config.ego,
-                            "constant-velocity ego motion until they recover" if self.config.mode == "default" else "no compensation")
+                log.warning(
+                    "stream %s frame %d: ego poses (%s) unreliable; %s",
+                    state.name,
+                    pose.header.frame,
+                    self.config.ego,
+                    "constant-velocity ego motion until they recover"
+                    if self.config.mode == "default"
+                    else "no compensation",
+                )
         if not pose.valid:
             self.node.extra["unreliable_poses"] = self.node.extra.get("unreliable_poses", 0) + 1
         if self.config.mode == "default":
@@ -192,26 +209,22 @@ class TrackerNode:
         matrix = self.ego_matrix(state, pose)
         if state.tracker is None:
             body = pose.body_from_ego if pose is not None else None
-            state.tracker = StreamTracker(self.configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=self.first_id)
+            state.tracker = StreamTracker(
+                self.configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=self.first_id
+            )
         per_category = split_by_class(dets, self.categories)
         ignored = len(dets.classes) - sum(len(d) for d in per_category.values())
         if ignored:
             self.node.extra["ignored_detections"] = self.node.extra.get("ignored_detections", 0) + ignored
         outputs = state.tracker.update(per_category, matrix)
         state.frames_tracked += 1
-        sets = [outputs[c] for c in self.categories]
-        extras = np.concatenate([s.extras for s in sets])
         h = dets.header
         if state.announce_previous is not None:
             self.announce_source(state, h.frame, h.stamp_ns)
         state.last_tracked = h.frame
-        tracks = codecs.Tracks(
-            header=self.node.header(codecs.Tracks, h.stream, h.frame, h.stamp_ns),
-            ids=np.concatenate([s.ids for s in sets]), boxes=np.concatenate([s.boxes for s in sets]),
-            velocities=np.concatenate([s.velocities for s in sets]), scores=np.concatenate([s.scores for s in sets]),
-            classes=[c for c, s in zip(self.categories, sets) for _ in range(len(s))],
-            hits=np.concatenate([s.hits for s in sets]), time_since_update=np.concatenate([s.time_since_update for s in sets]),
-            alpha=extras[:, 0], bbox2d=extras[:, 1:5])
+        tracks = tracks_message(
+            self.node.header(codecs.Tracks, h.stream, h.frame, h.stamp_ns), outputs, self.categories
+        )
         self.node.publish(bus.tracks_key(h.stream), tracks)
 
     def end_stream(self, state: StreamState, eos: codecs.EndOfStream) -> None:
@@ -229,33 +242,34 @@ class TrackerNode:
             if earlier not in self.streams or not self.streams[earlier].ended:
                 log.warning("stream %s: its end of stream never arrived; ended by the end of %s", earlier, stream)
                 self.streams.setdefault(earlier, StreamState(earlier)).ended = True
-        self.node.publish(bus.eos_key(stream, self.node.name),
-                          codecs.EndOfStream(self.node.header(codecs.EndOfStream, stream, -1), frames=eos.frames, streams=eos.streams))
-        log.info("stream %s ended (%d frames upstream, %d tracks messages published so far)", stream, eos.frames,
-                 self.node.published.get(codecs.Tracks.SCHEMA, 0))
+        self.node.publish(
+            bus.eos_key(stream, self.node.name),
+            codecs.EndOfStream(
+                self.node.header(codecs.EndOfStream, stream, -1), frames=eos.frames, streams=eos.streams
+            ),
+        )
+        log.info(
+            "stream %s ended (%d frames upstream, %d tracks messages published so far)",
+            stream,
+            eos.frames,
+            self.node.published.get(codecs.Tracks.SCHEMA, 0),
+        )
 
 
 def warm_up(configs: list[TrackerConfig]) -> None:
     """Run the core once on made-up frames, so its compiled geometry is loaded before the first
     real frame (which would otherwise wait for it)."""
-    boxes = np.array([[10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0], [10.5, 0.2, 0.0, 4.0, 1.8, 1.5, 0.1], [30.0, 5.0, 0.0, 1.0, 0.6, 1.7, 1.0]])
+    boxes = np.array(
+        [
+            [10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0],
+            [10.5, 0.2, 0.0, 4.0, 1.8, 1.5, 0.1],
+            [30.0, 5.0, 0.0, 1.0, 0.6, 1.7, 1.0],
+        ]
+    )
     tracker = StreamTracker(configs, extra_dim=EXTRA_DIM)
     for shift in range(4):
         dets = FrameDetections(boxes + [0.3 * shift, 0, 0, 0, 0, 0, 0], np.ones(3), np.zeros((3, EXTRA_DIM)))
         tracker.update({c.category: dets for c in configs}, None)
-
-
-def split_by_class(dets: codecs.Detections, categories: list[str]) -> dict[str, FrameDetections]:
-    classes = np.asarray(dets.classes, dtype=object)
-    n = len(classes)
-    alpha = dets.alpha if dets.alpha is not None else np.zeros(n)
-    bbox2d = dets.bbox2d if dets.bbox2d is not None else np.zeros((n, 4))
-    extras = np.concatenate([alpha[:, None], bbox2d], axis=1)
-    out = {}
-    for category in categories:
-        rows = classes == category
-        out[category] = FrameDetections(dets.boxes[rows], dets.scores[rows], extras[rows])
-    return out
 
 
 def run(config: TrackerNodeConfig) -> int:
@@ -266,14 +280,23 @@ def run(config: TrackerNodeConfig) -> int:
         warm_up(tracker.configs)
         gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
         node.announce()
-        log.info("tracking %s (%s mode, ego %s) from detections/%s; ids from %d", ", ".join(tracker.categories), config.mode,
-                 config.ego, config.detector, tracker.first_id)
+        log.info(
+            "tracking %s (%s mode, ego %s) from detections/%s; ids from %d",
+            ", ".join(tracker.categories),
+            config.mode,
+            config.ego,
+            config.detector,
+            tracker.first_id,
+        )
         while not tracker.done():
             received = node.receive(timeout=1.0)
             if received is not None:
                 tracker.handle(received.message, received.key)
-        log.info("all %d stream(s) ended; %d tracks messages published", len(tracker.expected_streams),
-                 node.published.get(codecs.Tracks.SCHEMA, 0))
+        log.info(
+            "all %d stream(s) ended; %d tracks messages published",
+            len(tracker.expected_streams),
+            node.published.get(codecs.Tracks.SCHEMA, 0),
+        )
     finally:
         node.close()
     return 0
@@ -281,7 +304,9 @@ def run(config: TrackerNodeConfig) -> int:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = TrackerNodeConfig()
-    p.add_argument("--detector", default=d.detector, help=f"detection source to track at the start (default: {d.detector})")
+    p.add_argument(
+        "--detector", default=d.detector, help=f"detection source to track at the start (default: {d.detector})"
+    )
     p.add_argument("--categories", default=d.categories, help=f"comma-separated (default: {d.categories})")
     p.add_argument("--mode", default=d.mode, choices=["default", "reference"], help="tracker mode (default: default)")
     p.add_argument("--ego", default=d.ego, help="pose source for ego-motion compensation, or none (default: none)")

@@ -1,22 +1,26 @@
 """The KITTI-tracking folder layout mot3d reads and `mot3d synth` writes.
 
-    DIR/label_02/SSSS.txt                      ground truth (KITTI tracking labels)
-    DIR/calib/SSSS.txt                         calibration
-    DIR/detections/<detector>_<Category>/SSSS.txt   AB3DMOT-style detections
-    DIR/poses_orbslam3/SSSS.txt                per-frame camera poses (3x4 row-major)
-    DIR/velodyne/SSSS/NNNNNN.bin               LiDAR scans (optional)
-    DIR/reference/seqmap.train.txt or DIR/seqmap.txt   sequence list with frame counts (optional)
+DIR/label_02/SSSS.txt                      ground truth (KITTI tracking labels)
+DIR/calib/SSSS.txt                         calibration
+DIR/detections/<detector>_<Category>/SSSS.txt   AB3DMOT-style detections
+DIR/poses_orbslam3/SSSS.txt                per-frame camera poses (3x4 row-major)
+DIR/velodyne/SSSS/NNNNNN.bin               LiDAR scans (optional)
+DIR/reference/seqmap.train.txt or DIR/seqmap.txt   sequence list with frame counts (optional)
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.formats import kitti
 
 CATEGORIES = ("Car", "Pedestrian", "Cyclist")
 POSE_SOURCES = {"orbslam3": "poses_orbslam3"}
+EGO_SOURCES = ("none", *POSE_SOURCES)  # what `--ego` may name for a data set's own poses
 
 
 @dataclass(frozen=True)
@@ -96,3 +100,75 @@ def parse_categories(text: str) -> list[str]:
             raise InputError(f"unknown category '{c}' (known: {', '.join(CATEGORIES)})")
         out.append(lookup[c.lower()])
     return out
+
+
+@dataclass
+class DetectionFrame:
+    """One frame's detections of a data set, all categories in one table (categories in the order
+    asked for, each in file order), boxes in the ego frame: the fields of a mot3d.detections message."""
+
+    boxes: np.ndarray  # (N, 7) x y z l w h yaw
+    scores: np.ndarray  # (N,)
+    classes: list[str]
+    alpha: np.ndarray  # (N,) observation angle, as in the file
+    bbox2d: np.ndarray  # (N, 4) x1 y1 x2 y2 in pixels
+
+
+def read_detection_frames(
+    layout: KittiLayout, seq: str, detector: str, categories: list[str], n_frames: int
+) -> list[DetectionFrame]:
+    """DIR/detections/<detector>_<Category>/SSSS.txt of every category, split by frame. A missing
+    file or a frame beyond `n_frames` is an InputError naming the file."""
+    tables = []
+    for category in categories:
+        path = layout.detection_path(detector, category, seq)
+        if not path.is_file():
+            raise InputError(f"no detections for {category} (expected {path})", str(path))
+        table = kitti.read_detections(path)
+        if len(table) and table.frame.max() >= n_frames:
+            raise InputError(
+                f"detection frame {int(table.frame.max())} is beyond the sequence's {n_frames} frames", table.path
+            )
+        tables.append(
+            (
+                category,
+                table,
+                kitti.kitti_to_ego_boxes(table.hwl, table.xyz, table.ry),
+                kitti.frame_rows(table.frame, n_frames),
+            )
+        )
+    frames = []
+    for f in range(n_frames):
+        rows = [(c, t, boxes, per_frame[f]) for c, t, boxes, per_frame in tables]
+        frames.append(
+            DetectionFrame(
+                boxes=np.concatenate([boxes[i] for _, _, boxes, i in rows]),
+                scores=np.concatenate([t.score[i] for _, t, _, i in rows]),
+                classes=[c for c, _, _, i in rows for _ in range(len(i))],
+                alpha=np.concatenate([t.alpha[i] for _, t, _, i in rows]),
+                bbox2d=np.concatenate([t.bbox2d[i] for _, t, _, i in rows]),
+            )
+        )
+    return frames
+
+
+@dataclass
+class EgoPoses:
+    """A sequence's ego poses from the data set, in the boxes' frame."""
+
+    matrices: np.ndarray  # (n_frames, 4, 4) world (= ego_0) <- ego_k
+    body_from_ego: np.ndarray  # AB3DMOT's IMU frame <- ego, for the reference tracker's compensation
+
+
+def read_ego_poses(layout: KittiLayout, seq: str, source: str, n_frames: int) -> EgoPoses | None:
+    """`source` "none" gives None; else DIR/poses_<source>/SSSS.txt (camera poses) as ego poses."""
+    if source not in EGO_SOURCES:
+        raise InputError(f"unknown ego source '{source}' (known: {', '.join(EGO_SOURCES)})")
+    if source == "none":
+        return None
+    pose_path = layout.pose_path(source, seq)
+    cam_poses = kitti.read_poses(pose_path)
+    if len(cam_poses) < n_frames:
+        raise InputError(f"{len(cam_poses)} poses for a sequence of {n_frames} frames", str(pose_path))
+    body = kitti.reference_body_from_ego(kitti.read_calib(layout.calib_path(seq)))
+    return EgoPoses(kitti.camera_poses_to_ego(cam_poses[:n_frames]), body)

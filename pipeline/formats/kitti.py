@@ -10,6 +10,7 @@ mot3d's algorithms use the *ego frame* (x forward, y left, z up) with boxes as
 `kitti_to_ego_boxes` / `ego_to_kitti_boxes` convert between the two exactly (an axis
 permutation, no calibration involved).
 """
+
 from __future__ import annotations
 
 import math
@@ -95,11 +96,24 @@ class TrackingTable:
     def __len__(self) -> int:
         return len(self.frame)
 
-    def select(self, mask: np.ndarray) -> "TrackingTable":
+    def select(self, mask: np.ndarray) -> TrackingTable:
         return TrackingTable(self.path, *(getattr(self, f)[mask] for f in _TABLE_COLUMNS))
 
 
-_TABLE_COLUMNS = ("line", "frame", "track_id", "obj_type", "truncated", "occluded", "alpha", "bbox2d", "hwl", "xyz", "ry", "score")
+_TABLE_COLUMNS = (
+    "line",
+    "frame",
+    "track_id",
+    "obj_type",
+    "truncated",
+    "occluded",
+    "alpha",
+    "bbox2d",
+    "hwl",
+    "xyz",
+    "ry",
+    "score",
+)
 
 
 def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
@@ -171,7 +185,10 @@ def format_tracking_rows(frame, track_id, obj_type, alpha, bbox2d, hwl, xyz, ry,
     """KITTI tracking result rows (truncation and occlusion written as 0, as AB3DMOT does)."""
     numbers = np.column_stack([alpha, bbox2d, hwl, xyz, ry, score]).tolist()
     row = "%d %d %s 0 0 %f %f %f %f %f %f %f %f %f %f %f %f %f\n"
-    return "".join(row % (f, i, t, *v) for f, i, t, v in zip(np.asarray(frame).tolist(), np.asarray(track_id).tolist(), obj_type, numbers))
+    return "".join(
+        row % (f, i, t, *v)
+        for f, i, t, v in zip(np.asarray(frame).tolist(), np.asarray(track_id).tolist(), obj_type, numbers)
+    )
 
 
 def format_label_rows(frame, track_id, obj_type, truncated, occluded, alpha, bbox2d, hwl, xyz, ry) -> str:
@@ -207,7 +224,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
 
 
 @dataclass
-class Detections:
+class DetectionTable:
     """AB3DMOT-style detections of one file: `frame,type,x1,y1,x2,y2,score,h,w,l,x,y,z,ry,alpha`."""
 
     path: str
@@ -245,7 +262,7 @@ def _detection_row_problem(fields: list[str]) -> str | None:
     return None
 
 
-def read_detections(path: str | os.PathLike) -> Detections:
+def read_detections(path: str | os.PathLike) -> DetectionTable:
     """Read an AB3DMOT detection file. Validates every row; errors name file:line and column."""
     path = str(path)
     text = read_text(path)
@@ -260,7 +277,7 @@ def read_detections(path: str | os.PathLike) -> Detections:
             raise InputError(problem, path, number)
         rows.append(raw)
     arr = np.array([r.split(",") for r in rows], dtype=float).reshape(-1, len(DETECTION_COLUMNS))
-    return Detections(
+    return DetectionTable(
         path=path,
         frame=arr[:, 0].astype(np.int64),
         type_id=arr[:, 1].astype(np.int64),
@@ -285,7 +302,15 @@ def format_detections(frame, type_id, bbox2d, score, hwl, xyz, ry, alpha) -> str
 # Calibration and poses
 
 _CALIB_ALIASES = {"R_rect": "R0_rect", "Tr_velo_cam": "Tr_velo_to_cam", "Tr_imu_velo": "Tr_imu_to_velo"}
-_CALIB_SHAPES = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4)}
+_CALIB_SHAPES = {
+    "P0": (3, 4),
+    "P1": (3, 4),
+    "P2": (3, 4),
+    "P3": (3, 4),
+    "R0_rect": (3, 3),
+    "Tr_velo_to_cam": (3, 4),
+    "Tr_imu_to_velo": (3, 4),
+}
 
 
 def _homogeneous(m: np.ndarray) -> np.ndarray:
@@ -332,7 +357,9 @@ def read_calib(path: str | os.PathLike) -> Calib:
         shape = _CALIB_SHAPES.get(key)
         if shape is not None:
             if values.size != shape[0] * shape[1]:
-                raise InputError(f"calibration entry '{key}' needs {shape[0] * shape[1]} numbers, found {values.size}", path, number)
+                raise InputError(
+                    f"calibration entry '{key}' needs {shape[0] * shape[1]} numbers, found {values.size}", path, number
+                )
             values = values.reshape(shape)
         matrices[key] = values
     for key in ("P2", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo"):
@@ -354,7 +381,11 @@ def format_calib(P2: np.ndarray, R0_rect: np.ndarray, Tr_velo_to_cam: np.ndarray
 
     return "".join(
         [row(f"P{i}", P2) for i in range(4)]
-        + [row("R0_rect", np.asarray(R0_rect)[:3, :3]), row("Tr_velo_to_cam", np.asarray(Tr_velo_to_cam)[:3, :4]), row("Tr_imu_to_velo", np.asarray(Tr_imu_to_velo)[:3, :4])]
+        + [
+            row("R0_rect", np.asarray(R0_rect)[:3, :3]),
+            row("Tr_velo_to_cam", np.asarray(Tr_velo_to_cam)[:3, :4]),
+            row("Tr_imu_to_velo", np.asarray(Tr_imu_to_velo)[:3, :4]),
+        ]
     )
 
 
@@ -400,10 +431,7 @@ def read_seqmap(path: str | os.PathLike) -> dict[str, int]:
 
 
 # ----------------------------------------------------------------------------------------------
-# KITTI -> tracker inputs
-
-# per-detection values a track carries to the result file (AB3DMOT repeats the last ones)
-KITTI_EXTRA_COLUMNS = ("alpha", "x1", "y1", "x2", "y2")
+# Frames and poses
 
 
 def _cam_to_ego_h() -> np.ndarray:
@@ -430,17 +458,26 @@ def reference_body_from_ego(calib: Calib) -> np.ndarray:
     return np.linalg.inv(calib.cam_from_imu) @ _cam_to_ego_h().T
 
 
-def detection_frames(dets: Detections, n_frames: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Split a detection file by frame -> per frame (ego boxes (N, 7), scores (N,), extras (N, 5)),
-    rows in file order. Frames beyond `n_frames` are an error naming the file."""
-    if len(dets) and dets.frame.max() >= n_frames:
-        raise InputError(f"detection frame {int(dets.frame.max())} is beyond the sequence's {n_frames} frames", dets.path)
-    boxes = kitti_to_ego_boxes(dets.hwl, dets.xyz, dets.ry)
-    extras = np.concatenate([dets.alpha[:, None], dets.bbox2d], axis=1)
-    order = np.argsort(dets.frame, kind="stable")
-    bounds = np.searchsorted(dets.frame[order], np.arange(n_frames + 1))
-    out = []
-    for f in range(n_frames):
-        idx = order[bounds[f] : bounds[f + 1]]
-        out.append((boxes[idx], dets.score[idx], extras[idx]))
-    return out
+def frame_rows(frame: np.ndarray, n_frames: int) -> list[np.ndarray]:
+    """Row indices of each frame 0..n_frames-1 (rows in file order within a frame)."""
+    order = np.argsort(frame, kind="stable")
+    bounds = np.searchsorted(frame[order], np.arange(n_frames + 1))
+    return [order[bounds[f] : bounds[f + 1]] for f in range(n_frames)]
+
+
+def format_tracks_text(frames) -> str:
+    """KITTI tracking result rows of a stream's tracks, from `(frame, tracks)` pairs in frame order;
+    `tracks` has the fields of a mot3d.tracks message (ids, classes, boxes in the ego frame,
+    alpha, bbox2d, scores). The one place tracks become result rows (`mot3d track` and `mot3d run`)."""
+    parts = [(f, t) for f, t in frames if len(t.ids)]
+    if not parts:
+        return ""
+    frame = np.concatenate([np.full(len(t.ids), f) for f, t in parts])
+    ids = np.concatenate([t.ids for _, t in parts])
+    classes = [c for _, t in parts for c in t.classes]
+    alpha = np.concatenate([t.alpha for _, t in parts])
+    bbox2d = np.concatenate([t.bbox2d for _, t in parts])
+    hwl, xyz, ry = ego_to_kitti_boxes(np.concatenate([t.boxes for _, t in parts]))
+    return format_tracking_rows(
+        frame, ids, classes, alpha, bbox2d, hwl, xyz, ry, np.concatenate([t.scores for _, t in parts])
+    )

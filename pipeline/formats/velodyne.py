@@ -6,6 +6,7 @@ timestamp, which is when the spinning sensor faces forward (+x), as in KITTI, wh
 is triggered then. A scan without a sidecar (the KITTI download) gets its times from each
 point's azimuth (`azimuth_times`).
 """
+
 from __future__ import annotations
 
 import io
@@ -41,7 +42,9 @@ def read_scan(path: str | os.PathLike, period: float = SCAN_PERIOD) -> tuple[np.
     except OSError as exc:
         raise InputError(f"cannot read velodyne scan: {exc.strerror}", path) from None
     if raw.size % 4:
-        raise InputError(f"a velodyne scan holds N x 4 float32 (x y z intensity); {raw.size * 4} bytes is not a multiple of 16", path)
+        raise InputError(
+            f"a velodyne scan holds N x 4 float32 (x y z intensity); {raw.size * 4} bytes is not a multiple of 16", path
+        )
     points = raw.reshape(-1, 4)
     sidecar = times_path(path)
     if not sidecar.is_file():

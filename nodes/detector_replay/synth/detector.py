@@ -9,6 +9,7 @@ noise are correlated over time per object (AR(1)), so objects drop out for sever
 with a real detector. The detector sees what the camera sees (KITTI's detections cover the
 camera field of view only); Vans are found by the Car detector, less reliably.
 """
+
 from __future__ import annotations
 
 import math
@@ -50,17 +51,59 @@ class ClassDetectorConfig:
 
 CLASS_DEFAULTS = {
     "Car": ClassDetectorConfig(
-        recall=0.96, range_50=62.0, range_width=7.0, position_std=(0.11, 0.06, 0.05), size_std=(0.2, 0.07, 0.07),
-        yaw_std=0.05, flip_probability=0.005, score_near=12.0, score_slope=0.22, score_std=2.2, score_max=16.0,
-        fp_rate=1.5, fp_score_log_mean=0.55, fp_score_log_std=1.0, ghost_sources=6, fp_size=(3.9, 1.6, 1.5)),
+        recall=0.96,
+        range_50=62.0,
+        range_width=7.0,
+        position_std=(0.11, 0.06, 0.05),
+        size_std=(0.2, 0.07, 0.07),
+        yaw_std=0.05,
+        flip_probability=0.005,
+        score_near=12.0,
+        score_slope=0.22,
+        score_std=2.2,
+        score_max=16.0,
+        fp_rate=1.5,
+        fp_score_log_mean=0.55,
+        fp_score_log_std=1.0,
+        ghost_sources=6,
+        fp_size=(3.9, 1.6, 1.5),
+    ),
     "Pedestrian": ClassDetectorConfig(
-        recall=0.94, range_50=30.0, range_width=6.0, position_std=(0.06, 0.05, 0.05), size_std=(0.1, 0.08, 0.08),
-        yaw_std=0.15, flip_probability=0.03, score_near=4.8, score_slope=0.10, score_std=1.0, score_max=6.5,
-        fp_rate=0.8, fp_score_log_mean=0.0, fp_score_log_std=0.95, ghost_sources=8, fp_size=(0.8, 0.6, 1.7)),
+        recall=0.94,
+        range_50=30.0,
+        range_width=6.0,
+        position_std=(0.06, 0.05, 0.05),
+        size_std=(0.1, 0.08, 0.08),
+        yaw_std=0.15,
+        flip_probability=0.03,
+        score_near=4.8,
+        score_slope=0.10,
+        score_std=1.0,
+        score_max=6.5,
+        fp_rate=0.8,
+        fp_score_log_mean=0.0,
+        fp_score_log_std=0.95,
+        ghost_sources=8,
+        fp_size=(0.8, 0.6, 1.7),
+    ),
     "Cyclist": ClassDetectorConfig(
-        recall=0.97, range_50=33.0, range_width=5.0, position_std=(0.06, 0.05, 0.06), size_std=(0.1, 0.1, 0.07),
-        yaw_std=0.07, flip_probability=0.005, score_near=6.8, score_slope=0.20, score_std=1.5, score_max=9.5,
-        fp_rate=0.3, fp_score_log_mean=0.05, fp_score_log_std=1.05, ghost_sources=4, fp_size=(1.7, 0.6, 1.7)),
+        recall=0.97,
+        range_50=33.0,
+        range_width=5.0,
+        position_std=(0.06, 0.05, 0.06),
+        size_std=(0.1, 0.1, 0.07),
+        yaw_std=0.07,
+        flip_probability=0.005,
+        score_near=6.8,
+        score_slope=0.20,
+        score_std=1.5,
+        score_max=9.5,
+        fp_rate=0.3,
+        fp_score_log_mean=0.05,
+        fp_score_log_std=1.05,
+        ghost_sources=4,
+        fp_size=(1.7, 0.6, 1.7),
+    ),
 }
 
 
@@ -87,8 +130,14 @@ class DetectorModelConfig:
 class DetectorModel:
     """Produces the detections of each frame from the camera's view of the scene."""
 
-    def __init__(self, scene: Scene, rig: Rig, frames: int, rng: np.random.Generator,
-                 config: DetectorModelConfig = DetectorModelConfig()):
+    def __init__(
+        self,
+        scene: Scene,
+        rig: Rig,
+        frames: int,
+        rng: np.random.Generator,
+        config: DetectorModelConfig = DetectorModelConfig(),
+    ):
         self.scene, self.rig, self.config, self.rng = scene, rig, config, rng
         n = len(scene.actors)
         rho = config.miss_correlation
@@ -111,7 +160,9 @@ class DetectorModel:
             angle = self.rng.uniform(-math.pi, math.pi, len(chosen))
             reach = 0.3 + 0.5 * np.hypot(size[:, 0], size[:, 1])
             centre = spots[chosen] + reach[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
-            out[name] = np.column_stack([centre, size[:, 2] / 2, size, self.rng.uniform(-math.pi, math.pi, len(chosen))])
+            out[name] = np.column_stack(
+                [centre, size[:, 2] / 2, size, self.rng.uniform(-math.pi, math.pi, len(chosen))]
+            )
         return out
 
     def detect(self, view: FrameView, world_from_lidar: np.ndarray) -> dict:
@@ -124,8 +175,10 @@ class DetectorModel:
             boxes += [found, clutter]
             scores += [found_scores, clutter_scores]
         rows = self._rows(view.frame, np.array(names, dtype=object), np.concatenate(boxes), np.concatenate(scores))
-        return {name: {key: column[rows["name"] == name] for key, column in rows.items() if key != "name"}
-                for name in self.config.classes}
+        return {
+            name: {key: column[rows["name"] == name] for key, column in rows.items() if key != "name"}
+            for name in self.config.classes
+        }
 
     def _true_positives(self, view: FrameView, name: str, cls: ClassDetectorConfig):
         cfg, rng = self.config, self.rng
@@ -134,7 +187,11 @@ class DetectorModel:
         actor = view.actor_index[mine]
         dist = view.distance[mine]
         p = cls.recall / (1.0 + np.exp((dist - cls.range_50) / cls.range_width))
-        p = p * np.array(cfg.occlusion_recall)[view.occluded_level[mine]] * np.array(cfg.truncation_recall)[view.truncated_level[mine]]
+        p = (
+            p
+            * np.array(cfg.occlusion_recall)[view.occluded_level[mine]]
+            * np.array(cfg.truncation_recall)[view.truncated_level[mine]]
+        )
         p = p * np.where(types[mine] == "Van", cfg.van_recall, 1.0) * (view.visible[mine] >= cfg.min_visible)
         hit = ndtr(self._miss[actor, view.frame]) < p
         mine, actor, dist = mine[hit], actor[hit], dist[hit]
@@ -162,8 +219,9 @@ class DetectorModel:
         size = np.array(cls.fp_size) * rng.uniform(0.85, 1.15, (n, 3))
         cam = np.array(rig.config.camera_in_lidar)
         ground = -self.scene.config.lidar_height
-        random_boxes = np.column_stack([cam[0] + depth, cam[1] + lateral, ground + size[:, 2] / 2, size,
-                                        rng.uniform(-math.pi, math.pi, n)])
+        random_boxes = np.column_stack(
+            [cam[0] + depth, cam[1] + lateral, ground + size[:, 2] / 2, size, rng.uniform(-math.pi, math.pi, n)]
+        )
         # ghost sources: static spots that keep producing this class when near and in view
         ghosts = transform_boxes(np.linalg.inv(world_from_lidar), self._ghosts[name])
         near = (np.hypot(ghosts[:, 0], ghosts[:, 1]) < cfg.ghost_range) & (ghosts[:, 0] > 1.0)

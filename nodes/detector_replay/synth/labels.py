@@ -6,6 +6,7 @@ own pixels, sampled on a grid, whose ray hits a nearer box of an actor or of the
 first). Objects behind the camera, outside the image or hidden almost entirely are not labelled;
 far, tiny ones become DontCare regions.
 """
+
 from __future__ import annotations
 
 import math
@@ -129,8 +130,9 @@ def _area(boxes: np.ndarray) -> np.ndarray:
     return np.maximum(boxes[:, 2] - boxes[:, 0], 0.0) * np.maximum(boxes[:, 3] - boxes[:, 1], 0.0)
 
 
-def _visible_share(rig: Rig, boxes_lidar: np.ndarray, clipped: np.ndarray, valid: np.ndarray,
-                   targets: np.ndarray, grid: int) -> np.ndarray:
+def _visible_share(
+    rig: Rig, boxes_lidar: np.ndarray, clipped: np.ndarray, valid: np.ndarray, targets: np.ndarray, grid: int
+) -> np.ndarray:
     """Share of each target's sampled pixels whose ray reaches the target before any other box."""
     if len(targets) == 0:
         return np.zeros(0)
@@ -180,8 +182,14 @@ def _visible_share_kernel(rays, origin, targets, centre, yaw, half, clipped, val
         me = targets[i]
         candidates = []
         for j in range(n_boxes):
-            if j != me and valid[j] and clipped[j, 0] < clipped[me, 2] and clipped[j, 2] > clipped[me, 0] \
-                    and clipped[j, 1] < clipped[me, 3] and clipped[j, 3] > clipped[me, 1]:
+            if (
+                j != me
+                and valid[j]
+                and clipped[j, 0] < clipped[me, 2]
+                and clipped[j, 2] > clipped[me, 0]
+                and clipped[j, 1] < clipped[me, 3]
+                and clipped[j, 3] > clipped[me, 1]
+            ):
                 candidates.append(j)
         own, seen = 0, 0
         for r in range(rays.shape[1]):

@@ -14,6 +14,7 @@ Output points are in the sensor (= ego) frame at each point's capture time, unli
 scan: `x y z intensity` with per-point times relative to the frame timestamp (see
 pipeline/formats/velodyne.py for the files).
 """
+
 from __future__ import annotations
 
 import math
@@ -28,16 +29,37 @@ from pipeline.formats.velodyne import write_scan
 from pipeline.geometry import box_corners
 
 # the 12 triangles of a box from its 8 corners (bottom 0-3 then top 4-7, counter-clockwise)
-_BOX_TRIANGLES = np.array([
-    [0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7],  # bottom, top
-    [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5],
-    [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7],
-], dtype=np.uint32)
+_BOX_TRIANGLES = np.array(
+    [
+        [0, 2, 1],
+        [0, 3, 2],
+        [4, 5, 6],
+        [4, 6, 7],  # bottom, top
+        [0, 1, 5],
+        [0, 5, 4],
+        [1, 2, 6],
+        [1, 6, 5],
+        [2, 3, 7],
+        [2, 7, 6],
+        [3, 0, 4],
+        [3, 4, 7],
+    ],
+    dtype=np.uint32,
+)
 _TRIANGLES_PER_BOX = len(_BOX_TRIANGLES)
 
 # reflectivity (KITTI intensity, 0..1) per surface kind
-INTENSITY = {"ground": 0.25, "building": 0.35, "wall": 0.35, "pole": 0.6, "tree_trunk": 0.3, "tree_crown": 0.15,
-             "island": 0.4, "parked_vehicle": 0.7, "actor": 0.7}
+INTENSITY = {
+    "ground": 0.25,
+    "building": 0.35,
+    "wall": 0.35,
+    "pole": 0.6,
+    "tree_trunk": 0.3,
+    "tree_crown": 0.15,
+    "island": 0.4,
+    "parked_vehicle": 0.7,
+    "actor": 0.7,
+}
 
 
 @dataclass(frozen=True)
@@ -109,10 +131,18 @@ class LidarSimulator:
         azimuth = math.pi - 2.0 * math.pi * phase
         ce, se = np.cos(elevation), np.sin(elevation)
         # directions (columns, beams, 3) in the sensor frame
-        self.directions = np.stack([np.cos(azimuth)[:, None] * ce[None, :], np.sin(azimuth)[:, None] * ce[None, :],
-                                    np.broadcast_to(se[None, :], (c.azimuth_steps, c.beams))], axis=-1)
+        self.directions = np.stack(
+            [
+                np.cos(azimuth)[:, None] * ce[None, :],
+                np.sin(azimuth)[:, None] * ce[None, :],
+                np.broadcast_to(se[None, :], (c.azimuth_steps, c.beams)),
+            ],
+            axis=-1,
+        )
         self.sector_of_column = np.minimum((phase * c.sectors).astype(np.int64), c.sectors - 1)
-        self.sector_offsets = np.array([self.column_offsets[self.sector_of_column == k].mean() for k in range(c.sectors)])
+        self.sector_offsets = np.array(
+            [self.column_offsets[self.sector_of_column == k].mean() for k in range(c.sectors)]
+        )
         static = [p for p in scene.static if p.actor_id < 0]  # parked vehicles are meshed as actors
         self.static_boxes = np.array([p.box for p in static], dtype=float).reshape(-1, 7)
         self.static_intensity = np.array([INTENSITY.get(p.kind, 0.3) for p in static], dtype=np.float32)
@@ -120,8 +150,14 @@ class LidarSimulator:
         wavelength = wave_rng.uniform(*c.ground_wavelengths, c.ground_waves)
         direction = wave_rng.uniform(0.0, 2.0 * math.pi, c.ground_waves)
         # rows (kx, ky, phase) of the ground's plane waves
-        self._wave_vectors = np.stack([2.0 * math.pi / wavelength * np.cos(direction), 2.0 * math.pi / wavelength * np.sin(direction),
-                                       wave_rng.uniform(0.0, 2.0 * math.pi, c.ground_waves)], axis=1)
+        self._wave_vectors = np.stack(
+            [
+                2.0 * math.pi / wavelength * np.cos(direction),
+                2.0 * math.pi / wavelength * np.sin(direction),
+                wave_rng.uniform(0.0, 2.0 * math.pi, c.ground_waves),
+            ],
+            axis=1,
+        )
 
     def scan(self, t: float) -> LidarScan:
         """The revolution facing forward at time t."""
@@ -238,11 +274,18 @@ class LidarSimulator:
         (camber, patches, kerbs, verges) break up."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
         k = self._wave_vectors
-        phase = k[:, 0].reshape(-1, *([1] * x.ndim)) * x + k[:, 1].reshape(-1, *([1] * x.ndim)) * y + k[:, 2].reshape(-1, *([1] * x.ndim))
+        phase = (
+            k[:, 0].reshape(-1, *([1] * x.ndim)) * x
+            + k[:, 1].reshape(-1, *([1] * x.ndim)) * y
+            + k[:, 2].reshape(-1, *([1] * x.ndim))
+        )
         return self.config.ground_roughness * np.sqrt(2.0 / len(k)) * np.sin(phase).sum(axis=0)
 
+
 def _tensors(vertices: np.ndarray, triangles: np.ndarray):
-    return o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)), o3d.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32))
+    return o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)), o3d.core.Tensor(
+        np.ascontiguousarray(triangles, dtype=np.uint32)
+    )
 
 
 def write_sequence_scans(root, synth_config, seed: int, name: str, config: LidarConfig = LidarConfig()) -> int:

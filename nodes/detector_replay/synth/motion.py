@@ -4,6 +4,7 @@ A trajectory is planned once on a fine time grid (`TIME_STEP`) and evaluated at 
 time by linear interpolation, so every sensor model (camera labels now, a sweeping LiDAR later)
 sees one consistent world.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,8 +38,17 @@ class DrivingStyle:
     from_rest: bool = False  # starts standing (pulls out of a parking slot, waits at a kerb)
 
 
-def plan_progress(road: Road, s_start: float, direction: int, offset: float, style: DrivingStyle,
-                  stops: tuple[Stop, ...], start_time: float, duration: float, times: np.ndarray) -> np.ndarray:
+def plan_progress(
+    road: Road,
+    s_start: float,
+    direction: int,
+    offset: float,
+    style: DrivingStyle,
+    stops: tuple[Stop, ...],
+    start_time: float,
+    duration: float,
+    times: np.ndarray,
+) -> np.ndarray:
     """Centreline distance travelled at each of `times` by a road user in the lane at `offset`.
 
     Speeds (along the lane, which is longer than the centreline on the outside of a curve) are
@@ -54,7 +64,7 @@ def plan_progress(road: Road, s_start: float, direction: int, offset: float, sty
     stretch = np.maximum(0.05, 1.0 - k_centre * offset)  # lane length per centreline length
     lane = np.concatenate([[0.0], np.cumsum(0.5 * (stretch[:-1] + stretch[1:]) * step)])
     k_lane = np.abs(k_centre) / stretch
-    v_sq = np.minimum(style.cruise_speed ** 2, style.lateral_accel / np.maximum(k_lane, 1e-9))
+    v_sq = np.minimum(style.cruise_speed**2, style.lateral_accel / np.maximum(k_lane, 1e-9))
     pinned = [0] if style.from_rest else []
     pinned += [int(round(stop.progress / step)) for stop in stops if 0.0 < stop.progress < horizon]
     v_sq[pinned] = 0.0
@@ -68,8 +78,8 @@ def plan_progress(road: Road, s_start: float, direction: int, offset: float, sty
     for stop in sorted(stops, key=lambda stop: -stop.progress):
         i = int(round(stop.progress / step))
         if 0 < i < len(p) - 1:  # stand at p[i] from its arrival time for the dwell: a node of no motion
-            t_of_p = np.concatenate([t_of_p[: i + 1], [t_of_p[i] + stop.dwell], t_of_p[i + 1:] + stop.dwell])
-            p, lane, v = (np.concatenate([a[: i + 1], [a[i]], a[i + 1:]]) for a in (p, lane, v))
+            t_of_p = np.concatenate([t_of_p[: i + 1], [t_of_p[i] + stop.dwell], t_of_p[i + 1 :] + stop.dwell])
+            p, lane, v = (np.concatenate([a[: i + 1], [a[i]], a[i + 1 :]]) for a in (p, lane, v))
     return _constant_acceleration_progress(times, t_of_p, p, lane, v)
 
 
@@ -130,7 +140,7 @@ class Trajectory:
         self.yaw = np.unwrap(np.asarray(yaw, dtype=float), axis=0)
 
     @classmethod
-    def stationary(cls, x: float, y: float, yaw: float, samples: int = 2) -> "Trajectory":
+    def stationary(cls, x: float, y: float, yaw: float, samples: int = 2) -> Trajectory:
         return cls(np.full(samples, x), np.full(samples, y), np.full(samples, yaw))
 
     def _weights(self, t):
@@ -152,11 +162,21 @@ class Trajectory:
         return np.hypot(self.x[i + 1] - self.x[i], self.y[i + 1] - self.y[i]) / TIME_STEP
 
 
-def plan_arc(road: Road, times: np.ndarray, s_start: float, direction: int, lateral: LateralProfile,
-             style: DrivingStyle, stops: tuple[Stop, ...] = (), start_time: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def plan_arc(
+    road: Road,
+    times: np.ndarray,
+    s_start: float,
+    direction: int,
+    lateral: LateralProfile,
+    style: DrivingStyle,
+    stops: tuple[Stop, ...] = (),
+    start_time: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Arc length s(t) and lateral offset d(t) of a road user at `times` (direction +1: increasing s)."""
     d = lateral(times)
-    progress = plan_progress(road, s_start, direction, float(np.mean(d)), style, stops, start_time, float(times[-1]), times)
+    progress = plan_progress(
+        road, s_start, direction, float(np.mean(d)), style, stops, start_time, float(times[-1]), times
+    )
     return s_start + direction * progress, d
 
 
@@ -165,8 +185,16 @@ def road_trajectory(road: Road, s: np.ndarray, d: np.ndarray, rest_yaw: float) -
     return Trajectory(x, y, heading_from_motion(x, y, rest_yaw))
 
 
-def follow_road(road: Road, times: np.ndarray, s_start: float, direction: int, lateral: LateralProfile,
-                style: DrivingStyle, stops: tuple[Stop, ...] = (), start_time: float = 0.0) -> Trajectory:
+def follow_road(
+    road: Road,
+    times: np.ndarray,
+    s_start: float,
+    direction: int,
+    lateral: LateralProfile,
+    style: DrivingStyle,
+    stops: tuple[Stop, ...] = (),
+    start_time: float = 0.0,
+) -> Trajectory:
     """A road user moving along the road; standing still, it faces along its lane."""
     s, d = plan_arc(road, times, s_start, direction, lateral, style, stops, start_time)
     return road_trajectory(road, s, d, road.heading(s_start) + (0.0 if direction > 0 else math.pi))

@@ -4,6 +4,7 @@ By default the poses are the scene's exact ego motion. `PoseSensorConfig` can ad
 visual odometry's: each frame-to-frame motion gets a small random error in translation
 (proportional to the distance moved) and in yaw, and the errors accumulate.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,8 +19,12 @@ class PoseSensorConfig:
     yaw_noise_deg_per_m: float = 0.0  # std of the per-frame heading error per metre moved
 
 
-def camera_poses(world_from_lidar: np.ndarray, cam_from_lidar: np.ndarray, rng: np.random.Generator,
-                 config: PoseSensorConfig = PoseSensorConfig()) -> np.ndarray:
+def camera_poses(
+    world_from_lidar: np.ndarray,
+    cam_from_lidar: np.ndarray,
+    rng: np.random.Generator,
+    config: PoseSensorConfig = PoseSensorConfig(),
+) -> np.ndarray:
     """(F, 4, 4) poses P_k = camera_0 <- camera_k from the LiDAR poses (F, 4, 4) in the world."""
     lidar = _with_drift(world_from_lidar, rng, config)
     lidar_from_cam = np.linalg.inv(cam_from_lidar)

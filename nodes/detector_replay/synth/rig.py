@@ -6,6 +6,7 @@ are written; the image is camera 2's (P2). `R0_rect` is the identity, so the rec
 axes are the LiDAR axes permuted (`pipeline.formats.kitti.CAM_TO_EGO`), and boxes move between
 the two frames by a translation plus that permutation.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,9 +28,21 @@ class RigConfig:
     image_height: int = 375
     focal_px: float = 721.5377
     principal_px: tuple[float, float] = (609.5593, 172.854)
-    p2_offset: tuple[float, float, float] = (44.85728, 0.2163791, 0.002745884)  # P2's last column: camera 2 sits beside camera 0
-    camera_in_lidar: tuple[float, float, float] = (0.27, 0.0, -0.08)  # camera 0 origin in the LiDAR frame: ahead and lower
-    imu_in_lidar: tuple[float, float, float] = (-0.81, 0.32, -0.80)  # IMU origin in the LiDAR frame: behind, left, lower
+    p2_offset: tuple[float, float, float] = (
+        44.85728,
+        0.2163791,
+        0.002745884,
+    )  # P2's last column: camera 2 sits beside camera 0
+    camera_in_lidar: tuple[float, float, float] = (
+        0.27,
+        0.0,
+        -0.08,
+    )  # camera 0 origin in the LiDAR frame: ahead and lower
+    imu_in_lidar: tuple[float, float, float] = (
+        -0.81,
+        0.32,
+        -0.80,
+    )  # IMU origin in the LiDAR frame: behind, left, lower
     near_plane: float = 0.1  # m, boxes are clipped here before projecting
 
 
@@ -62,7 +75,9 @@ class Rig:
         """LiDAR-frame boxes (N, 7) -> KITTI camera boxes (hwl, bottom-centre xyz, ry)."""
         # in the camera frame with the LiDAR's axes: only the origin moves
         shifted = np.array(boxes, dtype=float).reshape(-1, 7)
-        shifted[:, :3] = (CAM_TO_EGO @ (self.cam_from_lidar[:3, :3] @ shifted[:, :3].T + self.cam_from_lidar[:3, 3:4])).T
+        shifted[:, :3] = (
+            CAM_TO_EGO @ (self.cam_from_lidar[:3, :3] @ shifted[:, :3].T + self.cam_from_lidar[:3, 3:4])
+        ).T
         return ego_to_kitti_boxes(shifted)
 
     def camera_corners(self, boxes_lidar: np.ndarray) -> np.ndarray:

@@ -4,6 +4,7 @@ Positions along the road use Frenet coordinates (s, d): s the arc length along t
 d the signed lateral offset (positive to the left of the driving direction of increasing s).
 Before its start and after its end the road continues straight, so any s is valid.
 """
+
 from __future__ import annotations
 
 import math

@@ -15,6 +15,7 @@ front of the waiting ego, two pedestrians passing each other there, overtaking c
 a car cutting in, a parked car pulling out) plus seeded ambient traffic, parked cars and buildings. Every candidate actor
 is accepted only if its footprint never overlaps the ego's or an accepted actor's.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,8 +24,18 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from nodes.detector_replay.synth.motion import (GRID_START, TIME_STEP, DrivingStyle, LateralProfile, Stop, Trajectory,
-                                                constant_offset, follow_road, plan_arc, road_trajectory)
+from nodes.detector_replay.synth.motion import (
+    GRID_START,
+    TIME_STEP,
+    DrivingStyle,
+    LateralProfile,
+    Stop,
+    Trajectory,
+    constant_offset,
+    follow_road,
+    plan_arc,
+    road_trajectory,
+)
 from nodes.detector_replay.synth.road import Road, RoadSegment, arc
 
 ACTOR_TYPES = ("Car", "Van", "Pedestrian", "Cyclist")
@@ -119,7 +130,9 @@ class SceneConfig:
 def corridor_config(**overrides) -> SceneConfig:
     """A degenerate world for ego-motion tests: a straight road between one long wall (left) and
     empty space, with only the scripted road users."""
-    settings = dict(road=(RoadSegment(1500.0),), ambient_traffic=False, building_sides=(), wall_side=+1, street_furniture=False)
+    settings = dict(
+        road=(RoadSegment(1500.0),), ambient_traffic=False, building_sides=(), wall_side=+1, street_furniture=False
+    )
     return SceneConfig(**{**settings, **overrides})
 
 
@@ -167,8 +180,14 @@ class Scene:
             values = getattr(trajectory, key)
             return values if len(values) == samples else np.full(samples, values[0])
 
-        self._stacked = Trajectory(*(np.stack([column(a.trajectory, k) for a in self.actors], axis=1) if self.actors
-                                     else np.zeros((samples, 0)) for k in ("x", "y", "yaw")))
+        self._stacked = Trajectory(
+            *(
+                np.stack([column(a.trajectory, k) for a in self.actors], axis=1)
+                if self.actors
+                else np.zeros((samples, 0))
+                for k in ("x", "y", "yaw")
+            )
+        )
 
     def actor_boxes(self, t: float) -> np.ndarray:
         """World boxes (N, 7) of all actors at time t, in the order of `actors`."""
@@ -182,8 +201,18 @@ class Scene:
         """World boxes (T, 7) of one actor at each of `times` (e.g. per LiDAR point time)."""
         x, y, yaw = self.actors[index].trajectory.state(np.asarray(times, dtype=float))
         size = self.actor_sizes[index]
-        return np.stack([x, y, np.full_like(x, self.ground_z + size[2] / 2), np.full_like(x, size[0]),
-                         np.full_like(x, size[1]), np.full_like(x, size[2]), yaw], axis=-1)
+        return np.stack(
+            [
+                x,
+                y,
+                np.full_like(x, self.ground_z + size[2] / 2),
+                np.full_like(x, size[0]),
+                np.full_like(x, size[1]),
+                np.full_like(x, size[2]),
+                yaw,
+            ],
+            axis=-1,
+        )
 
     def ego_pose(self, t) -> np.ndarray:
         """4x4 world <- ego at time t (or (T, 4, 4) for an array of times)."""
@@ -218,8 +247,9 @@ class _Planner:
         self.check_times = np.concatenate([times, np.full(-len(times) % _BLOCK, times[-1])])
         self.ego_stop = Stop(progress=config.crosswalk_s - config.ego_stop_before_crosswalk, dwell=config.ego_wait)
         style = DrivingStyle(config.ego_cruise_speed, config.ego_lateral_accel, accel=config.ego_accel)
-        self.ego_arc, ego_d = plan_arc(self.road, self.times, 0.0, +1, constant_offset(-1.5 * config.lane_width), style,
-                                       stops=(self.ego_stop,))
+        self.ego_arc, ego_d = plan_arc(
+            self.road, self.times, 0.0, +1, constant_offset(-1.5 * config.lane_width), style, stops=(self.ego_stop,)
+        )
         self.ego = road_trajectory(self.road, self.ego_arc, ego_d, self.road.heading(0.0))
         self.ego_arrival = float(self.times[np.argmax(self.ego_arc >= self.ego_stop.progress - 1e-6)])
         x, y, yaw = self.ego.state(self.check_times)
@@ -244,8 +274,9 @@ class _Planner:
     def vehicle_type(self) -> str:
         return "Van" if self.rng.random() < self.config.van_fraction else "Car"
 
-    def propose(self, obj_type: str, trajectory: Trajectory, parked: bool = False, role: str = "ambient",
-                size=None) -> bool:
+    def propose(
+        self, obj_type: str, trajectory: Trajectory, parked: bool = False, role: str = "ambient", size=None
+    ) -> bool:
         """Accept the actor unless it would collide with the ego or an accepted actor."""
         size = size or self.size(obj_type)
         x, y, yaw = trajectory.state(self.check_times)
@@ -318,7 +349,7 @@ def _footprints_overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
     shape = np.broadcast_shapes(a.shape, b.shape)
     offset = b[..., :2] - a[..., :2]
     reach = 0.5 * (np.hypot(a[..., 2], a[..., 3]) + np.hypot(b[..., 2], b[..., 3])) + margin
-    near = np.nonzero(offset[..., 0] ** 2 + offset[..., 1] ** 2 < reach ** 2)  # cheap test first
+    near = np.nonzero(offset[..., 0] ** 2 + offset[..., 1] ** 2 < reach**2)  # cheap test first
     if len(near[0]) == 0:
         return False
     a, b, centre = np.broadcast_to(a, shape)[near], np.broadcast_to(b, shape)[near], offset[near]
@@ -359,7 +390,10 @@ def _add_crossing(p: _Planner) -> None:
     curb = c.sidewalk[0]
     t0 = p.ego_arrival
     # from the central refuge to the right sidewalk, and from the right sidewalk to the refuge
-    for s_shift, (start, end), t_start, speed in ((-0.5, (0.0, -curb), t0 - 5.0, 1.4), (0.5, (-curb, 0.0), t0 - 4.0, 1.3)):
+    for s_shift, (start, end), t_start, speed in (
+        (-0.5, (0.0, -curb), t0 - 5.0, 1.4),
+        (0.5, (-curb, 0.0), t0 - 4.0, 1.3),
+    ):
         s = c.crosswalk_s + s_shift
         lateral = LateralProfile((t_start, t_start + abs(end - start) / speed), (start, end), smooth=False)
         p.propose("Pedestrian", p.road_user(s, +1, lateral, walk), role="crossing")
@@ -395,7 +429,9 @@ def _add_overtakes(p: _Planner) -> None:
     t_go = p.ego_arrival + c.ego_wait + 3.0
     pull_out = LateralProfile((t_go + 0.5, t_go + 4.5), (c.parking_d, 1.5 * lw))
     leaving = DrivingStyle(9.0, 2.5, from_rest=True)
-    p.propose(p.vehicle_type(), p.road_user(c.crosswalk_s + 25.0, -1, pull_out, leaving, start_time=t_go), role="pull_out")
+    p.propose(
+        p.vehicle_type(), p.road_user(c.crosswalk_s + 25.0, -1, pull_out, leaving, start_time=t_go), role="pull_out"
+    )
 
 
 def _add_parked(p: _Planner, span) -> None:
@@ -419,7 +455,11 @@ def _add_traffic(p: _Planner, span) -> None:
     c, lw = p.config, p.config.lane_width
     reach = c.duration * 12.0
     # (lateral offset, speed, direction, spacing factor)
-    for offset, speed, direction, sparse in ((0.5 * lw, 11.0, -1, 1.0), (1.5 * lw, 8.0, -1, 1.6), (-0.5 * lw, 12.0, +1, 1.0)):
+    for offset, speed, direction, sparse in (
+        (0.5 * lw, 11.0, -1, 1.0),
+        (1.5 * lw, 8.0, -1, 1.6),
+        (-0.5 * lw, 12.0, +1, 1.0),
+    ):
         style = DrivingStyle(speed, 2.5)
         s = span[0] + p.rng.uniform(*c.oncoming_gap) if direction < 0 else -reach / 2
         end = span[1] + reach if direction < 0 else span[0]
@@ -444,7 +484,9 @@ def _add_pedestrians(p: _Planner, span) -> None:
             style = DrivingStyle(p.rng.uniform(1.0, 1.6), lateral_accel=50.0)
             p.propose("Pedestrian", p.road_user(s, direction, constant_offset(d), style))
             if p.rng.random() < c.group_fraction:  # a companion walking alongside, further from the kerb
-                p.propose("Pedestrian", p.road_user(s + 0.3, direction, constant_offset(d + side * 0.8), style), role="group")
+                p.propose(
+                    "Pedestrian", p.road_user(s + 0.3, direction, constant_offset(d + side * 0.8), style), role="group"
+                )
 
 
 def _add_cyclists(p: _Planner, span) -> None:
@@ -493,7 +535,9 @@ def _static_world(p: _Planner, span) -> list[StaticPrimitive]:
         if actor.parked:
             x, y, yaw = actor.trajectory.state(0.0)
             l, w, h = actor.size
-            placed.append(StaticPrimitive("parked_vehicle", (float(x), float(y), h / 2, l, w, h, float(yaw)), actor.actor_id))
+            placed.append(
+                StaticPrimitive("parked_vehicle", (float(x), float(y), h / 2, l, w, h, float(yaw)), actor.actor_id)
+            )
     return placed
 
 
@@ -531,8 +575,16 @@ def _add_street_furniture(p: _Planner, span, place) -> None:
             s_tree = s + rng.uniform(-2.0, 2.0)
             crown = rng.uniform(2.0, 3.5)
             x, y = road.frenet_to_world(s_tree, side * tree_d)
-            if abs(s_tree - c.crosswalk_s) >= 4.0 and place("tree_trunk", (x, y, 1.25, 0.35, 0.35, 2.5, 0.0), tree_d - 0.3):
-                place("tree_crown", (x, y, 2.5 + crown / 2, crown, crown, crown, 0.0), 0.0, overlap_margin=None, overhead=True)
+            if abs(s_tree - c.crosswalk_s) >= 4.0 and place(
+                "tree_trunk", (x, y, 1.25, 0.35, 0.35, 2.5, 0.0), tree_d - 0.3
+            ):
+                place(
+                    "tree_crown",
+                    (x, y, 2.5 + crown / 2, crown, crown, crown, 0.0),
+                    0.0,
+                    overlap_margin=None,
+                    overhead=True,
+                )
 
 
 def _roundabout_island(p: _Planner) -> list[StaticPrimitive]:

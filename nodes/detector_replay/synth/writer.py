@@ -1,6 +1,7 @@
 """Puts scene and sensor models together and writes a data set in the KITTI tracking layout
 of `pipeline.formats.dataset` (label_02, calib, detections/<detector>_<Category>, poses_orbslam3,
 seqmap.txt). Same seed and configuration -> byte-identical files."""
+
 from __future__ import annotations
 
 import time
@@ -83,15 +84,20 @@ def synthesize(config: SynthConfig, seed: int, name: str = "0000") -> SyntheticS
     detections = Counter()
     for category in CATEGORIES:
         rows = _concatenate(detection_parts.get(category, []))
-        files[f"detections/{config.detector_name}_{category}/{name}.txt"] = kitti.format_detections(**rows) if rows else ""
+        files[f"detections/{config.detector_name}_{category}/{name}.txt"] = (
+            kitti.format_detections(**rows) if rows else ""
+        )
         detections[category] = len(rows["frame"]) if rows else 0
     tracks = Counter(str(t) for t, i in set(zip(labels["obj_type"], labels["track_id"])) if i >= 0)
-    summary = SequenceSummary(name, seed, config.frames, Counter(labels["obj_type"].tolist()), tracks, detections,
-                              time.perf_counter() - start)
+    summary = SequenceSummary(
+        name, seed, config.frames, Counter(labels["obj_type"].tolist()), tracks, detections, time.perf_counter() - start
+    )
     return SyntheticSequence(scene, rig, files, summary)
 
 
-def write_dataset(out_dir, config: SynthConfig = SynthConfig(), seed: int = 0, sequences: int = 1) -> list[SequenceSummary]:
+def write_dataset(
+    out_dir, config: SynthConfig = SynthConfig(), seed: int = 0, sequences: int = 1
+) -> list[SequenceSummary]:
     """Write `sequences` sequences 0000, 0001, ... (seeds seed, seed + 1, ...) and seqmap.txt under out_dir."""
     root = Path(out_dir)
     summaries = []

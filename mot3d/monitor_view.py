@@ -1,4 +1,4 @@
-"""The live monitor's state and its rich rendering (the bus side is pipeline/commands/monitor.py).
+"""The live monitor's state and its rich rendering (the bus side is mot3d/commands/monitor.py).
 
 MonitorState is fed decoded metrics and health messages, liveliness changes and the headers of
 tracks messages (with their receive times), and answers what the view shows: per evaluator and
@@ -6,6 +6,7 @@ class the running metrics (and per detection source, once a tracker switched sou
 (tracks receive time minus the header stamp, which the tracker copies from the detections), and
 per node liveness (from its liveliness token) with its health counters.
 """
+
 from __future__ import annotations
 
 import math
@@ -85,7 +86,9 @@ class MonitorState:
         if not isinstance(stream, str) or (self.stream is not None and stream != self.stream):
             return
         latency_ms = (receive_ns - header.get("stamp_ns", receive_ns)) / 1e6
-        self.streams.setdefault(stream, StreamStats()).add(time.monotonic() if now is None else now, latency_ms, header.get("frame", -1))
+        self.streams.setdefault(stream, StreamStats()).add(
+            time.monotonic() if now is None else now, latency_ms, header.get("frame", -1)
+        )
 
     def has_snapshot(self) -> bool:
         """Metrics of at least one evaluated frame arrived, and every live node has reported its health."""
@@ -98,25 +101,37 @@ class MonitorState:
         out = {"metrics": {}, "streams": {}, "nodes": {}}
         for source, m in sorted(self.metrics.items()):
             out["metrics"][source] = {
-                "final": m.final, "iou": m.iou, "threshold": m.threshold, "age_s": now - self.metrics_at[source],
+                "final": m.final,
+                "iou": m.iou,
+                "threshold": m.threshold,
+                "age_s": now - self.metrics_at[source],
                 "classes": {c: {k: v.get(k) for k in METRIC_FRACTIONS + METRIC_COUNTS} for c, v in m.classes.items()},
             }
         for name in self.stream_names():
             stats = self.streams.get(name, StreamStats())
             latency = stats.latency()
             out["streams"][name] = {
-                "frames_evaluated": self._per_stream("frames_evaluated", name), "frames_without_tracks": self._per_stream("frames_without_tracks", name),
-                "tracks_seen": stats.frames_seen, "fps": stats.fps(now),
-                "latency_p50_ms": latency[0] if latency else None, "latency_max_ms": latency[1] if latency else None,
+                "frames_evaluated": self._per_stream("frames_evaluated", name),
+                "frames_without_tracks": self._per_stream("frames_without_tracks", name),
+                "tracks_seen": stats.frames_seen,
+                "fps": stats.fps(now),
+                "latency_p50_ms": latency[0] if latency else None,
+                "latency_max_ms": latency[1] if latency else None,
             }
         for name, status in sorted(self.nodes.items()):
             h = status.health
             out["nodes"][name] = {
-                "alive": status.alive, "state": h.state if h else None, "pid": h.pid if h else None,
-                "restarts": h.restarts if h else None, "uptime_s": h.uptime_s if h else None,
-                "received": sum(h.received.values()) if h else 0, "published": sum(h.published.values()) if h else 0,
-                "dropped": int(h.extra.get("dropped", 0)) if h else 0, "rejected": sum(h.rejected.values()) if h else 0,
-                "gaps": sum(h.gaps.values()) if h else 0, "health_age_s": now - status.health_at if h else None,
+                "alive": status.alive,
+                "state": h.state if h else None,
+                "pid": h.pid if h else None,
+                "restarts": h.restarts if h else None,
+                "uptime_s": h.uptime_s if h else None,
+                "received": sum(h.received.values()) if h else 0,
+                "published": sum(h.published.values()) if h else 0,
+                "dropped": int(h.extra.get("dropped", 0)) if h else 0,
+                "rejected": sum(h.rejected.values()) if h else 0,
+                "gaps": sum(h.gaps.values()) if h else 0,
+                "health_age_s": now - status.health_at if h else None,
             }
         return out
 
@@ -140,25 +155,72 @@ def render(snapshot: dict):
     from rich.console import Group
     from rich.table import Table
 
-    metrics = Table("evaluator", "class", *METRIC_FRACTIONS, *METRIC_COUNTS, title="running metrics (%)", title_justify="left")
+    metrics = Table(
+        "evaluator", "class", *METRIC_FRACTIONS, *METRIC_COUNTS, title="running metrics (%)", title_justify="left"
+    )
     for source, m in snapshot["metrics"].items():
         label = f"{source} ({'final' if m['final'] else 'running'}, {m['iou']} IoU {m['threshold']:.2f})"
         for cls, values in m["classes"].items():
-            metrics.add_row(label, cls, *[_fraction(values.get(k)) for k in METRIC_FRACTIONS], *[_count(values.get(k)) for k in METRIC_COUNTS])
+            metrics.add_row(
+                label,
+                cls,
+                *[_fraction(values.get(k)) for k in METRIC_FRACTIONS],
+                *[_count(values.get(k)) for k in METRIC_COUNTS],
+            )
             label = ""
-    streams = Table("stream", "frames evaluated", "without tracks", "tracks seen", "frames/s", "latency p50 ms", "latency max ms",
-                    title="streams", title_justify="left")
+    streams = Table(
+        "stream",
+        "frames evaluated",
+        "without tracks",
+        "tracks seen",
+        "frames/s",
+        "latency p50 ms",
+        "latency max ms",
+        title="streams",
+        title_justify="left",
+    )
     for name, s in snapshot["streams"].items():
-        streams.add_row(name, _count(s["frames_evaluated"]), _count(s["frames_without_tracks"]), str(s["tracks_seen"]), f"{s['fps']:.1f}",
-                        _ms(s["latency_p50_ms"]), _ms(s["latency_max_ms"]))
-    nodes = Table("node", "alive", "state", "pid", "restarts", "uptime s", "received", "published", "dropped", "rejected", "gaps",
-                  title="nodes", title_justify="left")
+        streams.add_row(
+            name,
+            _count(s["frames_evaluated"]),
+            _count(s["frames_without_tracks"]),
+            str(s["tracks_seen"]),
+            f"{s['fps']:.1f}",
+            _ms(s["latency_p50_ms"]),
+            _ms(s["latency_max_ms"]),
+        )
+    nodes = Table(
+        "node",
+        "alive",
+        "state",
+        "pid",
+        "restarts",
+        "uptime s",
+        "received",
+        "published",
+        "dropped",
+        "rejected",
+        "gaps",
+        title="nodes",
+        title_justify="left",
+    )
     for name, n in snapshot["nodes"].items():
         alive = "[green]alive[/green]" if n["alive"] else "[bold red]DEAD[/bold red]"
         bad = n["dropped"] or n["rejected"] or n["gaps"]
-        nodes.add_row(name, alive, n["state"] or "-", str(n["pid"] or "-"), _count(n["restarts"]),
-                      "-" if n["uptime_s"] is None else f"{n['uptime_s']:.1f}", str(n["received"]), str(n["published"]),
-                      str(n["dropped"]), str(n["rejected"]), str(n["gaps"]), style="red" if not n["alive"] or bad else None)
+        nodes.add_row(
+            name,
+            alive,
+            n["state"] or "-",
+            str(n["pid"] or "-"),
+            _count(n["restarts"]),
+            "-" if n["uptime_s"] is None else f"{n['uptime_s']:.1f}",
+            str(n["received"]),
+            str(n["published"]),
+            str(n["dropped"]),
+            str(n["rejected"]),
+            str(n["gaps"]),
+            style="red" if not n["alive"] or bad else None,
+        )
     return Group(metrics, streams, nodes)
 
 

@@ -9,6 +9,7 @@ message as it takes it from its inbox of at most 128 messages). It then checks t
 lost (every published message recorded, sequence numbers complete) and prints the median
 over --repeats runs, next to a baseline: writing the same payloads with plain file writes.
 """
+
 from __future__ import annotations
 
 import statistics
@@ -22,11 +23,27 @@ def add_arguments(p) -> None:
     p.add_argument("--data", default=str(DEFAULT_DATA), help=f"KITTI-layout dataset (default: {DEFAULT_DATA})")
     p.add_argument("--detector", default="pointrcnn")
     p.add_argument("--seqs", default=None, help="comma-separated sequences (default: all)")
-    p.add_argument("--points", type=int, default=120_000, help="points per synthetic cloud when there is no LiDAR data (default: 120000)")
-    p.add_argument("--rate", type=float, default=0.0, help="frames/s to publish at; 0 = as fast as possible (default: 0)")
-    p.add_argument("--compression", default="none", choices=["none", "lz4", "zstd"], help="recorder chunk compression (default: none)")
+    p.add_argument(
+        "--points",
+        type=int,
+        default=120_000,
+        help="points per synthetic cloud when there is no LiDAR data (default: 120000)",
+    )
+    p.add_argument(
+        "--rate", type=float, default=0.0, help="frames/s to publish at; 0 = as fast as possible (default: 0)"
+    )
+    p.add_argument(
+        "--compression",
+        default="none",
+        choices=["none", "lz4", "zstd"],
+        help="recorder chunk compression (default: none)",
+    )
     p.add_argument("--repeats", type=int, default=3, help="timed runs (default: 3)")
-    p.add_argument("--out", default=None, help="folder for the recordings (default: a temporary folder; each run's file is deleted)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="folder for the recordings (default: a temporary folder; each run's file is deleted)",
+    )
 
 
 def run(args) -> int:
@@ -39,10 +56,12 @@ def run(args) -> int:
     frames = load_frames(layout, seqs, args.detector, list(CATEGORIES), args.points)
     n_frames = sum(len(f) for f in frames.values())
     lidar = any(layout.velodyne_dir(s).is_dir() for s in seqs)
-    print(f"mot3d bench record: {len(seqs)} sequences, {n_frames} frames, detections + "
-          f"{'velodyne scans' if lidar else f'synthetic {args.points:,}-point clouds'} per frame, "
-          f"{'as fast as possible' if args.rate <= 0 else f'{args.rate:g} frames/s'}, compression {args.compression}, "
-          f"median of {args.repeats} runs")
+    print(
+        f"mot3d bench record: {len(seqs)} sequences, {n_frames} frames, detections + "
+        f"{'velodyne scans' if lidar else f'synthetic {args.points:,}-point clouds'} per frame, "
+        f"{'as fast as possible' if args.rate <= 0 else f'{args.rate:g} frames/s'}, compression {args.compression}, "
+        f"median of {args.repeats} runs"
+    )
     results, baselines = [], []
     with tempfile.TemporaryDirectory(dir=args.out) as tmp:
         for i in range(args.repeats):
@@ -57,8 +76,10 @@ def run(args) -> int:
     print(f"{'recorder (bus -> MCAP)':<22} {seconds:>9.2f} {size / 1e6 / seconds:>8.0f} {messages / seconds:>11,.0f}")
     print(f"{'plain file writes':<22} {base:>9.2f} {size / 1e6 / base:>8.0f} {messages / base:>11,.0f}")
     lost = [r[3] for r in results]
-    print(f"{messages:,} messages, {size / 1e6:,.0f} MB per run; messages lost or duplicated per run: {', '.join(map(str, lost))}; "
-          f"recorder speed / plain-write speed: {base / seconds:.2f}")
+    print(
+        f"{messages:,} messages, {size / 1e6:,.0f} MB per run; messages lost or duplicated per run: {', '.join(map(str, lost))}; "
+        f"recorder speed / plain-write speed: {base / seconds:.2f}"
+    )
     return 1 if any(lost) else 0
 
 
@@ -66,20 +87,20 @@ def load_frames(layout, seqs: list[str], detector: str, categories: list[str], p
     """Per sequence, per frame: (detections fields, point cloud (N, 4) float32)."""
     import numpy as np
 
+    from pipeline.formats.dataset import read_detection_frames
     from pipeline.formats.velodyne import read_scan
-    from pipeline.kitti_tracking import load_sequence
 
     counts = layout.frame_counts()
     synthetic = np.random.default_rng(0).normal(0.0, 20.0, (points, 4)).astype(np.float32)
     out = {}
     for seq in seqs:
-        inp = load_sequence(layout, seq, detector, categories, "none", counts.get(seq) or layout.count_frames(seq))
+        detections = read_detection_frames(
+            layout, seq, detector, categories, counts.get(seq) or layout.count_frames(seq)
+        )
         velodyne = layout.velodyne_dir(seq)
         rows = []
-        for f, per_category in enumerate(inp.frames):
-            dets = [per_category[c] for c in categories]
-            fields = dict(boxes=np.concatenate([d.boxes for d in dets]), scores=np.concatenate([d.scores for d in dets]),
-                          classes=[c for c, d in zip(categories, dets) for _ in range(len(d))])
+        for f, dets in enumerate(detections):
+            fields = dict(boxes=dets.boxes, scores=dets.scores, classes=dets.classes)
             scan = velodyne / f"{f:06d}.bin"
             rows.append((fields, read_scan(scan)[0] if scan.is_file() else synthetic))
         out[seq] = rows
@@ -100,8 +121,22 @@ def timed_run(frames: dict[str, list], path: Path, rate: float, compression: str
 
     endpoint = bus.free_endpoint()
     hub = bus.open_hub(endpoint)
-    recorder = subprocess.Popen([sys.executable, "-m", "nodes.recorder", "--out", str(path), "--endpoint", endpoint, "--keys", "mot/**",
-                                 "--compression", compression], stdout=subprocess.DEVNULL)
+    recorder = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "nodes.recorder",
+            "--out",
+            str(path),
+            "--endpoint",
+            endpoint,
+            "--keys",
+            "mot/**",
+            "--compression",
+            compression,
+        ],
+        stdout=subprocess.DEVNULL,
+    )
     session = bus.open_client(endpoint)
     recorded = [0]
 
@@ -124,9 +159,19 @@ def timed_run(frames: dict[str, list], path: Path, rate: float, compression: str
                     if delay > 0:
                         time.sleep(delay)
                 stamp = time.time_ns()
-                for key, message in ((bus.points_key(seq), codecs.PointCloud(probe.header(codecs.PointCloud, seq, f, stamp, "velodyne"), cloud)),
-                                     (bus.detections_key(seq, "bench"), codecs.Detections(probe.header(codecs.Detections, seq, f, stamp), **fields))):
-                    publisher = publishers.get(key) or publishers.setdefault(key, bus.Publisher(session, key, reliable=True))
+                for key, message in (
+                    (
+                        bus.points_key(seq),
+                        codecs.PointCloud(probe.header(codecs.PointCloud, seq, f, stamp, "velodyne"), cloud),
+                    ),
+                    (
+                        bus.detections_key(seq, "bench"),
+                        codecs.Detections(probe.header(codecs.Detections, seq, f, stamp), **fields),
+                    ),
+                ):
+                    publisher = publishers.get(key) or publishers.setdefault(
+                        key, bus.Publisher(session, key, reliable=True)
+                    )
                     size += len(publisher.put(message))
                     sent[key] = sent.get(key, 0) + 1
         # stay on the bus until the recorder reports (health, once a second) it wrote everything:
@@ -151,9 +196,16 @@ def timed_run(frames: dict[str, list], path: Path, rate: float, compression: str
     if any(lost.values()) or incomplete or summary.truncated:
         kept = Path(tempfile.gettempdir()) / "mot3d-bench-record-failed.mcap"
         shutil.move(path, kept)
-        print(f"  INCOMPLETE recording (kept as {kept}): lost {({k: v for k, v in lost.items() if v})}, "
-              f"sequence anomalies {incomplete}")
-    return seconds, sum(sent.values()), size, sum(lost.values()) + sum(p.missing + p.duplicates for p in incomplete.values())
+        print(
+            f"  INCOMPLETE recording (kept as {kept}): lost { ({k: v for k, v in lost.items() if v}) }, "
+            f"sequence anomalies {incomplete}"
+        )
+    return (
+        seconds,
+        sum(sent.values()),
+        size,
+        sum(lost.values()) + sum(p.missing + p.duplicates for p in incomplete.values()),
+    )
 
 
 def baseline_write(frames: dict[str, list], path: Path) -> float:
@@ -166,7 +218,10 @@ def baseline_write(frames: dict[str, list], path: Path) -> float:
             for f, (fields, cloud) in enumerate(rows):
                 cloud_header = codecs.Header(codecs.PointCloud.SCHEMA, 1, seq, f, 0, f, "bench", "velodyne")
                 dets_header = codecs.Header(codecs.Detections.SCHEMA, 1, seq, f, 0, f, "bench", "ego")
-                payloads = (codecs.encode(codecs.PointCloud(cloud_header, cloud)), codecs.encode(codecs.Detections(dets_header, **fields)))
+                payloads = (
+                    codecs.encode(codecs.PointCloud(cloud_header, cloud)),
+                    codecs.encode(codecs.Detections(dets_header, **fields)),
+                )
                 start = time.perf_counter()
                 for payload in payloads:
                     out.write(payload)

@@ -1,4 +1,5 @@
 """`mot3d track`: offline AB3DMOT tracking of a KITTI-layout dataset."""
+
 from __future__ import annotations
 
 import contextlib
@@ -10,27 +11,53 @@ _INPUTS: list = []  # sequences loaded before the worker processes fork
 
 
 def _track_one(index: int, categories: list[str], mode: str) -> tuple[str, str, int, int, float]:
-    from pipeline.kitti_tracking import format_results, track_sequence
+    import numpy as np
+
+    from nodes.tracker.offline import results_text, track_sequence
 
     inp = _INPUTS[index]
     outputs, seconds = track_sequence(inp, categories, mode)
-    text, n_rows, n_tracks = format_results(outputs, categories)
-    return inp.seq, text, n_rows, n_tracks, seconds
+    ids = np.concatenate([t.ids for t in outputs]) if outputs else np.zeros(0, np.int64)
+    return inp.seq, results_text(outputs), len(ids), len(np.unique(ids)), seconds
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("track", help="track a KITTI-layout dataset offline (AB3DMOT)",
-                       description="Track every requested category of every sequence and write OUT/data_0/SSSS.txt "
-                                   "(KITTI tracking result format, all categories in one file, ids unique per sequence).")
-    p.add_argument("--data", required=True, help="dataset folder (label_02/, calib/, detections/<detector>_<Category>/, poses_orbslam3/)")
-    p.add_argument("--detector", default="pointrcnn", help="detection set: reads detections/<detector>_<Category>/ (default: pointrcnn)")
-    p.add_argument("--categories", default="Car,Pedestrian,Cyclist", help="comma-separated (default: Car,Pedestrian,Cyclist)")
+    p = sub.add_parser(
+        "track",
+        help="track a KITTI-layout dataset offline (AB3DMOT)",
+        description="Track every requested category of every sequence and write OUT/data_0/SSSS.txt "
+        "(KITTI tracking result format, all categories in one file, ids unique per sequence).",
+    )
+    p.add_argument(
+        "--data",
+        required=True,
+        help="dataset folder (label_02/, calib/, detections/<detector>_<Category>/, poses_orbslam3/)",
+    )
+    p.add_argument(
+        "--detector",
+        default="pointrcnn",
+        help="detection set: reads detections/<detector>_<Category>/ (default: pointrcnn)",
+    )
+    p.add_argument(
+        "--categories", default="Car,Pedestrian,Cyclist", help="comma-separated (default: Car,Pedestrian,Cyclist)"
+    )
     p.add_argument("--seqs", default=None, help="comma-separated sequences (default: all in label_02/)")
-    p.add_argument("--ego", default="none", choices=["none", "orbslam3"], help="ego-motion compensation source (default: none)")
-    p.add_argument("--mode", default="default", choices=["default", "reference"], help="default (fixed) or reference (AB3DMOT-exact)")
+    p.add_argument(
+        "--ego", default="none", choices=["none", "orbslam3"], help="ego-motion compensation source (default: none)"
+    )
+    p.add_argument(
+        "--mode",
+        default="default",
+        choices=["default", "reference"],
+        help="default (fixed) or reference (AB3DMOT-exact)",
+    )
     p.add_argument("--out", required=True, help="output folder; results go to OUT/data_0/")
-    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
-                   help="sequences tracked in parallel worker processes (default: min(2, cores))")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        help="sequences tracked in parallel worker processes (default: min(2, cores))",
+    )
     p.set_defaults(func=run)
 
 
@@ -40,9 +67,9 @@ def run(args) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from nodes.tracker.offline import load_sequence
     from pipeline.formats import kitti
     from pipeline.formats.dataset import KittiLayout, parse_categories
-    from pipeline.kitti_tracking import load_sequence
 
     wall = time.perf_counter()
     console = Console(stderr=True)
@@ -50,7 +77,10 @@ def run(args) -> int:
     categories = parse_categories(args.categories)
     seqs = layout.resolve_sequences(args.seqs)
     counts = layout.frame_counts()
-    inputs = [load_sequence(layout, s, args.detector, categories, args.ego, counts.get(s) or layout.count_frames(s)) for s in seqs]
+    inputs = [
+        load_sequence(layout, s, args.detector, categories, args.ego, counts.get(s) or layout.count_frames(s))
+        for s in seqs
+    ]
 
     _INPUTS[:] = inputs
     work = functools.partial(_track_one, categories=categories, mode=args.mode)
@@ -70,10 +100,14 @@ def run(args) -> int:
     for seq, text in sorted(texts.items()):
         kitti.write_text_atomic(out_dir / f"{seq}.txt", text)
     fps = frames / loop_seconds if loop_seconds > 0 else float("inf")
-    print(f"tracked {len(seqs)} sequence(s), {frames} frames, {', '.join(categories)} ({args.mode} mode, ego {args.ego}): "
-          f"{tracks} tracks, {rows} rows -> {out_dir}")
-    print(f"tracking loop: {loop_seconds:.3f} s, {fps:,.0f} frames/s (all categories per frame, summed over {args.jobs} "
-          f"worker(s)); wall {time.perf_counter() - wall:.2f} s")
+    print(
+        f"tracked {len(seqs)} sequence(s), {frames} frames, {', '.join(categories)} ({args.mode} mode, ego {args.ego}): "
+        f"{tracks} tracks, {rows} rows -> {out_dir}"
+    )
+    print(
+        f"tracking loop: {loop_seconds:.3f} s, {fps:,.0f} frames/s (all categories per frame, summed over {args.jobs} "
+        f"worker(s)); wall {time.perf_counter() - wall:.2f} s"
+    )
     return 0
 
 

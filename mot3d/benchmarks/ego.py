@@ -7,6 +7,7 @@ odometry metric (translation %, rotation deg/100 m, averaged over sub-trajectori
 ... m), the end-point drift, the median latency per scan (only the ego_motion update is timed;
 scans are cast beforehand, in batches), and which poses the core marked unreliable.
 """
+
 from __future__ import annotations
 
 import statistics
@@ -19,15 +20,33 @@ SCAN_BATCH = 40  # scans simulated ahead of their (timed) ego-motion updates
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--frames", type=int, default=400, help="frames of the default scene at 10 Hz (default: 400, the synth default)")
+    p.add_argument(
+        "--frames", type=int, default=400, help="frames of the default scene at 10 Hz (default: 400, the synth default)"
+    )
     p.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
-    p.add_argument("--corridor-frames", type=int, default=60, help="frames of the degenerate corridor scene (default: 60; 0 skips it)")
-    p.add_argument("--tracking", action="store_true",
-                   help="instead: tracking sAMOTA per class through the streaming pipeline with KISS-ICP poses, with the true "
-                        "poses (the synth's exact --ego orbslam3) and without ego compensation")
-    p.add_argument("--rate", type=float, default=10.0,
-                   help="with --tracking: replay frames/s (default: 10, the LiDAR's rate; 0 = as fast as ego_motion takes the scans)")
-    p.add_argument("--out", default="out/bench-ego", help="with --tracking: folder for the scenario (cached) and the runs (default: out/bench-ego)")
+    p.add_argument(
+        "--corridor-frames",
+        type=int,
+        default=60,
+        help="frames of the degenerate corridor scene (default: 60; 0 skips it)",
+    )
+    p.add_argument(
+        "--tracking",
+        action="store_true",
+        help="instead: tracking sAMOTA per class through the streaming pipeline with KISS-ICP poses, with the true "
+        "poses (the synth's exact --ego orbslam3) and without ego compensation",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=10.0,
+        help="with --tracking: replay frames/s (default: 10, the LiDAR's rate; 0 = as fast as ego_motion takes the scans)",
+    )
+    p.add_argument(
+        "--out",
+        default="out/bench-ego",
+        help="with --tracking: folder for the scenario (cached) and the runs (default: out/bench-ego)",
+    )
 
 
 def run(args) -> int:
@@ -46,19 +65,26 @@ def run(args) -> int:
 
 def run_default(frames: int, seed: int) -> None:
     from nodes.detector_replay.synth.scene import SCENES
-    from pipeline.odometry_metrics import describe, trajectory_metrics
+    from nodes.ego_motion.odometry_metrics import describe, trajectory_metrics
 
     result = odometry_run(SCENES["default"](), seed, frames)
     metrics = trajectory_metrics(result.estimated, result.truth)
     scan_points = statistics.median(result.scan_points)
     latency_ms = 1000.0 * statistics.median(result.latencies)
-    print(f"default scene: {frames} frames, {metrics.path_length:.0f} m driven, median {scan_points:,.0f} points per scan")
+    print(
+        f"default scene: {frames} frames, {metrics.path_length:.0f} m driven, median {scan_points:,.0f} points per scan"
+    )
     for line in describe(metrics, TARGET_DRIFT_PERCENT):
         print(f"  {line}")
-    print(f"  ego_motion latency: median {latency_ms:.1f} ms per scan (target <= {TARGET_LATENCY_MS:.0f} ms), "
-          f"{latency_ms / TARGET_LATENCY_MS:.2f} of the target")
+    print(
+        f"  ego_motion latency: median {latency_ms:.1f} ms per scan (target <= {TARGET_LATENCY_MS:.0f} ms), "
+        f"{latency_ms / TARGET_LATENCY_MS:.2f} of the target"
+    )
     flagged = [i for i, r in enumerate(result.reliable) if not r]
-    print(f"  poses marked unreliable: {len(flagged)} of {frames}" + (f" (frames {flagged[:10]}{' ...' if len(flagged) > 10 else ''})" if flagged else ""))
+    print(
+        f"  poses marked unreliable: {len(flagged)} of {frames}"
+        + (f" (frames {flagged[:10]}{' ...' if len(flagged) > 10 else ''})" if flagged else "")
+    )
 
 
 def run_corridor(frames: int, seed: int) -> None:
@@ -70,8 +96,10 @@ def run_corridor(frames: int, seed: int) -> None:
     flagged = [i for i, r in enumerate(result.reliable) if not r]
     end_error = float(np.linalg.norm(result.estimated[-1][:3, 3] - result.truth[-1][:3, 3]))
     first = f"first at frame {flagged[0]}" if flagged else "none"
-    print(f"corridor scene (one wall, empty space): {frames} frames, poses marked unreliable: {len(flagged)} ({first}); "
-          f"end-point error {end_error:.2f} m")
+    print(
+        f"corridor scene (one wall, empty space): {frames} frames, poses marked unreliable: {len(flagged)} ({first}); "
+        f"end-point error {end_error:.2f} m"
+    )
 
 
 TRACKING_EGO = (("kiss-icp", "KISS-ICP poses"), ("orbslam3", "true poses"), ("none", "no compensation"))
@@ -83,34 +111,47 @@ def run_tracking(frames: int, seed: int, out: str, rate: float) -> int:
     import json
     from pathlib import Path
 
-    from pipeline.commands.demo import synthesise_if_needed
-    from pipeline.commands.run import run_and_write
+    from mot3d.commands.demo import synthesise_if_needed
+    from mot3d.commands.run import run_and_write
+    from mot3d.dataset_run import RunOptions
     from pipeline.formats.dataset import CATEGORIES
-    from pipeline.kitti_pipeline import PipelineOptions
 
     root = Path(out)
     data = root / "data"
     synthesise_if_needed(data, seed, frames, "default")
-    print(f"mot3d bench ego --tracking: the default scenario ({frames} frames, seed {seed}) through detector_replay -> "
-          f"[ego_motion ->] tracker -> evaluator, default mode, replay at {rate:g} frames/s")
+    print(
+        f"mot3d bench ego --tracking: the default scenario ({frames} frames, seed {seed}) through detector_replay -> "
+        f"[ego_motion ->] tracker -> evaluator, default mode, replay at {rate:g} frames/s"
+    )
     scores, problems = {}, []
     for ego, label in TRACKING_EGO:
         start = time.perf_counter()
-        options = PipelineOptions(data=str(data), seqs=["0000"], ego=ego, rate=rate, log_dir=str(root / ego / "logs"))
+        options = RunOptions(data=str(data), seqs=["0000"], ego=ego, rate=rate, log_dir=str(root / ego / "logs"))
         result, summary = run_and_write(options, root / ego, echo=False)
-        if result.exit_code != 0 or not summary["final_metrics"] or summary["gaps"] or any(summary["frames_without_tracks"].values()):
-            problems.append(f"{label}: exit code {result.exit_code}, gaps {summary['gaps']}, "
-                            f"frames without tracks {summary['frames_without_tracks']}")
+        if (
+            result.exit_code != 0
+            or not summary["final_metrics"]
+            or summary["gaps"]
+            or any(summary["frames_without_tracks"].values())
+        ):
+            problems.append(
+                f"{label}: exit code {result.exit_code}, gaps {summary['gaps']}, "
+                f"frames without tracks {summary['frames_without_tracks']}"
+            )
         scores[ego] = {c: v["sAMOTA"] for c, v in json.loads((root / ego / "metrics.json").read_text()).items()}
         print(f"  {label:16s} ({ego}): {time.perf_counter() - start:.1f} s")
-    print(f"  {'class':12s} {'KISS-ICP':>9s} {'true':>9s} {'none':>9s}   KISS-ICP - true (target > -{100 * TARGET_SAMOTA_GAP:.1f})   KISS-ICP - none (target > 0)")
+    print(
+        f"  {'class':12s} {'KISS-ICP':>9s} {'true':>9s} {'none':>9s}   KISS-ICP - true (target > -{100 * TARGET_SAMOTA_GAP:.1f})   KISS-ICP - none (target > 0)"
+    )
     met = True
     for c in (c.lower() for c in CATEGORIES):
         kiss, truth, none = (scores[e].get(c) for e, _ in TRACKING_EGO)
         gap_ok, none_ok = kiss >= truth - TARGET_SAMOTA_GAP, kiss > none
         met &= gap_ok and none_ok
-        print(f"  {c:12s} {100 * kiss:9.2f} {100 * truth:9.2f} {100 * none:9.2f}   {100 * (kiss - truth):+8.2f} {'ok' if gap_ok else 'MISSED':6s}"
-              f"                          {100 * (kiss - none):+8.2f} {'ok' if none_ok else 'MISSED'}")
+        print(
+            f"  {c:12s} {100 * kiss:9.2f} {100 * truth:9.2f} {100 * none:9.2f}   {100 * (kiss - truth):+8.2f} {'ok' if gap_ok else 'MISSED':6s}"
+            f"                          {100 * (kiss - none):+8.2f} {'ok' if none_ok else 'MISSED'}"
+        )
     for problem in problems:
         print(f"  problem: {problem}")
     print(f"  targets: {'met' if met else 'NOT met'} (sAMOTA in %; outputs in {root})")

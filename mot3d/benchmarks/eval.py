@@ -1,4 +1,5 @@
 """Evaluation speed on the shared train split (3 classes, 3D IoU 0.25), next to the original script."""
+
 from __future__ import annotations
 
 import resource
@@ -20,9 +21,13 @@ PREFIX_FRAMES = 1000
 def add_arguments(p) -> None:
     p.add_argument("--data", default=str(DEFAULT_DATA), help=f"KITTI-layout dataset (default: {DEFAULT_DATA})")
     p.add_argument("--results", default=str(DEFAULT_RESULTS), help=f"results folder (default: {DEFAULT_RESULTS})")
-    p.add_argument("--mode", default="reference", choices=["default", "reference"], help="evaluation mode (default: reference)")
+    p.add_argument(
+        "--mode", default="reference", choices=["default", "reference"], help="evaluation mode (default: reference)"
+    )
     p.add_argument("--repeats", type=int, default=5, help="timed in-process evaluations (default: 5)")
-    p.add_argument("--whole-runs", type=int, default=5, help="timed runs of the whole `mot3d eval` process (default: 5)")
+    p.add_argument(
+        "--whole-runs", type=int, default=5, help="timed runs of the whole `mot3d eval` process (default: 5)"
+    )
 
 
 def run(args) -> int:
@@ -39,10 +44,23 @@ def run(args) -> int:
     lo, hi = REFERENCE_WALL_S
     reference = (lo + hi) / 2
     median = statistics.median(times)
-    print(f"in-process evaluate_kitti (read + evaluate): median {median:.3f} s of {args.repeats} "
-          f"(min {min(times):.3f}, max {max(times):.3f})")
+    print(
+        f"in-process evaluate_kitti (read + evaluate): median {median:.3f} s of {args.repeats} "
+        f"(min {min(times):.3f}, max {max(times):.3f})"
+    )
 
-    cmd = [sys.executable, "-m", "pipeline.cli", "eval", "--data", args.data, "--results", args.results, "--mode", args.mode]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mot3d.cli",
+        "eval",
+        "--data",
+        args.data,
+        "--results",
+        args.results,
+        "--mode",
+        args.mode,
+    ]
     walls, cpus = [], []
     for _ in range(args.whole_runs):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -52,11 +70,15 @@ def run(args) -> int:
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
     wall = statistics.median(walls)
-    print(f"whole `mot3d eval` process (start-up, imports, reading, 3 classes, table): median {wall:.2f} s wall of "
-          f"{args.whole_runs} (min {min(walls):.2f}, max {max(walls):.2f}), median {statistics.median(cpus):.2f} s CPU "
-          f"(user + sys; less sensitive to other load on the machine); budget {WALL_BUDGET_S} s wall "
-          f"{'met' if wall <= WALL_BUDGET_S else 'MISSED'}")
-    print(f"original script: {lo}-{hi} s -> {reference / wall:.0f}x faster (whole process), {reference / median:.0f}x (in-process)")
+    print(
+        f"whole `mot3d eval` process (start-up, imports, reading, 3 classes, table): median {wall:.2f} s wall of "
+        f"{args.whole_runs} (min {min(walls):.2f}, max {max(walls):.2f}), median {statistics.median(cpus):.2f} s CPU "
+        f"(user + sys; less sensitive to other load on the machine); budget {WALL_BUDGET_S} s wall "
+        f"{'met' if wall <= WALL_BUDGET_S else 'MISSED'}"
+    )
+    print(
+        f"original script: {lo}-{hi} s -> {reference / wall:.0f}x faster (whole process), {reference / median:.0f}x (in-process)"
+    )
     _bench_prefix(args, config)
     return 0
 
@@ -90,6 +112,8 @@ def _bench_prefix(args, config) -> None:
         start = time.perf_counter()
         ev.metrics()
         warm.append(time.perf_counter() - start)
-    print(f"online: metrics() of a {len(frames)}-frame prefix, car: median {statistics.median(cold) * 1000:.0f} ms "
-          f"on first query, {statistics.median(warm) * 1000:.0f} ms for the next query one frame later; "
-          f"add_frame {statistics.median(adds) * 1000:.2f} ms per frame")
+    print(
+        f"online: metrics() of a {len(frames)}-frame prefix, car: median {statistics.median(cold) * 1000:.0f} ms "
+        f"on first query, {statistics.median(warm) * 1000:.0f} ms for the next query one frame later; "
+        f"add_frame {statistics.median(adds) * 1000:.2f} ms per frame"
+    )

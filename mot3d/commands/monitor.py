@@ -5,6 +5,7 @@ The monitor only listens: its callbacks queue what arrives and never block, so i
 the pipeline down. Liveness comes from the nodes' liveliness tokens, which the hub withdraws the
 moment a node's connection drops, so a node that dies is shown DEAD at the next refresh.
 """
+
 from __future__ import annotations
 
 import json
@@ -18,10 +19,18 @@ REFRESH_S = 0.25
 def add_parser(sub) -> None:
     p = sub.add_parser("monitor", help="live view of a running pipeline's metrics, streams and nodes")
     p.add_argument("--stream", default=None, help="show only this stream (default: all)")
-    p.add_argument("--once", action="store_true", help="print one snapshot (once metrics and every live node's health are in) and exit")
+    p.add_argument(
+        "--once",
+        action="store_true",
+        help="print one snapshot (once metrics and every live node's health are in) and exit",
+    )
     p.add_argument("--json", action="store_true", help="with --once: print the snapshot as JSON")
-    p.add_argument("--timeout", type=float, default=10.0,
-                   help="with --once: seconds to wait for the hub and then for a snapshot (default: 10)")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        help="with --once: seconds to wait for the hub and then for a snapshot (default: 10)",
+    )
     p.add_argument("--endpoint", default="", help="hub endpoint (default: tcp/127.0.0.1:7447)")
     p.set_defaults(func=run)
 
@@ -38,13 +47,20 @@ class BusFeed:
         events = self.events
         tracks_key = bus.tracks_key(stream or "*")
         self._subscribers = [
-            session.declare_subscriber(f"{bus.METRICS_PREFIX}/**",
-                                       lambda s: events.put(("metrics", s.payload.to_bytes(), str(s.key_expr)))),
-            session.declare_subscriber(f"{bus.HEALTH_PREFIX}/*", lambda s: events.put(("health", s.payload.to_bytes()))),
-            session.declare_subscriber(tracks_key, lambda s: events.put(("tracks", s.payload.to_bytes(), time.time_ns()))),
+            session.declare_subscriber(
+                f"{bus.METRICS_PREFIX}/**", lambda s: events.put(("metrics", s.payload.to_bytes(), str(s.key_expr)))
+            ),
+            session.declare_subscriber(
+                f"{bus.HEALTH_PREFIX}/*", lambda s: events.put(("health", s.payload.to_bytes()))
+            ),
+            session.declare_subscriber(
+                tracks_key, lambda s: events.put(("tracks", s.payload.to_bytes(), time.time_ns()))
+            ),
             session.liveliness().declare_subscriber(
-                f"{bus.ALIVE_PREFIX}/*", lambda s: events.put(("alive", str(s.key_expr).rsplit("/", 1)[1], s.kind == zenoh.SampleKind.PUT)),
-                history=True),
+                f"{bus.ALIVE_PREFIX}/*",
+                lambda s: events.put(("alive", str(s.key_expr).rsplit("/", 1)[1], s.kind == zenoh.SampleKind.PUT)),
+                history=True,
+            ),
         ]
 
     def pump(self, state, timeout: float) -> None:
@@ -61,7 +77,7 @@ class BusFeed:
             kind = event[0]
             try:
                 if kind == "metrics":
-                    state.on_metrics(codecs.decode(codecs.Metrics, event[1]), event[2][len(bus.METRICS_PREFIX) + 1:])
+                    state.on_metrics(codecs.decode(codecs.Metrics, event[1]), event[2][len(bus.METRICS_PREFIX) + 1 :])
                 elif kind == "health":
                     state.on_health(codecs.decode(codecs.Health, event[1]))
                 elif kind == "tracks":
@@ -98,8 +114,8 @@ def run(args) -> int:
     from rich.console import Console
     from rich.live import Live
 
+    from mot3d.monitor_view import MonitorState, render
     from pipeline import bus
-    from pipeline.monitor import MonitorState, render
 
     endpoint = args.endpoint or bus.DEFAULT_ENDPOINT
     try:
@@ -120,8 +136,10 @@ def run(args) -> int:
             else:
                 Console(highlight=False, width=None if sys.stdout.isatty() else 160).print(render(snapshot))
             if not state.has_snapshot():
-                print(f"mot3d monitor: no complete snapshot within {args.timeout:.0f} s (no metrics, or a node without health)",
-                      file=sys.stderr)
+                print(
+                    f"mot3d monitor: no complete snapshot within {args.timeout:.0f} s (no metrics, or a node without health)",
+                    file=sys.stderr,
+                )
                 return 1
             return 0
         with Live(render(state.snapshot()), refresh_per_second=1 / REFRESH_S, screen=False) as live:

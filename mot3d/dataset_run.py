@@ -1,15 +1,14 @@
 """The standard streaming pipeline on a KITTI-layout dataset (used by `mot3d run` and
 `mot3d bench pipeline`): its launch configuration, and the collector that records on the hub
 what the nodes publish and turns it into the run's output files."""
+
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
 from collections import defaultdict
+from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
 
 from pipeline import bus, codecs
 from pipeline.formats import kitti
@@ -18,11 +17,13 @@ from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
 
 REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION = "detector_replay", "tracker", "evaluator", "recorder", "ego_motion"
 LIDAR_EGO = "kiss-icp"  # the pose source the ego_motion node computes from DIR/velodyne/ in the run
-LIDAR_END_TIMEOUT = 30.0  # s the evaluator waits for the tracker's end after the replay's: the tracker trails the odometry
+LIDAR_END_TIMEOUT = (
+    30.0  # s the evaluator waits for the tracker's end after the replay's: the tracker trails the odometry
+)
 
 
 @dataclass
-class PipelineOptions:
+class RunOptions:
     """What `mot3d run` runs: detector_replay -> tracker -> evaluator on a KITTI-layout dataset
     (with `ego="kiss-icp"`, detector_replay -> ego_motion -> tracker; with `record`, a recorder)."""
 
@@ -44,16 +45,49 @@ class PipelineOptions:
     record: str | None = None  # MCAP file the recorder node writes every message to; None: no recorder
 
 
-def pipeline_config(o: PipelineOptions) -> LaunchConfig:
+def launch_config(o: RunOptions) -> LaunchConfig:
     cats = ",".join(o.categories)
-    evaluator = NodeSpec(EVALUATOR, "evaluator", {"categories": cats, "iou": o.iou, "threshold": o.threshold, "mode": o.eval_mode,
-                                                  "period": o.metrics_period, "tracks_from": TRACKER, "eos_from": REPLAY}, o.max_restarts)
+    evaluator = NodeSpec(
+        EVALUATOR,
+        "evaluator",
+        {
+            "categories": cats,
+            "iou": o.iou,
+            "threshold": o.threshold,
+            "mode": o.eval_mode,
+            "period": o.metrics_period,
+            "tracks_from": TRACKER,
+            "eos_from": REPLAY,
+        },
+        o.max_restarts,
+    )
     lidar_ego = o.ego == LIDAR_EGO  # replay (points) -> ego_motion (poses, then the end of stream) -> tracker
-    tracker = NodeSpec(TRACKER, "tracker", {"detector": o.detector, "categories": cats, "mode": o.mode, "ego": o.ego,
-                                            "eos_from": EGO_MOTION if lidar_ego else REPLAY}, o.max_restarts)
-    replay = NodeSpec(REPLAY, "detector_replay", {"data": str(Path(o.data).resolve()), "detector": o.detector, "categories": cats,
-                                                  "seqs": ",".join(o.seqs), "poses": "none" if lidar_ego else o.ego, "rate": o.rate,
-                                                  "wait_for": f"{TRACKER},{EVALUATOR}" if o.evaluate else TRACKER}, 0)
+    tracker = NodeSpec(
+        TRACKER,
+        "tracker",
+        {
+            "detector": o.detector,
+            "categories": cats,
+            "mode": o.mode,
+            "ego": o.ego,
+            "eos_from": EGO_MOTION if lidar_ego else REPLAY,
+        },
+        o.max_restarts,
+    )
+    replay = NodeSpec(
+        REPLAY,
+        "detector_replay",
+        {
+            "data": str(Path(o.data).resolve()),
+            "detector": o.detector,
+            "categories": cats,
+            "seqs": ",".join(o.seqs),
+            "poses": "none" if lidar_ego else o.ego,
+            "rate": o.rate,
+            "wait_for": f"{TRACKER},{EVALUATOR}" if o.evaluate else TRACKER,
+        },
+        0,
+    )
     nodes = [evaluator, tracker, replay] if o.evaluate else [tracker, replay]
     if lidar_ego:  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump
         nodes.insert(-1, NodeSpec(EGO_MOTION, "ego_motion", {"source": LIDAR_EGO, "eos_from": REPLAY}, 0))
@@ -61,23 +95,28 @@ def pipeline_config(o: PipelineOptions) -> LaunchConfig:
         evaluator.args["end_timeout"] = LIDAR_END_TIMEOUT
     if o.record:  # the replay waits for it (and lingers until it left); it stops once the replay's consumers have left
         consumers = ",".join(n.name for n in nodes if n is not replay)
-        nodes.insert(0, NodeSpec(RECORDER, "recorder", {"out": str(Path(o.record).resolve()), "until_gone": consumers, "linger": 0.3}, 0))
+        nodes.insert(
+            0,
+            NodeSpec(
+                RECORDER, "recorder", {"out": str(Path(o.record).resolve()), "until_gone": consumers, "linger": 0.3}, 0
+            ),
+        )
         replay.args["wait_for"] += f",{RECORDER}"
     return LaunchConfig(nodes=nodes, endpoint=o.endpoint, log_dir=o.log_dir)
 
 
 @dataclass
-class PipelineRun:
+class DatasetRun:
     exit_code: int
     launcher: Launcher
-    collector: "Collector"
+    collector: Collector
 
 
-def run_pipeline(options: PipelineOptions, echo: bool = True, on_start=None, record_all: bool = False) -> PipelineRun:
+def run_dataset(options: RunOptions, echo: bool = True, on_start=None, record_all: bool = False) -> DatasetRun:
     """Launch the pipeline with the hub in this process and a Collector on it; returns when it
     ended. `on_start(launcher, collector)` runs in a thread once the children are started (tests
     use it to kill or disturb nodes)."""
-    launcher = Launcher(pipeline_config(options), echo=echo)
+    launcher = Launcher(launch_config(options), echo=echo)
     hub = bus.open_hub(launcher.endpoint)
     launcher.hub = hub
     collector = Collector(hub, record_all)
@@ -88,7 +127,7 @@ def run_pipeline(options: PipelineOptions, echo: bool = True, on_start=None, rec
     finally:
         collector.stop()
         hub.close()
-    return PipelineRun(code, launcher, collector)
+    return DatasetRun(code, launcher, collector)
 
 
 class Collector:
@@ -96,7 +135,12 @@ class Collector:
     mot/ key) and keeps (receive time ns, key, payload); decoding happens afterwards, so the
     callbacks cost next to nothing."""
 
-    KEYS = {"tracks": "mot/*/tracks", "metrics": f"{bus.METRICS_PREFIX}/*", "health": f"{bus.HEALTH_PREFIX}/*", "poses": "mot/*/pose/*"}
+    KEYS = {
+        "tracks": "mot/*/tracks",
+        "metrics": f"{bus.METRICS_PREFIX}/*",
+        "health": f"{bus.HEALTH_PREFIX}/*",
+        "poses": "mot/*/pose/*",
+    }
 
     def __init__(self, session, record_all: bool = False):
         import zenoh
@@ -104,7 +148,8 @@ class Collector:
         keys = dict(self.KEYS, all="mot/**") if record_all else self.KEYS
         self.received: dict[str, list[tuple[int, str, bytes]]] = {kind: [] for kind in keys}
         self._subscribers = [
-            session.declare_subscriber(key, zenoh.handlers.Callback(self._append(kind), indirect=False)) for kind, key in keys.items()
+            session.declare_subscriber(key, zenoh.handlers.Callback(self._append(kind), indirect=False))
+            for kind, key in keys.items()
         ]
 
     def _append(self, kind: str):
@@ -152,7 +197,9 @@ class Collector:
         if final is not None:
             (out / "metrics.json").write_text(json.dumps(final.classes, indent=2) + "\n")
         health = [h for processes in self.final_health().values() for h in processes]
-        (out / "health.json").write_text(json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n")
+        (out / "health.json").write_text(
+            json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n"
+        )
         return {
             "tracks_messages": len(tracks),
             "metrics_messages": len(metrics),
@@ -166,11 +213,4 @@ class Collector:
 
 def tracks_text(frames: dict[int, codecs.Tracks]) -> str:
     """KITTI tracking result rows of one stream's tracks messages, by frame."""
-    chunks = []
-    for frame in sorted(frames):
-        t = frames[frame]
-        if not len(t.ids):
-            continue
-        hwl, xyz, ry = kitti.ego_to_kitti_boxes(t.boxes)
-        chunks.append(kitti.format_tracking_rows(np.full(len(t.ids), frame), t.ids, t.classes, t.alpha, t.bbox2d, hwl, xyz, ry, t.scores))
-    return "".join(chunks)
+    return kitti.format_tracks_text((frame, frames[frame]) for frame in sorted(frames))

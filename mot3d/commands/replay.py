@@ -8,6 +8,7 @@ metrics keys (their `@` chunks are verbatim, so `**` does not match them), which
 run that was recorded. The payloads keep their recorded sequence numbers, so subscribers see a
 replayed publisher exactly as the original one.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -56,7 +57,7 @@ def remapped(key: str, remap: list[tuple[str, str]]) -> str:
     """The first rule whose OLD is the key or a whole-chunk prefix of it rewrites that prefix."""
     for old, new in remap:
         if key == old or key.startswith(old + "/"):
-            return new + key[len(old):]
+            return new + key[len(old) :]
     return key
 
 
@@ -90,7 +91,8 @@ class RawPublishers:
             import zenoh
 
             publisher = self._publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            )
         publisher.put(payload)
 
     def undeclare(self) -> None:
@@ -130,7 +132,9 @@ def replay(config: ReplayConfig) -> tuple[int, int]:
         if linger_for:
             wait_gone(node, linger_for, config.wait_timeout)
         if recording.truncated:
-            log.warning("%s ends early (a recorder that did not finish): replayed up to its last complete chunk", config.path)
+            log.warning(
+                "%s ends early (a recorder that did not finish): replayed up to its last complete chunk", config.path
+            )
     finally:
         node.extra.update(replayed_messages=messages, replayed_bytes=size)
         publishers.undeclare()
@@ -145,30 +149,57 @@ def wait_gone(node, names: list[str], timeout: float) -> None:
     deadline = time.monotonic() + timeout
     while set(names) & node.alive_nodes():
         if time.monotonic() > deadline:
-            raise TimeoutError(f"node(s) {', '.join(sorted(set(names) & node.alive_nodes()))} still running after {timeout:.0f} s")
+            raise TimeoutError(
+                f"node(s) {', '.join(sorted(set(names) & node.alive_nodes()))} still running after {timeout:.0f} s"
+            )
         node.maybe_publish_health()
         time.sleep(0.05)
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("replay", help="publish an MCAP recording again (original timing, scaled, or as fast as possible)")
+    p = sub.add_parser(
+        "replay", help="publish an MCAP recording again (original timing, scaled, or as fast as possible)"
+    )
     p.add_argument("file", help="recording (.mcap) written by the recorder node")
-    p.add_argument("--keys", default=DEFAULT_KEYS, help=f"comma-separated key expressions to replay (default: {DEFAULT_KEYS})")
-    p.add_argument("--rate", type=parse_rate, default=1.0, help="speed factor of the original timing, or max (default: 1.0)")
-    p.add_argument("--remap", type=parse_remap, action="append", default=[], metavar="OLD=NEW",
-                   help="publish keys under prefix OLD under prefix NEW instead (repeatable)")
+    p.add_argument(
+        "--keys", default=DEFAULT_KEYS, help=f"comma-separated key expressions to replay (default: {DEFAULT_KEYS})"
+    )
+    p.add_argument(
+        "--rate", type=parse_rate, default=1.0, help="speed factor of the original timing, or max (default: 1.0)"
+    )
+    p.add_argument(
+        "--remap",
+        type=parse_remap,
+        action="append",
+        default=[],
+        metavar="OLD=NEW",
+        help="publish keys under prefix OLD under prefix NEW instead (repeatable)",
+    )
     p.add_argument("--wait-for", default="", help="comma-separated node names to wait for before the first message")
     p.add_argument("--wait-timeout", type=float, default=60.0, help="seconds (default: 60)")
-    p.add_argument("--linger-for", default="", metavar="NODES",
-                   help="comma-separated node names to stay on the bus for, after the last message, until they have left it")
+    p.add_argument(
+        "--linger-for",
+        default="",
+        metavar="NODES",
+        help="comma-separated node names to stay on the bus for, after the last message, until they have left it",
+    )
     p.add_argument("--name", default="replay", help="node name on the bus (default: replay)")
     p.add_argument("--endpoint", default="", help="hub endpoint (default: tcp/127.0.0.1:7447)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    config = ReplayConfig(args.file, args.keys, args.rate, args.remap, args.wait_for, args.wait_timeout, args.linger_for, args.name,
-                          args.endpoint)
+    config = ReplayConfig(
+        args.file,
+        args.keys,
+        args.rate,
+        args.remap,
+        args.wait_for,
+        args.wait_timeout,
+        args.linger_for,
+        args.name,
+        args.endpoint,
+    )
     start = time.monotonic()
     try:
         messages, size = replay(config)

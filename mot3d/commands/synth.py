@@ -1,4 +1,5 @@
 """`mot3d synth`: write the synthetic driving scenario as a KITTI-layout data set."""
+
 from __future__ import annotations
 
 import time
@@ -7,19 +8,33 @@ from pipeline.errors import InputError
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("synth", help="write a deterministic synthetic scenario in the KITTI tracking layout",
-                       description="Simulate an ego car on a curved road (a 90-degree turn, a crossing, a roundabout-like "
-                                   "bend) among cars, vans, pedestrians and cyclists, and write ground truth, calibration, "
-                                   "PointRCNN-like detections, camera poses and seqmap.txt under OUT.")
-    p.add_argument("--out", required=True, help="output folder (label_02/, calib/, detections/, poses_orbslam3/, seqmap.txt)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of sequence 0000; sequence i uses seed + i (default: 0)")
+    p = sub.add_parser(
+        "synth",
+        help="write a deterministic synthetic scenario in the KITTI tracking layout",
+        description="Simulate an ego car on a curved road (a 90-degree turn, a crossing, a roundabout-like "
+        "bend) among cars, vans, pedestrians and cyclists, and write ground truth, calibration, "
+        "PointRCNN-like detections, camera poses and seqmap.txt under OUT.",
+    )
+    p.add_argument(
+        "--out", required=True, help="output folder (label_02/, calib/, detections/, poses_orbslam3/, seqmap.txt)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="random seed of sequence 0000; sequence i uses seed + i (default: 0)"
+    )
     p.add_argument("--frames", type=int, default=None, help="frames per sequence at 10 Hz (default: 400)")
     p.add_argument("--sequences", type=int, default=1, help="number of sequences 0000, 0001, ... (default: 1)")
-    p.add_argument("--scene", default="default", choices=["default", "corridor"],
-                   help="default: the town drive; corridor: a straight road between one long wall and empty space, "
-                        "scripted road users only (a degenerate case for LiDAR odometry)")
-    p.add_argument("--lidar", action="store_true",
-                   help="also simulate the 64-beam LiDAR: velodyne/SSSS/NNNNNN.bin (+ .time.npy per-point times), ~2 MB per frame")
+    p.add_argument(
+        "--scene",
+        default="default",
+        choices=["default", "corridor"],
+        help="default: the town drive; corridor: a straight road between one long wall and empty space, "
+        "scripted road users only (a degenerate case for LiDAR odometry)",
+    )
+    p.add_argument(
+        "--lidar",
+        action="store_true",
+        help="also simulate the 64-beam LiDAR: velodyne/SSSS/NNNNNN.bin (+ .time.npy per-point times), ~2 MB per frame",
+    )
     p.set_defaults(func=run)
 
 
@@ -50,6 +65,8 @@ def run(args) -> int:
         for s in summaries:
             lidar_start = time.perf_counter()
             points = write_sequence_scans(args.out, config, s.seed, s.name)
-            print(f"  lidar: {s.frames} scans, {points / s.frames:,.0f} points per scan, {time.perf_counter() - lidar_start:.2f} s")
+            print(
+                f"  lidar: {s.frames} scans, {points / s.frames:,.0f} points per scan, {time.perf_counter() - lidar_start:.2f} s"
+            )
     print(f"wrote {len(summaries)} sequence(s) to {args.out} in {time.perf_counter() - start:.2f} s")
     return 0

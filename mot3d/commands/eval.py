@@ -1,22 +1,49 @@
 """`mot3d eval`: KITTI 3D MOT evaluation (CLEAR MOT + sAMOTA / AMOTA / AMOTP) of tracking results."""
+
 from __future__ import annotations
 
 import time
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("eval", help="evaluate KITTI tracking results (sAMOTA, AMOTA, AMOTP, CLEAR MOT)",
-                       description="Evaluate RESULTS/SSSS.txt (KITTI tracking result format) against DATA/label_02/SSSS.txt, "
-                                   "as the AB3DMOT KITTI 3D MOT evaluation does (--mode reference: exactly, flaws included).")
+    p = sub.add_parser(
+        "eval",
+        help="evaluate KITTI tracking results (sAMOTA, AMOTA, AMOTP, CLEAR MOT)",
+        description="Evaluate RESULTS/SSSS.txt (KITTI tracking result format) against DATA/label_02/SSSS.txt, "
+        "as the AB3DMOT KITTI 3D MOT evaluation does (--mode reference: exactly, flaws included).",
+    )
     p.add_argument("--data", required=True, help="dataset folder (label_02/, seqmap.txt or reference/seqmap.train.txt)")
     p.add_argument("--results", required=True, help="folder of SSSS.txt result files (all categories in one file)")
-    p.add_argument("--seqs", default=None, help="comma-separated sequences (default: those of the seqmap, else all in label_02/)")
-    p.add_argument("--categories", default="Car,Pedestrian,Cyclist", help="comma-separated (default: Car,Pedestrian,Cyclist)")
-    p.add_argument("--iou", default="3d", choices=["3d", "2d"], help="3D IoU of the boxes or IoU of the 2D image boxes (default: 3d)")
-    p.add_argument("--threshold", type=float, default=None, help="minimum IoU of a match (default: 0.25 for 3d, 0.5 for 2d)")
-    p.add_argument("--mode", default="default", choices=["default", "reference"], help="default (flaws fixed) or reference (AB3DMOT-exact)")
-    p.add_argument("--json", default=None, metavar="OUT.json", help="write the metrics per class (keys car, pedestrian, cyclist)")
-    p.add_argument("--plots", default=None, metavar="DIR", help="write PNG curves of MOTA, sMOTA, MOTP, precision, FP, FN against recall")
+    p.add_argument(
+        "--seqs", default=None, help="comma-separated sequences (default: those of the seqmap, else all in label_02/)"
+    )
+    p.add_argument(
+        "--categories", default="Car,Pedestrian,Cyclist", help="comma-separated (default: Car,Pedestrian,Cyclist)"
+    )
+    p.add_argument(
+        "--iou",
+        default="3d",
+        choices=["3d", "2d"],
+        help="3D IoU of the boxes or IoU of the 2D image boxes (default: 3d)",
+    )
+    p.add_argument(
+        "--threshold", type=float, default=None, help="minimum IoU of a match (default: 0.25 for 3d, 0.5 for 2d)"
+    )
+    p.add_argument(
+        "--mode",
+        default="default",
+        choices=["default", "reference"],
+        help="default (flaws fixed) or reference (AB3DMOT-exact)",
+    )
+    p.add_argument(
+        "--json", default=None, metavar="OUT.json", help="write the metrics per class (keys car, pedestrian, cyclist)"
+    )
+    p.add_argument(
+        "--plots",
+        default=None,
+        metavar="DIR",
+        help="write PNG curves of MOTA, sMOTA, MOTP, precision, FP, FN against recall",
+    )
     p.set_defaults(func=run)
 
 

@@ -7,6 +7,7 @@ detector_replay -> hub -> tracker -> hub -> collector, with the same sessions, d
 (RELIABLE + BLOCK) and rate, so the difference between the two latencies is what the pipeline
 itself adds. `sleep_overshoot` measures the scheduling delays of the machine, in one process.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,7 +37,7 @@ def echo_latency_ms(rate: float, frames: int) -> np.ndarray:
         latencies.append((time.time_ns() - struct.unpack_from("<q", sample.payload.to_bytes())[0]) / 1e6)
 
     subscriber = hub.declare_subscriber(OUT_KEY, zenoh.handlers.Callback(on_echo, indirect=False))
-    command = [sys.executable, "-m", "pipeline.benchmarks.echo", "--endpoint", endpoint]
+    command = [sys.executable, "-m", "mot3d.benchmarks.echo", "--endpoint", endpoint]
     processes = [subprocess.Popen(command + ["--role", "echo"])]
     try:
         bus.BusNode("bench_echo_probe", session=hub, announce=False).wait_for(["bench_echo"], 60)
@@ -89,7 +90,9 @@ def run_echo(endpoint: str) -> None:
     publisher = session.declare_publisher(OUT_KEY, **bus.delivery_options(reliable=True))
     handler = zenoh.handlers.Callback(lambda sample: publisher.put(sample.payload.to_bytes()), indirect=False)
     subscriber = session.declare_subscriber(IN_KEY, handler)
-    token = session.liveliness().declare_token(f"{bus.ALIVE_PREFIX}/bench_echo")  # after the subscription: nothing is missed
+    token = session.liveliness().declare_token(
+        f"{bus.ALIVE_PREFIX}/bench_echo"
+    )  # after the subscription: nothing is missed
     try:
         while True:
             time.sleep(3600)
@@ -99,7 +102,7 @@ def run_echo(endpoint: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pipeline.benchmarks.echo", description=__doc__.strip().splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m mot3d.benchmarks.echo", description=__doc__.strip().splitlines()[0])
     p.add_argument("--role", required=True, choices=["source", "echo"])
     p.add_argument("--endpoint", required=True)
     p.add_argument("--rate", type=float, default=10.0)

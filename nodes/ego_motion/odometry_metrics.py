@@ -1,5 +1,6 @@
 """Odometry accuracy against a ground-truth trajectory: absolute trajectory error after a rigid
 alignment, KITTI odometry drift, end-point error. Used by `mot3d bench ego` and `mot3d demo`."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -46,7 +47,7 @@ def trajectory_metrics(estimated, truth) -> TrajectoryMetrics:
                 lengths.append(length)
     end = np.linalg.inv(gt[-1]) @ est[-1]
     return TrajectoryMetrics(
-        ate_rmse=float(np.sqrt(np.mean(errors ** 2))),
+        ate_rmse=float(np.sqrt(np.mean(errors**2))),
         ate_max=float(errors.max()),
         path_length=float(distance[-1]),
         segments=len(t_errors),
@@ -68,16 +69,21 @@ def rigid_alignment(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return (source - mu_s) @ rotation.T + mu_t
 
 
-
 def describe(metrics: TrajectoryMetrics, target_drift_percent: float | None = None) -> list[str]:
     """The metrics as report lines: ATE, KITTI drift (when the run is long enough), end point."""
     target = f" (target <= {target_drift_percent} %)" if target_drift_percent is not None else ""
-    lines = [f"absolute trajectory error (RMSE after rigid alignment): {metrics.ate_rmse:.3f} m, max {metrics.ate_max:.3f} m"]
+    lines = [
+        f"absolute trajectory error (RMSE after rigid alignment): {metrics.ate_rmse:.3f} m, max {metrics.ate_max:.3f} m"
+    ]
     if metrics.segments:
-        lines.append(f"drift (KITTI metric over {metrics.segments} sub-trajectories of {', '.join(f'{L:.0f}' for L in metrics.lengths)} m): "
-                     f"translation {metrics.translation_percent:.3f} %{target}, rotation {metrics.rotation_deg_per_100m:.4f} deg/100 m")
+        lines.append(
+            f"drift (KITTI metric over {metrics.segments} sub-trajectories of {', '.join(f'{L:.0f}' for L in metrics.lengths)} m): "
+            f"translation {metrics.translation_percent:.3f} %{target}, rotation {metrics.rotation_deg_per_100m:.4f} deg/100 m"
+        )
     else:
         lines.append("drift: the run is shorter than 100 m, no KITTI sub-trajectory")
-    lines.append(f"end point: {metrics.end_error:.3f} m = {100 * metrics.end_error / metrics.path_length:.3f} % of the "
-                 f"{metrics.path_length:.0f} m path, heading {metrics.end_heading_deg:.3f} deg")
+    lines.append(
+        f"end point: {metrics.end_error:.3f} m = {100 * metrics.end_error / metrics.path_length:.3f} % of the "
+        f"{metrics.path_length:.0f} m path, heading {metrics.end_heading_deg:.3f} deg"
+    )
     return lines

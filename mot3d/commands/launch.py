@@ -1,11 +1,15 @@
 """`mot3d launch CONFIG.yaml`: run the hub and the nodes of a launch file (see pipeline/launcher.py)."""
+
 from __future__ import annotations
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("launch", help="run the hub and the nodes of a launch file",
-                       description="Start the Zenoh hub and every node of the YAML launch file as child processes, prefix their logs, "
-                                   "restart crashed nodes (up to max_restarts), stop on Ctrl-C or when all nodes finished.")
+    p = sub.add_parser(
+        "launch",
+        help="run the hub and the nodes of a launch file",
+        description="Start the Zenoh hub and every node of the YAML launch file as child processes, prefix their logs, "
+        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or when all nodes finished.",
+    )
     p.add_argument("config", help="launch file (YAML), e.g. launch/kitti.yaml")
     p.add_argument("--endpoint", default=None, help="override the launch file's hub endpoint ('auto' = a free port)")
     p.set_defaults(func=run)

@@ -1,0 +1,123 @@
+"""`mot3d run`: the whole streaming pipeline on a KITTI-layout dataset, in one command."""
+
+from __future__ import annotations
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run the streaming pipeline (replay -> tracker -> evaluator) on a dataset",
+        description="Launch the hub, detector_replay, tracker and evaluator nodes on a KITTI-layout dataset and write "
+        "OUT/data_0/SSSS.txt (the tracks received over the bus), OUT/metrics.json (the final streamed "
+        "metrics, as `mot3d eval --json`), OUT/health.json (each node process's last health message), "
+        "OUT/run.json (summary and launcher events), OUT/launch.yaml, OUT/logs/<node>.log and, unless "
+        "--no-record, OUT/recording.mcap (every message of the run; `mot3d record --info`, `mot3d replay`).",
+    )
+    p.add_argument(
+        "--data",
+        required=True,
+        help="dataset folder (label_02/, calib/, detections/<detector>_<Category>/, poses_orbslam3/)",
+    )
+    p.add_argument("--detector", default="pointrcnn", help="detection set (default: pointrcnn)")
+    p.add_argument(
+        "--ego",
+        default="none",
+        choices=["none", "orbslam3", "kiss-icp"],
+        help="ego-motion compensation source: orbslam3 = DIR/poses_orbslam3/ replayed, kiss-icp = LiDAR odometry of "
+        "DIR/velodyne/SSSS/NNNNNN.bin by the ego_motion node (default: none)",
+    )
+    p.add_argument("--seqs", default=None, help="comma-separated sequences (default: all in label_02/)")
+    p.add_argument(
+        "--categories", default="Car,Pedestrian,Cyclist", help="comma-separated (default: Car,Pedestrian,Cyclist)"
+    )
+    p.add_argument(
+        "--mode", default="default", choices=["default", "reference"], help="tracker mode (default: default)"
+    )
+    p.add_argument(
+        "--eval-mode", default="default", choices=["default", "reference"], help="evaluator mode (default: default)"
+    )
+    p.add_argument("--iou", default="3d", choices=["3d", "2d"], help="evaluation IoU kind (default: 3d)")
+    p.add_argument(
+        "--threshold", type=float, default=None, help="evaluation IoU threshold (default: 0.25 in 3D, 0.5 in 2D)"
+    )
+    p.add_argument(
+        "--rate", type=float, default=0.0, help="replay rate in frames/s; 0 = as fast as possible (default: 0)"
+    )
+    p.add_argument(
+        "--metrics-period", type=float, default=1.0, help="seconds between running metrics messages (default: 1)"
+    )
+    p.add_argument("--endpoint", default="auto", help="hub endpoint (default: auto = a free port on 127.0.0.1)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--record", default=None, metavar="FILE", help="MCAP recording of every message (default: OUT/recording.mcap)"
+    )
+    p.add_argument("--no-record", action="store_true", help="run without the recorder node")
+    p.add_argument(
+        "--quiet", action="store_true", help="do not echo the node logs (they are still written to OUT/logs/)"
+    )
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from mot3d.dataset_run import LIDAR_EGO, RunOptions
+    from pipeline.errors import InputError
+    from pipeline.formats.dataset import KittiLayout, parse_categories
+
+    layout = KittiLayout(args.data)
+    seqs = layout.resolve_sequences(args.seqs)
+    if args.ego == LIDAR_EGO:
+        missing = [s for s in seqs if not layout.velodyne_dir(s).is_dir()]
+        if missing:
+            raise InputError(
+                f"--ego {LIDAR_EGO} needs LiDAR scans: no {layout.velodyne_dir(missing[0])}/ "
+                f"(sequences without: {', '.join(missing)})"
+            )
+    options = RunOptions(
+        data=args.data,
+        seqs=seqs,
+        categories=parse_categories(args.categories),
+        detector=args.detector,
+        ego=args.ego,
+        mode=args.mode,
+        eval_mode=args.eval_mode,
+        iou=args.iou,
+        threshold=args.threshold,
+        rate=args.rate,
+        metrics_period=args.metrics_period,
+        endpoint=args.endpoint,
+        log_dir=str(Path(args.out) / "logs"),
+        record=None if args.no_record else args.record or str(Path(args.out) / "recording.mcap"),
+    )
+    out = Path(args.out)
+    result, summary = run_and_write(options, out, echo=not args.quiet)
+    print(
+        f"mot3d run: {summary['tracks_messages']} tracks messages over {len(options.seqs)} sequence(s) -> {out / 'data_0'}; "
+        f"final metrics: {'yes' if summary['final_metrics'] else 'NO'} -> {out / 'metrics.json'}; launcher exit code {result.exit_code}"
+    )
+    if result.exit_code == 0 and not summary["final_metrics"]:
+        return 1
+    return result.exit_code
+
+
+def run_and_write(options, out, echo: bool = True, on_start=None):
+    """Run the pipeline and write OUT/launch.yaml, data_0/, metrics.json, health.json and run.json
+    (the summary, returned with the DatasetRun)."""
+    import json
+
+    import yaml
+
+    from mot3d.dataset_run import launch_config, run_dataset
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "launch.yaml").write_text(yaml.safe_dump(launch_config(options).to_dict(), sort_keys=False))
+    result = run_dataset(options, echo=echo, on_start=on_start)
+    summary = result.collector.write(out, options.seqs, options.categories)
+    summary["launcher"] = {
+        "exit_code": result.exit_code,
+        "events": result.launcher.events,
+        "restarts": {name: c.restarts for name, c in result.launcher.children.items()},
+    }
+    (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return result, summary

@@ -1,0 +1,51 @@
+"""Between the bus's (or a data set's) one-table frames and the core's per-category frames.
+
+A frame of detections arrives as one table of every class (`mot3d.detections`, or a data set's
+`DetectionFrame`: boxes, scores, classes, alpha, bbox2d); the core tracks each category on its
+own (`FrameDetections`), carrying per detection an opaque `extras` row to the track it updates
+(here: alpha and the 2D box, which the KITTI result rows repeat from the last detection). This
+module is the one place that splits a frame by class and packs the extras, and the one place that
+merges the categories' `TrackSet`s back into a `mot3d.tracks` message (categories in the
+configured order, as `mot3d track` writes them)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nodes.tracker.core import FrameDetections, TrackSet
+from pipeline import codecs
+
+EXTRA_DIM = 5  # alpha, x1, y1, x2, y2
+
+
+def split_by_class(dets, categories: list[str]) -> dict[str, FrameDetections]:
+    """Per category, the rows of `dets` of that class (in their order). Missing alpha / bbox2d
+    are carried as zeros."""
+    classes = np.asarray(dets.classes, dtype=object)
+    n = len(classes)
+    alpha = dets.alpha if dets.alpha is not None else np.zeros(n)
+    bbox2d = dets.bbox2d if dets.bbox2d is not None else np.zeros((n, 4))
+    extras = np.concatenate([np.reshape(alpha, (n, 1)), np.reshape(bbox2d, (n, 4))], axis=1)
+    out = {}
+    for category in categories:
+        rows = classes == category
+        out[category] = FrameDetections(dets.boxes[rows], dets.scores[rows], extras[rows])
+    return out
+
+
+def tracks_message(header: codecs.Header, outputs: dict[str, TrackSet], categories: list[str]) -> codecs.Tracks:
+    """One frame's tracks of every category as a mot3d.tracks message."""
+    sets = [outputs[c] for c in categories]
+    extras = np.concatenate([s.extras for s in sets])
+    return codecs.Tracks(
+        header=header,
+        ids=np.concatenate([s.ids for s in sets]),
+        boxes=np.concatenate([s.boxes for s in sets]),
+        velocities=np.concatenate([s.velocities for s in sets]),
+        scores=np.concatenate([s.scores for s in sets]),
+        classes=[c for c, s in zip(categories, sets) for _ in range(len(s))],
+        hits=np.concatenate([s.hits for s in sets]),
+        time_since_update=np.concatenate([s.time_since_update for s in sets]),
+        alpha=extras[:, 0],
+        bbox2d=extras[:, 1:5],
+    )

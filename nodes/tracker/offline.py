@@ -1,0 +1,53 @@
+"""Offline tracking of KITTI-layout sequences, the tracker's offline glue: load a sequence's
+detections (and ego poses), run the core frame by frame through the same per-frame conversion as
+the node (`nodes/tracker/frames.py`), and write the KITTI tracking result rows. Used by
+`mot3d track` and `mot3d bench track`."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from nodes.tracker.core import StreamTracker, TrackerConfig
+from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
+from pipeline import codecs
+from pipeline.formats import kitti
+from pipeline.formats.dataset import DetectionFrame, EgoPoses, KittiLayout, read_detection_frames, read_ego_poses
+
+
+@dataclass
+class SequenceInput:
+    seq: str
+    n_frames: int
+    frames: list[DetectionFrame]
+    ego: EgoPoses | None
+
+
+def load_sequence(
+    layout: KittiLayout, seq: str, detector: str, categories: list[str], ego: str, n_frames: int
+) -> SequenceInput:
+    frames = read_detection_frames(layout, seq, detector, categories, n_frames)
+    return SequenceInput(seq, n_frames, frames, read_ego_poses(layout, seq, ego, n_frames))
+
+
+def track_sequence(
+    inp: SequenceInput, categories: list[str], mode: str, first_id: int = 1
+) -> tuple[list[codecs.Tracks], float]:
+    """Run the tracker on every frame; return each frame's tracks message and the loop's seconds."""
+    configs = [TrackerConfig.for_category(c, mode=mode) for c in categories]
+    body = inp.ego.body_from_ego if inp.ego is not None else None
+    tracker = StreamTracker(configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=first_id)
+    outputs = []
+    start = time.perf_counter()
+    for f in range(inp.n_frames):
+        pose = None if inp.ego is None else inp.ego.matrices[f]
+        header = codecs.Header(codecs.Tracks.SCHEMA, codecs.Tracks.VERSION, inp.seq, f, 0, f, "offline", "ego")
+        outputs.append(
+            tracks_message(header, tracker.update(split_by_class(inp.frames[f], categories), pose), categories)
+        )
+    return outputs, time.perf_counter() - start
+
+
+def results_text(outputs: list[codecs.Tracks]) -> str:
+    """KITTI result text of a sequence (per frame, categories in the tracker's order)."""
+    return kitti.format_tracks_text((t.header.frame, t) for t in outputs)
