@@ -15,7 +15,6 @@ the detector swap happens mid-run, from another program, without restarting anyt
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -24,20 +23,27 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline import bus, codecs, control
+from pipeline.config import NodeSettings, setting
 
 log = logging.getLogger("mot3d.noisy_detector")
 
 
-@dataclass
-class NoiseConfig:
-    sigma: float = 0.3  # m, per axis of the box centre
-    yaw_sigma: float = 0.1  # rad
-    drop: float = 0.2  # probability of dropping a detection
-    score_drop: float = 0.5  # subtracted from every score
-    seed: int = 0
+@dataclass(frozen=True, kw_only=True)
+class NoisyDetectorConfig(NodeSettings):
+    name: str = setting("noisy_detector", "node name on the bus")
+    input: str = setting("pointrcnn", "detection source to perturb")
+    output: str = setting("noisy", "detection source to publish as")
+    sigma: float = setting(0.3, "box centre noise per axis, m")
+    yaw_sigma: float = setting(0.1, "yaw noise, rad")
+    drop: float = setting(0.2, "probability of dropping a detection")
+    score_drop: float = setting(0.5, "subtracted from every score")
+    seed: int = setting(0, "noise seed")
+    eos_from: str = setting("detector_replay", "node whose end of stream ends ours")
+    switch_tracker: str | None = setting(None, "tracker node to switch to --output mid-run")
+    switch_at_frame: int = setting(80, "frame after which to ask for the switch")
 
 
-def perturb(dets: codecs.Detections, noise: NoiseConfig, rng: np.random.Generator) -> dict:
+def perturb(dets: codecs.Detections, noise: NoisyDetectorConfig, rng: np.random.Generator) -> dict:
     """The Detections fields of a noisier detector's view of the same frame."""
     keep = rng.random(len(dets.classes)) >= noise.drop
     boxes = dets.boxes[keep].copy()
@@ -52,86 +58,63 @@ def perturb(dets: codecs.Detections, noise: NoiseConfig, rng: np.random.Generato
     return out
 
 
-def run(args) -> int:
-    noise = NoiseConfig(args.sigma, args.yaw_sigma, args.drop, args.score_drop, args.seed)
-    rng = np.random.default_rng(noise.seed)
-    node = bus.BusNode(args.name, args.endpoint)
-    node.subscribe(bus.detections_key("*", args.input), codecs.Detections)
-    node.subscribe(bus.eos_key("*", args.eos_from), codecs.EndOfStream)
-    ended: set[str] = set()
-    expected: set[str] | None = None
-    switched = args.switch_tracker is None
-    try:
-        log.info(
-            "republishing detections/%s as detections/%s (sigma %.2f m, drop %.0f%%)",
-            args.input,
-            args.output,
-            noise.sigma,
-            100 * noise.drop,
+class NoisyDetector(bus.NodeLogic):
+    def __init__(self, config: NoisyDetectorConfig, node: bus.BusNode):
+        self.config = config
+        self.node = node
+        self.rng = np.random.default_rng(config.seed)
+        self.ended: set[str] = set()
+        self.expected: set[str] | None = None
+        self.switched = config.switch_tracker is None
+
+    def subscribe(self) -> None:
+        self.node.subscribe(bus.detections_key("*", self.config.input), codecs.Detections)
+        self.node.subscribe(bus.eos_key("*", self.config.eos_from), codecs.EndOfStream)
+
+    def done(self) -> bool:
+        return self.expected is not None and self.expected <= self.ended
+
+    def handle(self, received: bus.Received) -> None:
+        node, cfg, message = self.node, self.config, received.message
+        h = message.header
+        if isinstance(message, codecs.EndOfStream):
+            self.ended.add(h.stream)
+            self.expected = set(message.streams)
+            eos = codecs.EndOfStream(node.header(codecs.EndOfStream, h.stream, -1), message.frames, message.streams)
+            node.publish(bus.eos_key(h.stream, node.name), eos)
+            return
+        fields = perturb(message, cfg, self.rng)
+        node.publish(
+            bus.detections_key(h.stream, cfg.output),
+            codecs.Detections(node.header(codecs.Detections, h.stream, h.frame, h.stamp_ns), **fields),
         )
-        while expected is None or not expected <= ended:
-            received = node.receive(timeout=1.0)
-            if received is None:
-                continue
-            message = received.message
-            h = message.header
-            if isinstance(message, codecs.EndOfStream):
-                ended.add(h.stream)
-                expected = set(message.streams)
-                node.publish(
-                    bus.eos_key(h.stream, node.name),
-                    codecs.EndOfStream(
-                        node.header(codecs.EndOfStream, h.stream, -1), frames=message.frames, streams=message.streams
-                    ),
-                )
-                continue
-            node.publish(
-                bus.detections_key(h.stream, args.output),
-                codecs.Detections(
-                    node.header(codecs.Detections, h.stream, h.frame, h.stamp_ns), **perturb(message, noise, rng)
-                ),
+        if not self.switched and h.frame >= cfg.switch_at_frame:
+            reply = control.request_switch(node.session, cfg.switch_tracker, cfg.output)
+            log.info(
+                "asked %s to switch to detections/%s after frame %d of %s; reply: %s",
+                cfg.switch_tracker,
+                cfg.output,
+                h.frame,
+                h.stream,
+                json.dumps(reply),
             )
-            if not switched and h.frame >= args.switch_at_frame:
-                reply = control.request_switch(node.session, args.switch_tracker, args.output)
-                log.info(
-                    "asked %s to switch to detections/%s after frame %d of %s; reply: %s",
-                    args.switch_tracker,
-                    args.output,
-                    h.frame,
-                    h.stream,
-                    json.dumps(reply),
-                )
-                switched = True
-    finally:
-        node.close()
-    return 0
+            self.switched = True
+
+
+def run(config: NoisyDetectorConfig) -> int:
+    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    log.info(
+        "republishing detections/%s as detections/%s (sigma %.2f m, drop %.0f%%)",
+        config.input,
+        config.output,
+        config.sigma,
+        100 * config.drop,
+    )
+    return bus.run_node(node, NoisyDetector(config, node))
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    d = NoiseConfig()
-    p.add_argument("--input", default="pointrcnn", help="detection source to perturb (default: pointrcnn)")
-    p.add_argument("--output", default="noisy", help="detection source to publish as (default: noisy)")
-    p.add_argument("--sigma", type=float, default=d.sigma, help=f"box centre noise per axis, m (default: {d.sigma})")
-    p.add_argument("--yaw-sigma", type=float, default=d.yaw_sigma, help=f"yaw noise, rad (default: {d.yaw_sigma})")
-    p.add_argument(
-        "--drop", type=float, default=d.drop, help=f"probability of dropping a detection (default: {d.drop})"
-    )
-    p.add_argument(
-        "--score-drop", type=float, default=d.score_drop, help=f"subtracted from the scores (default: {d.score_drop})"
-    )
-    p.add_argument("--seed", type=int, default=d.seed, help=f"noise seed (default: {d.seed})")
-    p.add_argument(
-        "--eos-from", default="detector_replay", help="node whose end of stream ends ours (default: detector_replay)"
-    )
-    p.add_argument("--switch-tracker", default=None, help="tracker node to switch to --output mid-run (default: none)")
-    p.add_argument(
-        "--switch-at-frame", type=int, default=80, help="frame after which to ask for the switch (default: 80)"
-    )
-    bus.add_node_arguments(p, "noisy_detector")
-    args = p.parse_args(argv)
-    bus.setup_node_logging()
-    return run(args)
+    return bus.node_main("noisy_detector", __doc__, NoisyDetectorConfig, run, argv)
 
 
 if __name__ == "__main__":

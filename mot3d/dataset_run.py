@@ -7,12 +7,18 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+from nodes.detector_replay.settings import DetectorReplayConfig
+from nodes.ego_motion.settings import EgoMotionNodeConfig
+from nodes.evaluator.settings import EvaluatorNodeConfig
+from nodes.recorder.settings import RecorderConfig
+from nodes.tracker.settings import TrackerNodeConfig
 from pipeline import bus, codecs
+from pipeline import config as settings
 from pipeline.formats import kitti
-from pipeline.formats.dataset import CATEGORIES
+from pipeline.formats.dataset import parse_categories
 from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
 
 REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION = "detector_replay", "tracker", "evaluator", "recorder", "ego_motion"
@@ -22,87 +28,104 @@ LIDAR_END_TIMEOUT = (
 )
 
 
-@dataclass
+@dataclass(frozen=True)
 class RunOptions:
     """What `mot3d run` runs: detector_replay -> tracker -> evaluator on a KITTI-layout dataset
-    (with `ego="kiss-icp"`, detector_replay -> ego_motion -> tracker; with `record`, a recorder)."""
+    (with `ego="kiss-icp"`, detector_replay -> ego_motion -> tracker; with a recorder config, a
+    recorder). Composed of the nodes' own settings (their defaults live there, once);
+    `launch_config` adds the wiring between them (who waits for whom, whose end of stream
+    counts). Build it with `RunOptions.for_dataset`."""
 
-    data: str
-    seqs: list[str]
-    categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
-    detector: str = "pointrcnn"
-    ego: str = "none"  # pose source for the tracker's ego-motion compensation: none, orbslam3 (replayed), kiss-icp (ego_motion node)
-    mode: str = "default"  # tracker mode
-    eval_mode: str = "default"
-    iou: str = "3d"
-    threshold: float | None = None  # evaluation IoU threshold; None = 0.25 in 3D, 0.5 in 2D
-    rate: float = 0.0  # replay frames/s; 0 = as fast as the reliable subscribers allow
-    metrics_period: float = 1.0  # seconds between running metrics messages
+    replay: DetectorReplayConfig
+    tracker: TrackerNodeConfig
+    evaluator: EvaluatorNodeConfig | None  # None: no evaluator (the benchmark times tracking alone)
+    ego_motion: EgoMotionNodeConfig | None = None  # with ego "kiss-icp"
+    recorder: RecorderConfig | None = None
     endpoint: str = "auto"
-    evaluate: bool = True  # run the evaluator node (the benchmark times tracking alone without it)
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
-    record: str | None = None  # MCAP file the recorder node writes every message to; None: no recorder
+
+    @classmethod
+    def for_dataset(
+        cls,
+        data: str,
+        seqs: list[str],
+        *,
+        ego: str = "none",
+        evaluate: bool = True,
+        record: str | None = None,
+        categories: list[str] | None = None,
+        detector: str | None = None,
+        mode: str | None = None,
+        eval_mode: str | None = None,
+        iou: str | None = None,
+        threshold: float | None = None,
+        rate: float | None = None,
+        metrics_period: float | None = None,
+        **run,
+    ) -> RunOptions:
+        """The standard run of `seqs` of `data`; a setting left None keeps its node's default.
+        `ego`: none, a data-set pose source (orbslam3, replayed) or kiss-icp (the ego_motion node)."""
+        given = lambda **kw: {k: v for k, v in kw.items() if v is not None}  # noqa: E731
+        cats = ",".join(categories) if categories is not None else None
+        lidar = ego == LIDAR_EGO
+        replay = DetectorReplayConfig(
+            name=REPLAY,
+            data=str(Path(data).resolve()),
+            seqs=",".join(seqs),
+            poses="none" if lidar else ego,
+            **given(detector=detector, categories=cats, rate=rate),
+        )
+        tracker = TrackerNodeConfig(name=TRACKER, ego=ego, **given(detector=detector, categories=cats, mode=mode))
+        evaluator = None
+        if evaluate:
+            evaluator = EvaluatorNodeConfig(
+                name=EVALUATOR,
+                **given(categories=cats, mode=eval_mode, iou=iou, threshold=threshold, period=metrics_period),
+            )
+        ego_motion = EgoMotionNodeConfig(name=EGO_MOTION, source=LIDAR_EGO) if lidar else None
+        recorder = RecorderConfig(name=RECORDER, out=str(Path(record).resolve()), linger=0.3) if record else None
+        return cls(replay, tracker, evaluator, ego_motion, recorder, **run)
+
+    @property
+    def seqs(self) -> list[str]:
+        return self.replay.seqs.split(",")
+
+    @property
+    def categories(self) -> list[str]:
+        return parse_categories(self.tracker.categories)
 
 
 def launch_config(o: RunOptions) -> LaunchConfig:
-    cats = ",".join(o.categories)
-    evaluator = NodeSpec(
-        EVALUATOR,
-        "evaluator",
-        {
-            "categories": cats,
-            "iou": o.iou,
-            "threshold": o.threshold,
-            "mode": o.eval_mode,
-            "period": o.metrics_period,
-            "tracks_from": TRACKER,
-            "eos_from": REPLAY,
-        },
-        o.max_restarts,
-    )
-    lidar_ego = o.ego == LIDAR_EGO  # replay (points) -> ego_motion (poses, then the end of stream) -> tracker
-    tracker = NodeSpec(
-        TRACKER,
-        "tracker",
-        {
-            "detector": o.detector,
-            "categories": cats,
-            "mode": o.mode,
-            "ego": o.ego,
-            "eos_from": EGO_MOTION if lidar_ego else REPLAY,
-        },
-        o.max_restarts,
-    )
-    replay = NodeSpec(
-        REPLAY,
-        "detector_replay",
-        {
-            "data": str(Path(o.data).resolve()),
-            "detector": o.detector,
-            "categories": cats,
-            "seqs": ",".join(o.seqs),
-            "poses": "none" if lidar_ego else o.ego,
-            "rate": o.rate,
-            "wait_for": f"{TRACKER},{EVALUATOR}" if o.evaluate else TRACKER,
-        },
-        0,
-    )
-    nodes = [evaluator, tracker, replay] if o.evaluate else [tracker, replay]
-    if lidar_ego:  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump
-        nodes.insert(-1, NodeSpec(EGO_MOTION, "ego_motion", {"source": LIDAR_EGO, "eos_from": REPLAY}, 0))
-        replay.args["wait_for"] += f",{EGO_MOTION}"
-        evaluator.args["end_timeout"] = LIDAR_END_TIMEOUT
-    if o.record:  # the replay waits for it (and lingers until it left); it stops once the replay's consumers have left
-        consumers = ",".join(n.name for n in nodes if n is not replay)
-        nodes.insert(
-            0,
-            NodeSpec(
-                RECORDER, "recorder", {"out": str(Path(o.record).resolve()), "until_gone": consumers, "linger": 0.3}, 0
-            ),
-        )
-        replay.args["wait_for"] += f",{RECORDER}"
-    return LaunchConfig(nodes=nodes, endpoint=o.endpoint, log_dir=o.log_dir)
+    """The run's nodes with their wiring: the replay waits for every consumer (and the recorder)
+    and lingers until they left; the tracker ends its streams after the replay's end (or the
+    ego_motion node's, whose poses it waits for); the evaluator takes the tracker's tracks. A
+    node's args are the settings that differ from its defaults plus the wiring, written out."""
+    tracker = replace(o.tracker, eos_from=EGO_MOTION if o.ego_motion else REPLAY)
+    consumers = [tracker] + [c for c in (o.evaluator, o.ego_motion) if c is not None]
+    replay = replace(o.replay, wait_for=",".join(c.name for c in consumers + ([o.recorder] if o.recorder else [])))
+    specs = []
+    if o.recorder is not None:  # it stops once the replay's consumers have left
+        recorder = replace(o.recorder, until_gone=",".join(c.name for c in consumers))
+        specs.append(_spec(recorder, "recorder", 0, "until_gone"))
+    if o.evaluator is not None:
+        evaluator = replace(o.evaluator, tracks_from=tracker.name, eos_from=replay.name)
+        if o.ego_motion is not None:  # the tracker trails the odometry
+            evaluator = replace(evaluator, end_timeout=LIDAR_END_TIMEOUT)
+        specs.append(_spec(evaluator, "evaluator", o.max_restarts, "tracks_from", "eos_from"))
+    specs.append(_spec(tracker, "tracker", o.max_restarts, "ego", "eos_from"))
+    if (
+        o.ego_motion is not None
+    ):  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump
+        specs.append(_spec(replace(o.ego_motion, eos_from=replay.name), "ego_motion", 0, "source", "eos_from"))
+    specs.append(_spec(replay, "detector_replay", 0, "poses", "wait_for"))
+    return LaunchConfig(nodes=specs, endpoint=o.endpoint, log_dir=o.log_dir)
+
+
+def _spec(config, node_type: str, max_restarts: int, *wiring: str) -> NodeSpec:
+    args = settings.changed(config)
+    args.update({key: getattr(config, key) for key in wiring})
+    return NodeSpec(config.name, node_type, args, max_restarts)
 
 
 @dataclass

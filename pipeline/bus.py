@@ -33,8 +33,8 @@ import time
 from dataclasses import dataclass, replace
 
 from pipeline import codecs
+from pipeline.config import DEFAULT_ENDPOINT
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 ALIVE_PREFIX = "mot/@alive"
 HEALTH_PREFIX = "mot/@health"
 METRICS_PREFIX = "mot/@metrics"
@@ -178,8 +178,14 @@ class BusNode:
         if announce:
             self.announce()
 
+    def count(self, counter: str, n: float = 1) -> None:
+        """Add `n` to one of the health message's `extra` counters (the node's own events)."""
+        self.extra[counter] = self.extra.get(counter, 0) + n
+
     def announce(self) -> None:
-        """Declare this node's liveliness token mot/@alive/<name>."""
+        """Declare this node's liveliness token mot/@alive/<name> (once)."""
+        if self._token is not None:
+            return
         self._token = self.session.liveliness().declare_token(f"{ALIVE_PREFIX}/{self.name}")
 
     # -- publishing ------------------------------------------------------------------------
@@ -219,7 +225,7 @@ class BusNode:
             try:
                 inbox.put_nowait(item)
             except queue.Full:
-                self.extra["dropped"] = self.extra.get("dropped", 0) + 1
+                self.count("dropped")
 
         # indirect=False runs the callback on zenoh's network thread: samples of all our
         # subscriptions enter the inbox in arrival order (zenoh-python's default gives each
@@ -337,26 +343,62 @@ def setup_node_logging() -> None:
     )
 
 
-def add_node_arguments(parser, name: str, endpoint: str = DEFAULT_ENDPOINT) -> None:
-    """--name and --endpoint, which every node takes (the launcher passes both)."""
-    parser.add_argument("--name", default=name, help=f"node name on the bus (default: {name})")
-    parser.add_argument("--endpoint", default=endpoint, help=f"hub endpoint (default: {endpoint})")
+class NodeLogic:
+    """What a node does, in the steps `run_node` drives: `subscribe` (everything before the
+    node's liveliness token: subscriptions, queryables, warm-up), then, until `done()`, `handle`
+    each message received and `tick` after every wait, and `finish` once done. A producer (the
+    replay) does its work in `tick`."""
+
+    receive_timeout: float = 1.0  # s `run_node` waits for a message before ticking
+
+    def subscribe(self) -> None:
+        pass
+
+    def handle(self, received: Received) -> None:
+        pass
+
+    def tick(self) -> None:
+        pass
+
+    def done(self) -> bool:
+        raise NotImplementedError
+
+    def finish(self) -> None:
+        pass
 
 
-def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None) -> int:
-    """Entry point of a node process: parse its arguments, set up logging, run; bad input is
-    one error line and exit code 2."""
+def run_node(node: BusNode, logic: NodeLogic) -> int:
+    """The one loop of every node: subscribe, announce, receive / handle / tick until done,
+    finish, and leave the bus (final health, flush, close) whatever happened."""
+    try:
+        logic.subscribe()
+        node.announce()
+        while not logic.done():
+            received = node.receive(timeout=logic.receive_timeout)
+            if received is not None:
+                logic.handle(received)
+            logic.tick()
+        logic.finish()
+    finally:
+        node.close()
+    return 0
+
+
+def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None) -> int:
+    """Entry point of a node process: its options from its config dataclass (pipeline/config.py),
+    logging, SIGTERM handling, and `run(config)`; bad input is one error line and exit code 2."""
     import argparse
 
+    from pipeline import config as settings
     from pipeline.errors import InputError
 
     parser = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
+    settings.add_arguments(parser, config_cls)
+    config = settings.from_namespace(config_cls, parser.parse_args(argv))
     setup_node_logging()
     signal.signal(signal.SIGTERM, _stop_requested)
     try:
-        return int(run(args) or 0)
+        return int(run(config) or 0)
     except InputError as exc:
         log.error("%s: error: %s", prog, exc)
         return 2
@@ -366,6 +408,23 @@ def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None) -
     except KeyboardInterrupt:
         log.info("interrupted (SIGINT)")
         return 130
+
+
+def run_node_module(module: str) -> None:
+    """The body of `python -m nodes.<name>`: import the node's module and exit with its `main()`.
+    A Ctrl-C or SIGTERM that arrives while the node is still importing (its compiled kernels take
+    a moment) ends it as cleanly as one that arrives later, with the same log line."""
+    import importlib
+
+    signal.signal(signal.SIGTERM, _stop_requested)
+    try:
+        main = importlib.import_module(module).main
+    except (KeyboardInterrupt, StopRequested) as exc:
+        setup_node_logging()
+        interrupted = isinstance(exc, KeyboardInterrupt)
+        log.info("%s while starting", "interrupted (SIGINT)" if interrupted else "stopped (SIGTERM)")
+        sys.exit(130 if interrupted else 0)
+    sys.exit(main())
 
 
 class StopRequested(Exception):

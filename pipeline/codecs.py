@@ -204,6 +204,20 @@ class Counters:
 # messages
 
 
+def wire(kind, **default):
+    """A message field, declared once with how it is encoded (its kind); optional ones default to None."""
+    if kind.optional and not default:
+        default = {"default": None}
+    return field(metadata={"wire": kind}, **default)
+
+
+def message(cls: type) -> type:
+    """A message dataclass; its FIELDS (name -> kind, in order) come from its `wire` fields."""
+    cls = dataclass(cls)
+    cls.FIELDS = {f.name: f.metadata["wire"] for f in fields(cls) if "wire" in f.metadata}
+    return cls
+
+
 class Message:
     """Base of the message dataclasses: SCHEMA name, VERSION, FRAME_ID and FIELDS (name -> kind)."""
 
@@ -215,185 +229,122 @@ class Message:
     header: Header
 
 
-@dataclass
+@message
 class Detections(Message):
     SCHEMA: ClassVar[str] = "mot3d.detections"
     FRAME_ID: ClassVar[str] = "ego"
-    FIELDS: ClassVar[dict] = {
-        "boxes": Array("float64", ("N", 7)),
-        "scores": Array("float64", ("N",)),
-        "classes": Names(),
-        "bbox2d": Array("float64", ("N", 4), optional=True),
-        "alpha": Array("float64", ("N",), optional=True),
-    }
     header: Header
-    boxes: np.ndarray
-    scores: np.ndarray
-    classes: list
-    bbox2d: np.ndarray | None = None
-    alpha: np.ndarray | None = None
+    boxes: np.ndarray = wire(Array("float64", ("N", 7)))
+    scores: np.ndarray = wire(Array("float64", ("N",)))
+    classes: list = wire(Names())
+    bbox2d: np.ndarray | None = wire(Array("float64", ("N", 4), optional=True))
+    alpha: np.ndarray | None = wire(Array("float64", ("N",), optional=True))
 
 
-@dataclass
+@message
 class Tracks(Message):
     SCHEMA: ClassVar[str] = "mot3d.tracks"
     FRAME_ID: ClassVar[str] = "ego"
-    FIELDS: ClassVar[dict] = {
-        "ids": Array("int64", ("N",)),
-        "boxes": Array("float64", ("N", 7)),
-        "velocities": Array("float64", ("N", 3)),
-        "scores": Array("float64", ("N",)),
-        "classes": Names(),
-        "hits": Array("int64", ("N",)),
-        "time_since_update": Array("int64", ("N",)),
-        "bbox2d": Array("float64", ("N", 4), optional=True),
-        "alpha": Array("float64", ("N",), optional=True),
-    }
     header: Header
-    ids: np.ndarray
-    boxes: np.ndarray
-    velocities: np.ndarray
-    scores: np.ndarray
-    classes: list
-    hits: np.ndarray
-    time_since_update: np.ndarray
-    bbox2d: np.ndarray | None = None
-    alpha: np.ndarray | None = None
+    ids: np.ndarray = wire(Array("int64", ("N",)))
+    boxes: np.ndarray = wire(Array("float64", ("N", 7)))
+    velocities: np.ndarray = wire(Array("float64", ("N", 3)))
+    scores: np.ndarray = wire(Array("float64", ("N",)))
+    classes: list = wire(Names())
+    hits: np.ndarray = wire(Array("int64", ("N",)))
+    time_since_update: np.ndarray = wire(Array("int64", ("N",)))
+    bbox2d: np.ndarray | None = wire(Array("float64", ("N", 4), optional=True))
+    alpha: np.ndarray | None = wire(Array("float64", ("N",), optional=True))
 
 
-@dataclass
+@message
 class GroundTruth(Message):
     SCHEMA: ClassVar[str] = "mot3d.groundtruth"
     FRAME_ID: ClassVar[str] = "ego"
-    FIELDS: ClassVar[dict] = {
-        "ids": Array("int64", ("N",)),
-        "boxes": Array("float64", ("N", 7)),
-        "classes": Names(),
-        "truncation": Array("float64", ("N",)),
-        "occlusion": Array("float64", ("N",)),
-        "alpha": Array("float64", ("N",)),
-        "bbox2d": Array("float64", ("N", 4)),
-        "dontcare_bbox2d": Array("float64", ("M", 4)),
-    }
     header: Header
-    ids: np.ndarray
-    boxes: np.ndarray
-    classes: list
-    truncation: np.ndarray
-    occlusion: np.ndarray
-    alpha: np.ndarray
-    bbox2d: np.ndarray
-    dontcare_bbox2d: np.ndarray
+    ids: np.ndarray = wire(Array("int64", ("N",)))
+    boxes: np.ndarray = wire(Array("float64", ("N", 7)))
+    classes: list = wire(Names())
+    truncation: np.ndarray = wire(Array("float64", ("N",)))
+    occlusion: np.ndarray = wire(Array("float64", ("N",)))
+    alpha: np.ndarray = wire(Array("float64", ("N",)))
+    bbox2d: np.ndarray = wire(Array("float64", ("N", 4)))
+    dontcare_bbox2d: np.ndarray = wire(Array("float64", ("M", 4)))
 
 
-@dataclass
+@message
 class EgoPose(Message):
     SCHEMA: ClassVar[str] = "mot3d.ego_pose"
     FRAME_ID: ClassVar[str] = "world"
-    FIELDS: ClassVar[dict] = {
-        "matrix": Array("float64", (4, 4)),
-        "valid": Value((bool,)),
-        "quality": Value((int, float)),
-        "body_from_ego": Array("float64", (4, 4), optional=True),
-    }
     header: Header
-    matrix: np.ndarray
-    valid: bool = True
-    quality: float = 1.0
-    body_from_ego: np.ndarray | None = None
+    matrix: np.ndarray = wire(Array("float64", (4, 4)))
+    valid: bool = wire(Value((bool,)), default=True)
+    quality: float = wire(Value((int, float)), default=1.0)
+    body_from_ego: np.ndarray | None = wire(Array("float64", (4, 4), optional=True))
 
 
-@dataclass
+@message
 class PointCloud(Message):
     SCHEMA: ClassVar[str] = "mot3d.point_cloud"
     VERSION: ClassVar[int] = 2  # v2 added `ego_from_sensor`
     READS_VERSIONS: ClassVar[tuple] = (1,)
-    FIELDS: ClassVar[dict] = {
-        "points": Array("float32", ("N", 4)),
-        "time": Array("float32", ("N",), optional=True),
-        "ego_from_sensor": Array("float64", (4, 4), optional=True),
-    }
     header: Header
-    points: np.ndarray
-    time: np.ndarray | None = None
-    ego_from_sensor: np.ndarray | None = None  # ego (box) frame <- sensor frame; None = the same frame
+    points: np.ndarray = wire(Array("float32", ("N", 4)))
+    time: np.ndarray | None = wire(Array("float32", ("N",), optional=True))
+    ego_from_sensor: np.ndarray | None = wire(
+        Array("float64", (4, 4), optional=True)
+    )  # ego (box) frame <- sensor frame; None = the same frame
 
 
-@dataclass
+@message
 class Metrics(Message):
     SCHEMA: ClassVar[str] = "mot3d.metrics"
     FRAME_ID: ClassVar[str] = "none"
-    FIELDS: ClassVar[dict] = {
-        "final": Value((bool,)),
-        "iou": Value((str,)),
-        "threshold": Value((int, float)),
-        "frames_evaluated": Counters(),
-        "frames_without_tracks": Counters(),
-        "classes": Value((dict,)),
-    }
     header: Header
-    final: bool
-    iou: str
-    threshold: float
-    frames_evaluated: dict
-    frames_without_tracks: dict
-    classes: dict
+    final: bool = wire(Value((bool,)))
+    iou: str = wire(Value((str,)))
+    threshold: float = wire(Value((int, float)))
+    frames_evaluated: dict = wire(Counters())
+    frames_without_tracks: dict = wire(Counters())
+    classes: dict = wire(Value((dict,)))
 
 
-@dataclass
+@message
 class Health(Message):
     SCHEMA: ClassVar[str] = "mot3d.health"
     FRAME_ID: ClassVar[str] = "none"
-    FIELDS: ClassVar[dict] = {
-        "node": Value((str,)),
-        "pid": Value((int,)),
-        "restarts": Value((int,)),
-        "uptime_s": Value((int, float)),
-        "state": Value((str,)),
-        "received": Counters(),
-        "published": Counters(),
-        "rejected": Counters(),
-        "gaps": Counters(),
-        "publisher_resets": Counters(),
-        "extra": Value((dict,), optional=True),
-    }
     header: Header
-    node: str
-    pid: int
-    restarts: int
-    uptime_s: float
-    state: str
-    received: dict
-    published: dict
-    rejected: dict
-    gaps: dict
-    publisher_resets: dict
-    extra: dict = field(default_factory=dict)
+    node: str = wire(Value((str,)))
+    pid: int = wire(Value((int,)))
+    restarts: int = wire(Value((int,)))
+    uptime_s: float = wire(Value((int, float)))
+    state: str = wire(Value((str,)))
+    received: dict = wire(Counters())
+    published: dict = wire(Counters())
+    rejected: dict = wire(Counters())
+    gaps: dict = wire(Counters())
+    publisher_resets: dict = wire(Counters())
+    extra: dict = wire(Value((dict,), optional=True), default_factory=dict)
 
 
-@dataclass
+@message
 class EndOfStream(Message):
     SCHEMA: ClassVar[str] = "mot3d.end_of_stream"
     FRAME_ID: ClassVar[str] = "none"
-    FIELDS: ClassVar[dict] = {
-        "frames": Value((int,)),
-        "streams": Value((list,)),
-    }
     header: Header
-    frames: int
-    streams: list
+    frames: int = wire(Value((int,)))
+    streams: list = wire(Value((list,)))
 
 
-@dataclass
+@message
 class SourceSwitch(Message):
     """From header.frame on, header.stream is tracked with `detector` (before: `previous`)."""
 
     SCHEMA: ClassVar[str] = "mot3d.source_switch"
     FRAME_ID: ClassVar[str] = "none"
-    FIELDS: ClassVar[dict] = {"detector": Value((str,)), "previous": Value((str,))}
     header: Header
-    detector: str
-    previous: str
+    detector: str = wire(Value((str,)))
+    previous: str = wire(Value((str,)))
 
 
 MESSAGE_TYPES: dict[str, type] = {

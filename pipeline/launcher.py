@@ -26,11 +26,13 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from pipeline import bus
+from pipeline import config as settings
 from pipeline.errors import InputError
 
 
@@ -47,13 +49,7 @@ class NodeSpec:
             if self.node.endswith(".py")
             else [sys.executable, "-m", f"nodes.{self.node}"]
         )
-        for key, value in self.args.items():
-            flag = "--" + key.replace("_", "-")
-            if value is True:
-                cmd.append(flag)
-            elif value is not False and value is not None:
-                cmd += [flag, ",".join(map(str, value)) if isinstance(value, (list, tuple)) else str(value)]
-        return cmd + ["--name", self.name, "--endpoint", endpoint]
+        return cmd + settings.to_arguments(self.args) + ["--name", self.name, "--endpoint", endpoint]
 
 
 @dataclass
@@ -69,7 +65,9 @@ class LaunchConfig:
         return out
 
 
-def load_launch_file(path: str | os.PathLike) -> LaunchConfig:
+def load_launch_file(path: str | os.PathLike, node_settings: Callable[[str], type] | None = None) -> LaunchConfig:
+    """A launch file, checked; with `node_settings` (node type -> its settings dataclass, given by
+    the application, which knows the nodes) every node's `args` are checked against its settings."""
     import yaml
 
     path = str(path)
@@ -83,10 +81,12 @@ def load_launch_file(path: str | os.PathLike) -> LaunchConfig:
         raise InputError(
             f"not valid YAML: {getattr(exc, 'problem', exc)}", path, None if line is None else line + 1
         ) from None
-    return parse_launch_config(raw, path)
+    return parse_launch_config(raw, path, node_settings)
 
 
-def parse_launch_config(raw: Any, path: str = "<launch config>") -> LaunchConfig:
+def parse_launch_config(
+    raw: Any, path: str = "<launch config>", node_settings: Callable[[str], type] | None = None
+) -> LaunchConfig:
     if not isinstance(raw, dict):
         raise InputError("a launch file is a mapping with a 'nodes' list", path)
     _check_keys(raw, {f.name for f in fields(LaunchConfig)}, path, "launch file")
@@ -121,6 +121,14 @@ def parse_launch_config(raw: Any, path: str = "<launch config>") -> LaunchConfig
         raise InputError(
             f"program(s) not found: {', '.join(missing)} (paths are relative to {program_path('.')})", path
         )
+    for i, spec in enumerate(nodes):
+        if node_settings is not None and not spec.node.endswith(".py"):
+            try:
+                settings.from_mapping(
+                    node_settings(spec.node), spec.args, f"nodes[{i}] ({spec.name}, a {spec.node}) args"
+                )
+            except ValueError as exc:
+                raise InputError(str(exc), path) from None
     return LaunchConfig(
         nodes=nodes,
         endpoint=str(raw.get("endpoint", bus.DEFAULT_ENDPOINT)),

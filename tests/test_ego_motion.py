@@ -7,9 +7,10 @@ import pytest
 
 from nodes.detector_replay.synth.lidar import LidarSimulator
 from nodes.detector_replay.synth.scene import SCENES, build_scene
-from nodes.ego_motion.core import EgoMotionConfig, EgoMotionEstimator
+from nodes.ego_motion.core import EgoMotionEstimator
 from nodes.ego_motion.lie import apply_twist_fractions, orthonormalize, rotation_angle, se3_exp, se3_log
 from nodes.ego_motion.odometry_metrics import rigid_alignment, trajectory_metrics
+from nodes.ego_motion.settings import EgoMotionConfig
 
 
 def drive(scene_name: str, frames: int, start: float = 0.0):

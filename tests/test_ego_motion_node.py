@@ -10,7 +10,8 @@ from test_record_support import Processes, hub
 
 from nodes.detector_replay.synth.lidar import LidarConfig, LidarSimulator
 from nodes.detector_replay.synth.scene import SCENES, build_scene
-from nodes.ego_motion.node import EgoMotionNode, EgoMotionNodeConfig
+from nodes.ego_motion.node import EgoMotionNode
+from nodes.ego_motion.settings import EgoMotionNodeConfig
 from pipeline import bus, codecs
 
 
@@ -27,6 +28,9 @@ class RecordingBus:
         return codecs.Header(
             cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none"
         )
+
+    def count(self, counter, n=1) -> None:
+        self.extra[counter] = self.extra.get(counter, 0) + n
 
     def publish(self, key, message, reliable=True) -> None:
         codecs.validate_against_schema(codecs.unpack(codecs.encode(message)))
@@ -50,14 +54,18 @@ def test_node_publishes_a_pose_per_scan_and_forwards_the_end():
     recorder = RecordingBus()
     ego = EgoMotionNode(EgoMotionNodeConfig(), recorder)
     for cloud in clouds("default", 6, "0000"):
-        ego.handle(cloud)
+        ego.handle(bus.Received("", cloud))
     for cloud in clouds("corridor", 6, "0001"):
-        ego.handle(cloud)
+        ego.handle(bus.Received("", cloud))
     assert not ego.done()
     eos = codecs.EndOfStream(recorder.header(codecs.EndOfStream, "0000", -1), frames=6, streams=["0000", "0001"])
-    ego.handle(eos)
+    ego.handle(bus.Received("", eos))
     assert not ego.done()
-    ego.handle(codecs.EndOfStream(recorder.header(codecs.EndOfStream, "0001", -1), frames=6, streams=["0000", "0001"]))
+    ego.handle(
+        bus.Received(
+            "", codecs.EndOfStream(recorder.header(codecs.EndOfStream, "0001", -1), frames=6, streams=["0000", "0001"])
+        )
+    )
     assert ego.done()
     keys = [key for key, _ in recorder.messages]
     assert keys == ["mot/0000/pose/kiss-icp"] * 6 + ["mot/0001/pose/kiss-icp"] * 6 + [
@@ -80,9 +88,9 @@ def test_scans_without_times_and_out_of_order_scans():
     ego = EgoMotionNode(EgoMotionNodeConfig(source="lidar"), recorder)
     scans = list(clouds("default", 4, "0000", with_times=False))
     for cloud in scans[:3]:
-        ego.handle(cloud)
-    ego.handle(scans[1])  # a repeat of an earlier frame is ignored
-    ego.handle(scans[3])
+        ego.handle(bus.Received("", cloud))
+    ego.handle(bus.Received("", scans[1]))  # a repeat of an earlier frame is ignored
+    ego.handle(bus.Received("", scans[3]))
     frames = [m.header.frame for _, m in recorder.messages]
     assert frames == [0, 1, 2, 3]
     assert all(key == "mot/0000/pose/lidar" for key, _ in recorder.messages)

@@ -5,7 +5,8 @@ import time
 import numpy as np
 import pytest
 
-from nodes.evaluator.node import EvaluatorNode, EvaluatorNodeConfig
+from nodes.evaluator.node import EvaluatorNode
+from nodes.evaluator.settings import EvaluatorNodeConfig
 from pipeline import bus, codecs
 
 CAR = np.array([[10.0, 2.0, 0.8, 4.0, 1.8, 1.6, 0.1]])
@@ -61,11 +62,11 @@ def evaluator():
 @pytest.mark.pipeline
 def test_a_frame_whose_ground_truth_was_lost_is_skipped_and_the_stream_still_ends(evaluator):
     for frame in (0, 1, 3, 4):  # frame 2's ground truth never arrives
-        evaluator.handle(groundtruth(frame))
+        evaluator.handle(bus.Received("", groundtruth(frame)))
     for frame in range(5):
-        evaluator.handle(tracks(frame))
-    evaluator.handle(end_of_stream(5))
-    assert evaluator.all_done()
+        evaluator.handle(bus.Received("", tracks(frame)))
+    evaluator.handle(bus.Received("", end_of_stream(5)))
+    assert evaluator.done()
     state = evaluator.streams["0000"]
     assert (state.next_frame, state.without_groundtruth, state.without_tracks) == (5, 1, 0)
     assert evaluator.node.extra["frames_without_groundtruth"] == 1
@@ -76,11 +77,11 @@ def test_a_frame_whose_ground_truth_was_lost_is_skipped_and_the_stream_still_end
 
 @pytest.mark.pipeline
 def test_the_newest_frame_waits_for_its_ground_truth_until_the_stream_ends(evaluator):
-    evaluator.handle(groundtruth(0))
-    evaluator.handle(tracks(0))
-    evaluator.handle(tracks(1))  # its ground truth may still be on the way
+    evaluator.handle(bus.Received("", groundtruth(0)))
+    evaluator.handle(bus.Received("", tracks(0)))
+    evaluator.handle(bus.Received("", tracks(1)))  # its ground truth may still be on the way
     state = evaluator.streams["0000"]
     assert (state.next_frame, state.without_groundtruth) == (1, 0)
-    evaluator.handle(groundtruth(1))
-    evaluator.handle(end_of_stream(2))
-    assert evaluator.all_done() and (state.next_frame, state.without_groundtruth) == (2, 0)
+    evaluator.handle(bus.Received("", groundtruth(1)))
+    evaluator.handle(bus.Received("", end_of_stream(2)))
+    assert evaluator.done() and (state.next_frame, state.without_groundtruth) == (2, 0)

@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 from test_ego_motion_node import RecordingBus
 
-from nodes.detector_replay.node import Replay, ReplayConfig, load_frames
-from nodes.ego_motion.node import EgoMotionNode, EgoMotionNodeConfig, in_ego_frame
-from pipeline import codecs
+from nodes.detector_replay.node import Replay, load_frames
+from nodes.detector_replay.settings import DetectorReplayConfig
+from nodes.ego_motion.node import EgoMotionNode, in_ego_frame
+from nodes.ego_motion.settings import EgoMotionNodeConfig
+from pipeline import bus, codecs
 from pipeline.formats import kitti
 from pipeline.formats.dataset import KittiLayout
 
@@ -45,13 +47,13 @@ def lidar_data(tmp_path_factory):
 def kiss_icp_poses(root) -> list[codecs.EgoPose]:
     """What the replay publishes for sequence 0000, through the ego_motion node."""
     layout = KittiLayout(root)
-    config = ReplayConfig(data=str(root))
+    config = DetectorReplayConfig(data=str(root))
     replay_bus, ego_bus = ReplayBus(), RecordingBus()
-    Replay(config, replay_bus).publish_sequence(load_frames(layout, "0000", config, TURN_FRAMES), ["0000"])
+    Replay(config, replay_bus, []).publish_sequence(load_frames(layout, "0000", config, TURN_FRAMES), ["0000"])
     ego = EgoMotionNode(EgoMotionNodeConfig(), ego_bus)
     for key, message in replay_bus.messages:
         if key == "mot/0000/points":
-            ego.handle(message)
+            ego.handle(bus.Received(key, message))
     return [m for key, m in ego_bus.messages if key == "mot/0000/pose/kiss-icp"]
 
 
@@ -98,9 +100,9 @@ def test_kiss_icp_poses_in_the_box_frame_agree_with_the_ground_truth(lidar_data)
 
 def test_replay_publishes_times_and_the_calibration_extrinsic(lidar_data):
     layout = KittiLayout(lidar_data)
-    config = ReplayConfig(data=str(lidar_data))
+    config = DetectorReplayConfig(data=str(lidar_data))
     bus = ReplayBus()
-    Replay(config, bus).publish_sequence(load_frames(layout, "0000", config, TURN_FRAMES), ["0000"])
+    Replay(config, bus, []).publish_sequence(load_frames(layout, "0000", config, TURN_FRAMES), ["0000"])
     clouds = [m for key, m in bus.messages if key == "mot/0000/points"]
     assert len(clouds) == TURN_FRAMES and clouds[0].header.version == 2
     assert clouds[0].time is not None and clouds[0].time.shape == (len(clouds[0].points),)

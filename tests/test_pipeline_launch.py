@@ -152,7 +152,9 @@ def test_ego_compensated_reference_tracks_over_the_bus_equal_mot3d_track(kitti_r
         )
         == 0
     )
-    options = RunOptions(data=str(kitti_root), seqs=["0017"], ego="orbslam3", mode="reference", evaluate=False)
+    options = RunOptions.for_dataset(
+        data=str(kitti_root), seqs=["0017"], ego="orbslam3", mode="reference", evaluate=False
+    )
     result = run_dataset(options, echo=False)
     assert result.exit_code == 0
     frames = {t.header.frame: t for t in result.collector.tracks()}

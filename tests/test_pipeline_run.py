@@ -98,7 +98,7 @@ def _alive(pid: int) -> bool:
 @pytest.fixture(scope="module")
 def paced_run(kitti_root, tmp_path_factory):
     """The pipeline at 400 frames/s with metrics every 0.2 s, every message on the bus recorded."""
-    options = RunOptions(
+    options = RunOptions.for_dataset(
         data=str(kitti_root),
         seqs=SEQS,
         rate=400.0,
@@ -159,7 +159,7 @@ def test_killed_tracker_is_restarted_and_the_gap_shows(kitti_root, offline_track
             time.sleep(0.01)
         os.kill(launcher.pid("tracker"), signal.SIGKILL)
 
-    options = RunOptions(data=str(kitti_root), seqs=SEQS, rate=100.0, log_dir=str(tmp_path / "logs"))
+    options = RunOptions.for_dataset(data=str(kitti_root), seqs=SEQS, rate=100.0, log_dir=str(tmp_path / "logs"))
     result = run_dataset(options, echo=False, on_start=kill_tracker_mid_stream)
     assert result.exit_code == 0, result.launcher.events
     assert result.launcher.children["tracker"].restarts == 1
@@ -245,7 +245,7 @@ def test_malformed_payloads_are_logged_counted_and_skipped(kitti_root, offline_t
                 sent.append((key, reason))
         session.close()
 
-    options = RunOptions(data=str(kitti_root), seqs=SEQS, rate=200.0, log_dir=str(tmp_path / "logs"))
+    options = RunOptions.for_dataset(data=str(kitti_root), seqs=SEQS, rate=200.0, log_dir=str(tmp_path / "logs"))
     result = run_dataset(options, echo=False, on_start=inject)
     assert result.exit_code == 0, result.launcher.events
     assert len(sent) == 2 * len(MALFORMED)

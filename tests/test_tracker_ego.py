@@ -58,13 +58,18 @@ class StandInBus:
             cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none"
         )
 
+    def count(self, counter, n=1) -> None:
+        self.extra[counter] = self.extra.get(counter, 0) + n
+
     def publish(self, key, message, reliable=True) -> None:
         self.messages.append((key, message))
 
 
 def test_tracker_node_bridges_unreliable_poses_counts_and_logs_them(caplog):
-    from nodes.tracker.node import TrackerNode, TrackerNodeConfig
+    from nodes.tracker.node import TrackerNode
+    from nodes.tracker.settings import TrackerNodeConfig
     from pipeline import codecs
+    from pipeline.bus import Received
 
     bus = StandInBus()
     node = TrackerNode(TrackerNodeConfig(ego="kiss-icp", categories="Car"), bus)
@@ -78,13 +83,13 @@ def test_tracker_node_bridges_unreliable_poses_counts_and_logs_them(caplog):
                 measured[1, 3] += 6.0  # a degenerate odometry slides sideways...
             box = car_in_world.copy()
             box[0] -= 1.0 * frame  # the parked car, seen from the moving ego
-            node.handle(codecs.EgoPose(bus.header(codecs.EgoPose, "0000", frame), matrix=measured, valid=valid))
             node.handle(
-                codecs.Detections(
-                    bus.header(codecs.Detections, "0000", frame), boxes=box[None], scores=np.ones(1), classes=["Car"]
-                ),
-                "mot/0000/detections/pointrcnn",
+                Received("", codecs.EgoPose(bus.header(codecs.EgoPose, "0000", frame), matrix=measured, valid=valid))
             )
+            detections = codecs.Detections(
+                bus.header(codecs.Detections, "0000", frame), boxes=box[None], scores=np.ones(1), classes=["Car"]
+            )
+            node.handle(Received("mot/0000/detections/pointrcnn", detections))
     tracks = [m for key, m in bus.messages if key == "mot/0000/tracks"]
     assert len(tracks) == len(reliable)
     # one track throughout, on the detection: the sideways slide was not followed

@@ -126,7 +126,9 @@ def run_tracking(frames: int, seed: int, out: str, rate: float) -> int:
     scores, problems = {}, []
     for ego, label in TRACKING_EGO:
         start = time.perf_counter()
-        options = RunOptions(data=str(data), seqs=["0000"], ego=ego, rate=rate, log_dir=str(root / ego / "logs"))
+        options = RunOptions.for_dataset(
+            data=str(data), seqs=["0000"], ego=ego, rate=rate, log_dir=str(root / ego / "logs")
+        )
         result, summary = run_and_write(options, root / ego, echo=False)
         if (
             result.exit_code != 0

@@ -69,7 +69,7 @@ def run(args) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         fps = []
         for i in range(args.repeats):
-            options = RunOptions(
+            options = RunOptions.for_dataset(
                 data=str(data), seqs=seqs, rate=0.0, evaluate=args.with_evaluator, log_dir=f"{tmp}/fast{i}"
             )
             recv, stamps = timed(options)
@@ -82,7 +82,9 @@ def run(args) -> int:
                 break
             latency_seqs.append(s)
             n += counts.get(s) or layout.count_frames(s)
-        options = RunOptions(data=str(data), seqs=latency_seqs, rate=args.rate, evaluate=False, log_dir=f"{tmp}/paced")
+        options = RunOptions.for_dataset(
+            data=str(data), seqs=latency_seqs, rate=args.rate, evaluate=False, log_dir=f"{tmp}/paced"
+        )
         recv, stamps = timed(options)
         latency_ms = (recv - stamps) / 1e6
     baseline_ms = echo.echo_latency_ms(args.rate, len(latency_ms))

@@ -68,7 +68,7 @@ def run(args) -> int:
     out = Path(args.out)
     data = out / "data"
     synthesise_if_needed(data, args.seed, args.frames, args.scene)
-    options = RunOptions(
+    options = RunOptions.for_dataset(
         data=str(data),
         seqs=["0000"],
         ego=LIDAR_EGO,

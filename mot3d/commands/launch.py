@@ -16,9 +16,10 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from mot3d.node_settings import settings_of
     from pipeline.launcher import Launcher, load_launch_file
 
-    config = load_launch_file(args.config)
+    config = load_launch_file(args.config, settings_of)
     if args.endpoint:
         config.endpoint = args.endpoint
     return Launcher(config).run()

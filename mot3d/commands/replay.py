@@ -22,7 +22,7 @@ log = logging.getLogger("mot3d.replay")
 
 
 @dataclass
-class ReplayConfig:
+class RecordingReplayConfig:
     path: str
     keys: str = DEFAULT_KEYS  # comma-separated key expressions to replay
     rate: float | None = 1.0  # speed factor; None = as fast as possible
@@ -100,7 +100,7 @@ class RawPublishers:
             publisher.undeclare()
 
 
-def replay(config: ReplayConfig) -> tuple[int, int]:
+def replay(config: RecordingReplayConfig) -> tuple[int, int]:
     """Publish the recording; returns (messages, bytes) published."""
     from pipeline import bus
     from pipeline.mcap_io import Recording
@@ -189,7 +189,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    config = ReplayConfig(
+    config = RecordingReplayConfig(
         args.file,
         args.keys,
         args.rate,

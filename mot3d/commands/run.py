@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from nodes.detector_replay.settings import DetectorReplayConfig
+from nodes.evaluator.settings import EvaluatorNodeConfig
+from nodes.tracker.settings import TrackerNodeConfig
+from pipeline import config as settings
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -18,7 +23,6 @@ def add_parser(sub) -> None:
         required=True,
         help="dataset folder (label_02/, calib/, detections/<detector>_<Category>/, poses_orbslam3/)",
     )
-    p.add_argument("--detector", default="pointrcnn", help="detection set (default: pointrcnn)")
     p.add_argument(
         "--ego",
         default="none",
@@ -27,25 +31,14 @@ def add_parser(sub) -> None:
         "DIR/velodyne/SSSS/NNNNNN.bin by the ego_motion node (default: none)",
     )
     p.add_argument("--seqs", default=None, help="comma-separated sequences (default: all in label_02/)")
-    p.add_argument(
-        "--categories", default="Car,Pedestrian,Cyclist", help="comma-separated (default: Car,Pedestrian,Cyclist)"
-    )
-    p.add_argument(
-        "--mode", default="default", choices=["default", "reference"], help="tracker mode (default: default)"
-    )
-    p.add_argument(
-        "--eval-mode", default="default", choices=["default", "reference"], help="evaluator mode (default: default)"
-    )
-    p.add_argument("--iou", default="3d", choices=["3d", "2d"], help="evaluation IoU kind (default: 3d)")
-    p.add_argument(
-        "--threshold", type=float, default=None, help="evaluation IoU threshold (default: 0.25 in 3D, 0.5 in 2D)"
-    )
-    p.add_argument(
-        "--rate", type=float, default=0.0, help="replay rate in frames/s; 0 = as fast as possible (default: 0)"
-    )
-    p.add_argument(
-        "--metrics-period", type=float, default=1.0, help="seconds between running metrics messages (default: 1)"
-    )
+    settings.add_argument_from(p, DetectorReplayConfig, "detector")
+    settings.add_argument_from(p, TrackerNodeConfig, "categories")
+    settings.add_argument_from(p, TrackerNodeConfig, "mode")
+    settings.add_argument_from(p, EvaluatorNodeConfig, "mode", "--eval-mode")
+    settings.add_argument_from(p, EvaluatorNodeConfig, "iou")
+    settings.add_argument_from(p, EvaluatorNodeConfig, "threshold")
+    settings.add_argument_from(p, DetectorReplayConfig, "rate")
+    settings.add_argument_from(p, EvaluatorNodeConfig, "period", "--metrics-period")
     p.add_argument("--endpoint", default="auto", help="hub endpoint (default: auto = a free port on 127.0.0.1)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
@@ -74,10 +67,10 @@ def run(args) -> int:
                 f"--ego {LIDAR_EGO} needs LiDAR scans: no {layout.velodyne_dir(missing[0])}/ "
                 f"(sequences without: {', '.join(missing)})"
             )
-    options = RunOptions(
+    options = RunOptions.for_dataset(
         data=args.data,
         seqs=seqs,
-        categories=parse_categories(args.categories),
+        categories=parse_categories(args.categories) if args.categories else None,
         detector=args.detector,
         ego=args.ego,
         mode=args.mode,

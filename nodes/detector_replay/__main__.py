@@ -1,5 +1,5 @@
-import sys
+"""`python -m nodes.detector_replay`: the detector_replay node's process."""
 
-from nodes.detector_replay.node import main
+from pipeline.bus import run_node_module
 
-sys.exit(main())
+run_node_module("nodes.detector_replay.node")

@@ -12,7 +12,6 @@ slowest reliable subscriber lets it.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nodes.detector_replay.settings import DetectorReplayConfig
 from pipeline import bus, codecs
 from pipeline.errors import InputError
 from pipeline.formats import kitti
@@ -37,21 +37,6 @@ log = logging.getLogger("mot3d.detector_replay")
 
 
 @dataclass
-class ReplayConfig:
-    data: str
-    detector: str = "pointrcnn"
-    categories: str = "Car,Pedestrian,Cyclist"
-    seqs: str | None = None  # comma-separated; None = every sequence with labels
-    poses: str = "none"  # pose source published on mot/<s>/pose/<source> ("none" or "orbslam3")
-    rate: float = 0.0  # frames per second; 0 = as fast as the subscribers allow
-    wait_for: str = ""  # comma-separated node names to wait for before publishing
-    wait_timeout: float = 60.0
-    linger_timeout: float = 300.0  # after the last frame, stay until the --wait-for nodes finished (at most this long)
-    name: str = "detector_replay"
-    endpoint: str = bus.DEFAULT_ENDPOINT
-
-
-@dataclass
 class SequenceFrames:
     """What the replay publishes for one sequence, split by frame."""
 
@@ -64,7 +49,7 @@ class SequenceFrames:
     ego_from_velo: np.ndarray | None  # the boxes' frame <- LiDAR, from the calibration
 
 
-def load_frames(layout: KittiLayout, seq: str, config: ReplayConfig, n_frames: int) -> SequenceFrames:
+def load_frames(layout: KittiLayout, seq: str, config: DetectorReplayConfig, n_frames: int) -> SequenceFrames:
     detections = read_detection_frames(layout, seq, config.detector, parse_categories(config.categories), n_frames)
     poses = read_ego_poses(layout, seq, config.poses, n_frames)
     velodyne = layout.velodyne_dir(seq) if layout.velodyne_dir(seq).is_dir() else None
@@ -104,10 +89,49 @@ def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
     return out
 
 
-class Replay:
-    def __init__(self, config: ReplayConfig, node: bus.BusNode):
+class Replay(bus.NodeLogic):
+    """Waits for the --wait-for nodes (before its own token and first health message), publishes one
+    sequence per tick, then lingers until those nodes have left the bus (closing a session drops
+    what a slow subscriber has not taken yet)."""
+
+    receive_timeout = 0.0  # nothing is subscribed: ticks follow each other
+
+    def __init__(self, config: DetectorReplayConfig, node: bus.BusNode, sequences: list[SequenceFrames]):
         self.config = config
         self.node = node
+        self.sequences = sequences
+        self.streams = [frames.seq for frames in sequences]
+        self.wait_for = [n for n in config.wait_for.split(",") if n]
+        self.published = 0  # sequences published so far
+        self.linger_until: float | None = None
+
+    def subscribe(self) -> None:
+        """Nothing to subscribe to: wait for the consumers, before anything (health included) is published."""
+        if self.wait_for:
+            self.node.wait_for(self.wait_for, self.config.wait_timeout)
+            log.info("nodes up: %s", ", ".join(self.wait_for))
+
+    def tick(self) -> None:
+        if self.published < len(self.sequences):
+            self.publish_sequence(self.sequences[self.published], self.streams)
+            self.published += 1
+            self.linger_until = time.monotonic() + self.config.linger_timeout
+        else:
+            time.sleep(0.05)
+
+    def done(self) -> bool:
+        if self.published < len(self.sequences):
+            return False
+        if not self.wait_for or not set(self.wait_for) & self.node.alive_nodes():
+            return True
+        if time.monotonic() > self.linger_until:
+            log.warning(
+                "nodes %s still running %.0f s after the end of the replay; leaving",
+                ", ".join(self.wait_for),
+                self.config.linger_timeout,
+            )
+            return True
+        return False
 
     def publish_sequence(self, frames: SequenceFrames, streams: list[str]) -> None:
         node, cfg, seq = self.node, self.config, frames.seq
@@ -164,59 +188,16 @@ class Replay:
         )
 
 
-def run(config: ReplayConfig) -> int:
+def run(config: DetectorReplayConfig) -> int:
     layout = KittiLayout(config.data)
-    seqs = layout.resolve_sequences(config.seqs)
     counts = layout.frame_counts()
-    sequences = [load_frames(layout, s, config, counts.get(s) or layout.count_frames(s)) for s in seqs]
-    node = bus.BusNode(config.name, config.endpoint)
-    try:
-        wait_for = [n for n in config.wait_for.split(",") if n]
-        if wait_for:
-            node.wait_for(wait_for, config.wait_timeout)
-            log.info("nodes up: %s", ", ".join(wait_for))
-        replay = Replay(config, node)
-        for frames in sequences:
-            replay.publish_sequence(frames, seqs)
-        if wait_for and not node.wait_gone(wait_for, config.linger_timeout):
-            log.warning(
-                "nodes %s still running %.0f s after the end of the replay; leaving",
-                ", ".join(wait_for),
-                config.linger_timeout,
-            )
-    finally:
-        node.close()
-    return 0
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = ReplayConfig(data="")
-    p.add_argument("--data", required=True, help="KITTI-layout dataset folder")
-    p.add_argument(
-        "--detector",
-        default=d.detector,
-        help=f"detection set detections/<detector>_<Category>/ (default: {d.detector})",
-    )
-    p.add_argument("--categories", default=d.categories, help=f"comma-separated (default: {d.categories})")
-    p.add_argument("--seqs", default=d.seqs, help="comma-separated sequences (default: all in label_02/)")
-    p.add_argument(
-        "--poses", default=d.poses, choices=["none", "orbslam3"], help="pose source to publish (default: none)"
-    )
-    p.add_argument("--rate", type=float, default=d.rate, help="frames per second; 0 = as fast as possible (default: 0)")
-    p.add_argument(
-        "--wait-for", default=d.wait_for, help="comma-separated node names to wait for before the first frame"
-    )
-    p.add_argument(
-        "--wait-timeout", type=float, default=d.wait_timeout, help=f"seconds (default: {d.wait_timeout:.0f})"
-    )
-    p.add_argument(
-        "--linger-timeout",
-        type=float,
-        default=d.linger_timeout,
-        help=f"seconds to wait, after the last frame, for the --wait-for nodes to finish (default: {d.linger_timeout:.0f})",
-    )
-    bus.add_node_arguments(p, d.name, d.endpoint)
+    sequences = [
+        load_frames(layout, s, config, counts.get(s) or layout.count_frames(s))
+        for s in layout.resolve_sequences(config.seqs)
+    ]
+    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    return bus.run_node(node, Replay(config, node, sequences))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return bus.node_main("detector_replay", __doc__, add_arguments, lambda args: run(ReplayConfig(**vars(args))), argv)
+    return bus.node_main("detector_replay", __doc__, DetectorReplayConfig, run, argv)

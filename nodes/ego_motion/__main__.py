@@ -1,5 +1,5 @@
-import sys
+"""`python -m nodes.ego_motion`: the ego_motion node's process."""
 
-from nodes.ego_motion.node import main
+from pipeline.bus import run_node_module
 
-sys.exit(main())
+run_node_module("nodes.ego_motion.node")

@@ -31,26 +31,7 @@ from kiss_icp.config.config import AdaptiveThresholdConfig, DataConfig, MappingC
 from kiss_icp.kiss_icp import KissICP
 
 from nodes.ego_motion.lie import apply_twist_fractions, orthonormalize, rotation_angle, se3_log
-
-
-@dataclass(frozen=True)
-class EgoMotionConfig:
-    """KISS-ICP settings (its defaults for a 64-beam car LiDAR) and the reliability checks."""
-
-    frame_period: float = 0.1  # s between frames; point times are scaled by it for deskewing
-    max_range: float = 100.0  # m, points beyond are dropped (KISS-ICP default)
-    min_range: float = 3.0  # m, drops returns from the ego vehicle itself
-    voxel_size: float = 1.0  # m, KISS-ICP's map voxel (its default: max_range / 100)
-    max_points_per_voxel: int = 10  # KISS-ICP default 20; 10 keeps the median update under 70 ms here
-    max_iterations: int = 500
-    convergence: float = 1e-4
-    threads: int = 0  # 0 = all cores
-    deskew: bool = True
-    min_points: int = 500  # a scan with fewer valid points is not registered (pose predicted)
-    normal_neighbours: int = 12  # k nearest neighbours for the surface normals of the check
-    min_observability: float = 0.03  # below: some translation is unconstrained (see module doc)
-    max_jump: float = 1.0  # m, largest accepted distance from the constant-velocity prediction
-    max_jump_angle: float = 5.0  # degrees, the same for the rotation (the synthetic roundabout needs 3)
+from nodes.ego_motion.settings import EgoMotionConfig
 
 
 @dataclass(frozen=True)

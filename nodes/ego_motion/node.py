@@ -16,28 +16,18 @@ stream the upstream announced has ended.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from nodes.ego_motion.core import EgoMotionConfig, EgoMotionEstimator
+from nodes.ego_motion.core import EgoMotionEstimator
+from nodes.ego_motion.settings import EgoMotionNodeConfig
 from pipeline import bus, codecs
 from pipeline.formats.velodyne import azimuth_times
 
 log = logging.getLogger("mot3d.ego_motion")
-
-
-@dataclass
-class EgoMotionNodeConfig:
-    source: str = "kiss-icp"  # pose source name in the published key
-    eos_from: str = "detector_replay"  # node whose end-of-stream messages end our streams
-    name: str = "ego_motion"
-    endpoint: str = bus.DEFAULT_ENDPOINT
-    inbox: int = 8  # scans queued (~2 MB each); when full, the replay waits: it runs at the odometry's pace
-    core: EgoMotionConfig = field(default_factory=EgoMotionConfig)
 
 
 @dataclass
@@ -48,7 +38,7 @@ class StreamOdometry:
     was_reliable: bool = True
 
 
-class EgoMotionNode:
+class EgoMotionNode(bus.NodeLogic):
     def __init__(self, config: EgoMotionNodeConfig, node: bus.BusNode):
         self.config = config
         self.node = node
@@ -63,7 +53,8 @@ class EgoMotionNode:
     def done(self) -> bool:
         return self.expected_streams is not None and self.expected_streams <= self.ended
 
-    def handle(self, message: codecs.Message) -> None:
+    def handle(self, received: bus.Received) -> None:
+        message = received.message
         if isinstance(message, codecs.PointCloud):
             self.register(message)
         elif isinstance(message, codecs.EndOfStream):
@@ -89,7 +80,7 @@ class EgoMotionNode:
         self.node.extra["last_latency_ms"] = 1000.0 * (time.perf_counter() - start)
         if not estimate.reliable:
             state.unreliable += 1
-            self.node.extra["unreliable_poses"] = self.node.extra.get("unreliable_poses", 0) + 1
+            self.node.count("unreliable_poses")
         if estimate.reliable != state.was_reliable:
             if estimate.reliable:
                 log.info("stream %s frame %d: poses reliable again", h.stream, h.frame)
@@ -104,6 +95,10 @@ class EgoMotionNode:
             quality=float(min(max(estimate.observability, 0.0), 1.0)),
         )
         self.node.publish(bus.pose_key(h.stream, self.config.source), pose)
+
+    def finish(self) -> None:
+        published = self.node.published.get(codecs.EgoPose.SCHEMA, 0)
+        log.info("all %d stream(s) ended; %d poses published", len(self.expected_streams), published)
 
     def end_stream(self, eos: codecs.EndOfStream) -> None:
         stream = eos.header.stream
@@ -133,36 +128,10 @@ def in_ego_frame(sensor_pose: np.ndarray, ego_from_sensor: np.ndarray | None) ->
 
 
 def run(config: EgoMotionNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox)
-    try:
-        ego = EgoMotionNode(config, node)
-        ego.subscribe()
-        log.info("estimating ego motion from mot/*/points, publishing mot/<stream>/pose/%s", config.source)
-        while not ego.done():
-            received = node.receive(timeout=1.0)
-            if received is not None:
-                ego.handle(received.message)
-        log.info(
-            "all %d stream(s) ended; %d poses published",
-            len(ego.expected_streams),
-            node.published.get(codecs.EgoPose.SCHEMA, 0),
-        )
-    finally:
-        node.close()
-    return 0
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = EgoMotionNodeConfig()
-    p.add_argument("--source", default=d.source, help=f"pose source name to publish under (default: {d.source})")
-    p.add_argument("--eos-from", default=d.eos_from, help=f"node whose end-of-stream ends ours (default: {d.eos_from})")
-    p.add_argument(
-        "--inbox", type=int, default=d.inbox, help=f"messages queued before the publishers wait (default: {d.inbox})"
-    )
-    bus.add_node_arguments(p, d.name, d.endpoint)
+    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False)
+    log.info("estimating ego motion from mot/*/points, publishing mot/<stream>/pose/%s", config.source)
+    return bus.run_node(node, EgoMotionNode(config, node))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return bus.node_main(
-        "ego_motion", __doc__, add_arguments, lambda args: run(EgoMotionNodeConfig(**vars(args))), argv
-    )
+    return bus.node_main("ego_motion", __doc__, EgoMotionNodeConfig, run, argv)

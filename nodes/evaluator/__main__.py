@@ -1,5 +1,5 @@
-import sys
+"""`python -m nodes.evaluator`: the evaluator node's process."""
 
-from nodes.evaluator.node import main
+from pipeline.bus import run_node_module
 
-sys.exit(main())
+run_node_module("nodes.evaluator.node")

@@ -29,7 +29,7 @@ CLASS_SPECS = {
 @dataclass(frozen=True)
 class EvalConfig:
     """How to evaluate. `EvalConfig.reference(...)` reproduces the AB3DMOT/KITTI script exactly;
-    the default instance fixes the flaws listed below (see nodes/evaluator/README.md)."""
+    the default instance fixes the flaws listed below (the README's evaluator section has their measured effects)."""
 
     iou: str = "3d"  # "3d": 3D IoU of the boxes; "2d": IoU of the 2D image boxes
     min_overlap: float = 0.25  # a pair may match when IoU >= this (0.25 / 0.5 / 0.7 in 3D, 0.5 in 2D)

@@ -343,7 +343,7 @@ def _ratio(num, den, undefined):
 
 
 def _clear(p: _PassCounts, config: EvalConfig, recall_target: float, n_frames: int) -> dict:
-    """CLEAR MOT numbers of one pass (the script's formulas; see nodes/evaluator/README.md for default mode)."""
+    """CLEAR MOT numbers of one pass (the script's formulas; the default mode's fixes are EvalConfig's fields)."""
     undefined = 0.0 if config.undefined_as_script else None
     tp = p.tp if config.ignored_tp_counted else p.tp - p.itp
     if config.undefined_as_script and (p.fp + tp == 0 or tp + p.fn == 0):

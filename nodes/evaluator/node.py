@@ -23,7 +23,6 @@ Tracks are evaluated at the precision of a KITTI result file (each written value
 
 from __future__ import annotations
 
-import argparse
 import copy
 import logging
 import time
@@ -35,6 +34,7 @@ from nodes.evaluator.config import EvalConfig
 from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.objects import Objects
 from nodes.evaluator.report import json_ready
+from nodes.evaluator.settings import EvaluatorNodeConfig
 from pipeline import bus, codecs, control
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
@@ -43,35 +43,22 @@ log = logging.getLogger("mot3d.evaluator")
 
 
 @dataclass
-class EvaluatorNodeConfig:
-    inbox: int = 4096  # messages buffered before zenoh delivery (and so the publishers) wait for us
-    categories: str = "Car,Pedestrian,Cyclist"
-    iou: str = "3d"
-    threshold: float | None = None  # None: 0.25 in 3D, 0.5 in 2D
-    mode: str = "default"
-    period: float = 1.0  # seconds between running metrics messages
-    tracks_from: str = "tracker"  # node publishing the tracks and their end of stream
-    eos_from: str = "detector_replay"  # node publishing the ground truth and its end of stream
-    end_timeout: float = 5.0  # after the replay ended a stream, wait this long for the tracker's end
-    name: str = "evaluator"
-    endpoint: str = bus.DEFAULT_ENDPOINT
+class EvaluatedStream:
+    """The evaluator's state of one stream."""
 
-
-@dataclass
-class StreamState:
     name: str
     next_frame: int = 0
-    groundtruth: dict = field(default_factory=dict)  # frame -> GroundTruth
+    groundtruth: dict[int, codecs.GroundTruth] = field(default_factory=dict)  # by frame
     groundtruth_up_to: int = -1  # newest frame with ground truth (it arrives in frame order)
     without_groundtruth: int = 0
-    tracks: dict = field(default_factory=dict)  # frame -> Tracks
+    tracks: dict[int, codecs.Tracks] = field(default_factory=dict)  # by frame
     tracked_up_to: int = -1  # newest frame with tracks (frames before it without tracks never get any)
     frames: int | None = None  # from an end of stream
     tracker_ended: bool = False
     replay_ended_at: float | None = None
     without_tracks: int = 0
     done: bool = False
-    sources: list = field(default_factory=list)  # (from frame, detection source), in frame order
+    sources: list[tuple[int, str]] = field(default_factory=list)  # (from frame, detection source), in frame order
 
     def source_at(self, frame: int) -> tuple[int, str] | None:
         """(from frame, source) of the segment holding `frame`; None before any announcement."""
@@ -111,13 +98,13 @@ def groundtruth_objects(frame: int, gt: codecs.GroundTruth) -> Objects:
     )
 
 
-class EvaluatorNode:
+class EvaluatorNode(bus.NodeLogic):
     def __init__(self, config: EvaluatorNodeConfig, node: bus.BusNode):
         self.config = config
         self.node = node
         self.eval_config = EvalConfig.from_mode(config.mode, config.iou, config.threshold)
         self.engine = IncrementalEvaluator(self.eval_config, [c.lower() for c in parse_categories(config.categories)])
-        self.streams: dict[str, StreamState] = {}
+        self.streams: dict[str, EvaluatedStream] = {}
         self.expected_streams: list[str] | None = None
         self.finished = False
         self._next_metrics = time.monotonic() + config.period
@@ -125,6 +112,7 @@ class EvaluatorNode:
         self.source_engines: dict[str, IncrementalEvaluator] = {}  # once a second source appeared
         self.source_frames: dict[str, dict[str, int]] = {}  # source -> stream -> frames evaluated
         self.source_without_tracks: dict[str, dict[str, int]] = {}
+        self.receive_timeout = min(config.period, 0.25)
 
     def subscribe(self) -> None:
         self.node.subscribe("mot/*/groundtruth", codecs.GroundTruth)
@@ -133,12 +121,13 @@ class EvaluatorNode:
         self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
         self.node.subscribe(control.source_key("*", self.config.tracks_from), control.SourceSwitch)
 
-    def stream(self, name: str) -> StreamState:
+    def stream(self, name: str) -> EvaluatedStream:
         if name not in self.streams:
-            self.streams[name] = StreamState(name)
+            self.streams[name] = EvaluatedStream(name)
         return self.streams[name]
 
-    def handle(self, message: codecs.Message) -> None:
+    def handle(self, received: bus.Received) -> None:
+        message = received.message
         state = self.stream(message.header.stream)
         frame = message.header.frame
         if isinstance(message, codecs.GroundTruth):
@@ -160,7 +149,7 @@ class EvaluatorNode:
                 state.replay_ended_at = time.monotonic()
         self.advance(state)
 
-    def advance(self, state: StreamState) -> None:
+    def advance(self, state: EvaluatedStream) -> None:
         """Evaluate the frames of `state` that are decided, in order."""
         while not state.done:
             f = state.next_frame
@@ -185,7 +174,7 @@ class EvaluatorNode:
             self.engine.add_frame(state.name, f, gt_objects, track_objects)
             state.next_frame = f + 1
 
-    def skip_without_groundtruth(self, state: StreamState, frame: int) -> None:
+    def skip_without_groundtruth(self, state: EvaluatedStream, frame: int) -> None:
         state.tracks.pop(frame, None)
         state.without_groundtruth += 1
         state.next_frame = frame + 1
@@ -193,7 +182,7 @@ class EvaluatorNode:
         log.warning("stream %s frame %d: its ground truth never arrived; the frame is not evaluated", state.name, frame)
 
     def add_to_source(
-        self, state: StreamState, frame: int, gt: Objects, results: Objects, without_tracks: bool
+        self, state: EvaluatedStream, frame: int, gt: Objects, results: Objects, without_tracks: bool
     ) -> None:
         """Evaluate the frame in its source's evaluation too (before the overall engine has it)."""
         segment = state.source_at(frame)
@@ -217,12 +206,12 @@ class EvaluatorNode:
         missing = self.source_without_tracks.setdefault(source, {})
         missing[state.name] = missing.get(state.name, 0) + int(without_tracks)
 
-    def tracker_is_past(self, state: StreamState, frame: int) -> bool:
+    def tracker_is_past(self, state: EvaluatedStream, frame: int) -> bool:
         if state.tracked_up_to > frame or state.tracker_ended:
             return True
         return state.replay_ended_at is not None and time.monotonic() - state.replay_ended_at > self.config.end_timeout
 
-    def all_done(self) -> bool:
+    def done(self) -> bool:
         return self.expected_streams is not None and all(
             s in self.streams and self.streams[s].done for s in self.expected_streams
         )
@@ -234,6 +223,15 @@ class EvaluatorNode:
                 self.advance(state)
         if time.monotonic() >= self._next_metrics:
             self.publish_metrics(final=False)
+
+    def finish(self) -> None:
+        self.publish_metrics(final=True)
+        log.info(
+            "final metrics published: %d stream(s), %d frames, %d without tracks",
+            len(self.streams),
+            sum(s.next_frame for s in self.streams.values()),
+            sum(s.without_tracks for s in self.streams.values()),
+        )
 
     def publish_metrics(self, final: bool) -> None:
         evaluation = self.engine.metrics()
@@ -264,61 +262,11 @@ class EvaluatorNode:
 
 def run(config: EvaluatorNodeConfig) -> int:
     node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False)
-    try:
-        evaluator = EvaluatorNode(config, node)
-        evaluator.subscribe()
-        node.announce()
-        log.info(
-            "evaluating %s (%s IoU %.2f, %s mode)",
-            config.categories,
-            evaluator.eval_config.iou,
-            evaluator.eval_config.min_overlap,
-            config.mode,
-        )
-        while not evaluator.all_done():
-            received = node.receive(timeout=min(config.period, 0.25))
-            if received is not None:
-                evaluator.handle(received.message)
-            evaluator.tick()
-        evaluator.publish_metrics(final=True)
-        frames = sum(s.next_frame for s in evaluator.streams.values())
-        log.info(
-            "final metrics published: %d stream(s), %d frames, %d without tracks",
-            len(evaluator.streams),
-            frames,
-            sum(s.without_tracks for s in evaluator.streams.values()),
-        )
-    finally:
-        node.close()
-    return 0
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = EvaluatorNodeConfig()
-    p.add_argument("--categories", default=d.categories, help=f"comma-separated (default: {d.categories})")
-    p.add_argument("--iou", default=d.iou, choices=["3d", "2d"], help="IoU kind (default: 3d)")
-    p.add_argument(
-        "--threshold", type=float, default=d.threshold, help="IoU threshold (default: 0.25 in 3D, 0.5 in 2D)"
+    log.info(
+        "evaluating %s (%s IoU %s, %s mode)", config.categories, config.iou, config.threshold or "default", config.mode
     )
-    p.add_argument(
-        "--mode", default=d.mode, choices=["default", "reference"], help="evaluation mode (default: default)"
-    )
-    p.add_argument(
-        "--period", type=float, default=d.period, help=f"seconds between running metrics (default: {d.period})"
-    )
-    p.add_argument(
-        "--tracks-from", default=d.tracks_from, help=f"node publishing the tracks (default: {d.tracks_from})"
-    )
-    p.add_argument("--eos-from", default=d.eos_from, help=f"node publishing the ground truth (default: {d.eos_from})")
-    p.add_argument(
-        "--end-timeout",
-        type=float,
-        default=d.end_timeout,
-        help=f"seconds to wait for the tracker's end of stream after the replay's (default: {d.end_timeout})",
-    )
-    p.add_argument("--inbox", type=int, default=d.inbox, help=f"inbox size in messages (default: {d.inbox})")
-    bus.add_node_arguments(p, d.name, d.endpoint)
+    return bus.run_node(node, EvaluatorNode(config, node))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return bus.node_main("evaluator", __doc__, add_arguments, lambda args: run(EvaluatorNodeConfig(**vars(args))), argv)
+    return bus.node_main("evaluator", __doc__, EvaluatorNodeConfig, run, argv)

@@ -1,5 +1,5 @@
-import sys
+"""`python -m nodes.recorder`: the recorder node's process."""
 
-from nodes.recorder.node import main
+from pipeline.bus import run_node_module
 
-sys.exit(main())
+run_node_module("nodes.recorder.node")

@@ -13,46 +13,35 @@ stops listening, writes what is still in the inbox and finishes the file.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import signal
 import time
-from dataclasses import dataclass
 
-from nodes.recorder.mcap_writer import COMPRESSIONS, RecordingWriter, WriterConfig
+from nodes.recorder.mcap_writer import RecordingWriter, WriterConfig
+from nodes.recorder.settings import RecorderConfig
 from pipeline import bus
 
 log = logging.getLogger("mot3d.recorder")
-DEFAULT_KEYS = f"mot/**,{bus.HEALTH_PREFIX}/**,{bus.METRICS_PREFIX}/**"
 
 
-@dataclass
-class RecorderConfig:
-    out: str
-    keys: str = DEFAULT_KEYS  # comma-separated key expressions
-    chunk_size: int = WriterConfig.chunk_size
-    compression: str = WriterConfig.compression
-    flush_interval: float = 0.1  # seconds between flushes of the chunk in progress
-    inbox_size: int = 128  # messages per subscription waiting to be written before delivery blocks
-    until_gone: str = ""  # comma-separated node names: stop once all of them have left the bus
-    linger: float = 1.0  # seconds all of --until-gone must stay away before the recorder stops
-    name: str = "recorder"
-    endpoint: str = bus.DEFAULT_ENDPOINT
+class Recorder(bus.NodeLogic):
+    """Subscribes before the node's liveliness token exists, so a node that waits for the
+    recorder's token knows it is listening.
 
-
-class Recorder:
-    """Subscribes on `session` before the node's liveliness token exists, so a node that waits
-    for the recorder's token knows it is listening.
-
-    Each subscription delivers into a bounded zenoh FIFO channel that the writer loop drains;
-    a full channel holds up zenoh's delivery (back-pressure) without blocking a Python callback."""
+    Each subscription delivers into a bounded zenoh FIFO channel that the writer loop (`tick`)
+    drains; a full channel holds up zenoh's delivery (back-pressure) without blocking a Python
+    callback. The node's own inbox is unused, so `run_node` does not wait on it."""
 
     POLL_S = 0.0005  # sleep between polls of empty channels
+    receive_timeout = 0.0
 
-    def __init__(self, config: RecorderConfig, session):
+    def __init__(self, config: RecorderConfig, node: bus.BusNode):
         self.config = config
-        self.session = session
-        self.node: bus.BusNode | None = None
+        self.node = node
+        self.session = node.session
+        self.stop_requested = False
+        self.all_gone: UntilGone | None = None
+        self.next_flush = 0.0
         self.writer = RecordingWriter(config.out, WriterConfig(config.chunk_size, config.compression))
         self._subscribers = []
         self._channels = []  # the subscribers' handlers: read here while a thread may undeclare the subscribers
@@ -66,6 +55,27 @@ class Recorder:
             subscriber = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(self.config.inbox_size))
             self._subscribers.append(subscriber)
             self._channels.append(subscriber.handler)
+        self.all_gone = UntilGone(self.session, [n for n in self.config.until_gone.split(",") if n], self.config.linger)
+        self.next_flush = time.monotonic() + self.config.flush_interval
+        log.info("recording %s to %s", self.config.keys, self.config.out)
+
+    def done(self) -> bool:
+        return self.stop_requested or self.all_gone()
+
+    def tick(self) -> None:
+        self.write_one(timeout=self.config.flush_interval)
+        if time.monotonic() >= self.next_flush:
+            self.writer.flush()
+            self.next_flush = time.monotonic() + self.config.flush_interval
+        self.node.extra.update(
+            recorded_messages=self.writer.messages,
+            recorded_bytes=self.writer.bytes,
+            unreadable_headers=self.writer.unreadable_headers,
+        )
+
+    def finish(self) -> None:
+        self.all_gone.close()
+        self.stop()
 
     def unsubscribe(self) -> None:
         for sub in self._subscribers:
@@ -125,14 +135,6 @@ class Recorder:
         while self.write_one(timeout=0.0):
             pass
 
-    def update_health(self) -> None:
-        self.node.extra.update(
-            recorded_messages=self.writer.messages,
-            recorded_bytes=self.writer.bytes,
-            unreadable_headers=self.writer.unreadable_headers,
-        )
-        self.node.maybe_publish_health()
-
 
 class UntilGone:
     """Whether the watched nodes were all seen alive and have all been gone for `linger` s.
@@ -183,69 +185,17 @@ class UntilGone:
 
 
 def run(config: RecorderConfig) -> int:
-    stop = []
-    for signum in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(signum, lambda *_: stop.append(True))
-    session = bus.open_client(config.endpoint)
-    recorder = Recorder(config, session)
-    recorder.subscribe()
-    node = recorder.node = bus.BusNode(config.name, session=session)
+    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    recorder = Recorder(config, node)
+    for signum in (signal.SIGTERM, signal.SIGINT):  # stop listening, write what is queued, finish the file
+        signal.signal(signum, lambda *_: setattr(recorder, "stop_requested", True))
     try:
-        log.info("recording %s to %s", config.keys, config.out)
-        next_flush = time.monotonic() + config.flush_interval
-        all_gone = UntilGone(session, [n for n in config.until_gone.split(",") if n], config.linger)
-        while not stop and not all_gone():
-            recorder.write_one(timeout=config.flush_interval)
-            if time.monotonic() >= next_flush:
-                recorder.writer.flush()
-                next_flush = time.monotonic() + config.flush_interval
-            recorder.update_health()
-        all_gone.close()
-        recorder.stop()
+        bus.run_node(node, recorder)
     finally:
         recorder.writer.close()
-        node.close()
     log.info("recorded %d messages (%.1f MB) to %s", recorder.writer.messages, recorder.writer.bytes / 1e6, config.out)
     return 0
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = RecorderConfig(out="")
-    p.add_argument("--out", required=True, help="MCAP file to write")
-    p.add_argument("--keys", default=d.keys, help=f"comma-separated key expressions to record (default: {d.keys})")
-    p.add_argument("--chunk-size", type=int, default=d.chunk_size, help=f"bytes per chunk (default: {d.chunk_size})")
-    p.add_argument(
-        "--compression",
-        default=d.compression,
-        choices=COMPRESSIONS,
-        help=f"chunk compression (default: {d.compression})",
-    )
-    p.add_argument(
-        "--flush-interval",
-        type=float,
-        default=d.flush_interval,
-        help=f"seconds between flushes (default: {d.flush_interval})",
-    )
-    p.add_argument(
-        "--inbox-size",
-        type=int,
-        default=d.inbox_size,
-        help=f"messages buffered before delivery blocks (default: {d.inbox_size})",
-    )
-    p.add_argument(
-        "--until-gone",
-        default=d.until_gone,
-        metavar="NODES",
-        help="comma-separated node names: stop once they were all seen and then all left the bus",
-    )
-    p.add_argument(
-        "--linger",
-        type=float,
-        default=d.linger,
-        help=f"seconds they must stay away before stopping (default: {d.linger})",
-    )
-    bus.add_node_arguments(p, d.name, d.endpoint)
-
-
 def main(argv: list[str] | None = None) -> int:
-    return bus.node_main("recorder", __doc__, add_arguments, lambda args: run(RecorderConfig(**vars(args))), argv)
+    return bus.node_main("recorder", __doc__, RecorderConfig, run, argv)

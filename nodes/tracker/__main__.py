@@ -1,5 +1,5 @@
-import sys
+"""`python -m nodes.tracker`: the tracker node's process."""
 
-from nodes.tracker.node import main
+from pipeline.bus import run_node_module
 
-sys.exit(main())
+run_node_module("nodes.tracker.node")

@@ -16,7 +16,6 @@ sets MOT3D_RESTARTS) starts its ids at 1 + restarts * 1,000,000 so ids stay uniq
 
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import logging
@@ -28,6 +27,7 @@ import numpy as np
 from nodes.tracker.core import FrameDetections, StreamTracker, TrackerConfig
 from nodes.tracker.ego import EgoPoseChain
 from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
+from nodes.tracker.settings import TrackerNodeConfig
 from pipeline import bus, codecs, control
 from pipeline.formats.dataset import parse_categories
 
@@ -37,26 +37,19 @@ OTHER_SOURCE_FRAMES = 16  # frames kept per inactive detection source, for a swi
 
 
 @dataclass
-class TrackerNodeConfig:
-    detector: str = "pointrcnn"
-    categories: str = "Car,Pedestrian,Cyclist"
-    mode: str = "default"
-    ego: str = "none"  # pose source to compensate ego motion with ("none" or e.g. "orbslam3")
-    eos_from: str = "detector_replay"  # node whose end-of-stream messages end our streams
-    name: str = "tracker"
-    endpoint: str = bus.DEFAULT_ENDPOINT
+class TrackedStream:
+    """The tracker's state of one stream."""
 
-
-@dataclass
-class StreamState:
     name: str
     tracker: StreamTracker | None = None
-    pending: dict = field(default_factory=dict)  # frame -> Detections waiting for their pose
-    poses: dict = field(default_factory=dict)  # frame -> EgoPose not used yet
+    pending: dict[int, codecs.Detections] = field(default_factory=dict)  # by frame, waiting for their pose
+    poses: dict[int, codecs.EgoPose] = field(default_factory=dict)  # by frame, not used yet
     ended: bool = False
     frames_tracked: int = 0
     source: str = ""  # active detection source
-    other_sources: dict = field(default_factory=dict)  # source -> frame -> Detections (the last frames)
+    other_sources: dict[str, dict[int, codecs.Detections]] = field(
+        default_factory=dict
+    )  # the last frames of each other source
     next_source: str | None = None  # requested, applied at the next frame
     announce_previous: str | None = ""  # not None: announce the source (switched from this) with the next tracks
     last_tracked: int = -1
@@ -64,13 +57,13 @@ class StreamState:
     poses_reliable: bool = True  # whether the last pose was valid (to log when that changes)
 
 
-class TrackerNode:
+class TrackerNode(bus.NodeLogic):
     def __init__(self, config: TrackerNodeConfig, node: bus.BusNode):
         self.config = config
         self.node = node
         self.categories = parse_categories(config.categories)
         self.configs = [TrackerConfig.for_category(c, mode=config.mode) for c in self.categories]
-        self.streams: dict[str, StreamState] = {}
+        self.streams: dict[str, TrackedStream] = {}
         self.expected_streams: set[str] | None = None
         self.first_id = 1 + node.restarts * IDS_PER_RESTART
         self.default_source = config.detector
@@ -83,10 +76,20 @@ class TrackerNode:
         if self.config.ego != "none":
             self.node.subscribe(f"mot/*/pose/{self.config.ego}", codecs.EgoPose)
         self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
+        warm_up(self.configs)
+        gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
+        log.info("ids from %d", self.first_id)
 
     def done(self) -> bool:
         return self.expected_streams is not None and all(
             s in self.streams and self.streams[s].ended for s in self.expected_streams
+        )
+
+    def finish(self) -> None:
+        log.info(
+            "all %d stream(s) ended; %d tracks messages published",
+            len(self.expected_streams),
+            self.node.published.get(codecs.Tracks.SCHEMA, 0),
         )
 
     def on_control(self, query) -> None:
@@ -115,7 +118,7 @@ class TrackerNode:
                 if request.stream in (None, state.name):
                     state.next_source = request.detector
 
-    def switch_source(self, state: StreamState) -> None:
+    def switch_source(self, state: TrackedStream) -> None:
         """Make the requested source the active one from the next untracked frame on."""
         new, old = state.next_source, state.source
         state.next_source = None
@@ -127,11 +130,12 @@ class TrackerNode:
         state.source, state.announce_previous = new, old
         log.info("stream %s: detections/%s from frame %d on (was %s)", state.name, new, state.last_tracked + 1, old)
 
-    def handle(self, message: codecs.Message, key: str = "") -> None:
+    def handle(self, received: bus.Received) -> None:
+        message, key = received.message, received.key
         stream = message.header.stream
         state = self.streams.get(stream)
         if state is None:
-            state = self.streams[stream] = StreamState(stream, source=self.default_source)
+            state = self.streams[stream] = TrackedStream(stream, source=self.default_source)
         self.apply_requests()
         if state.next_source is not None:
             self.switch_source(state)
@@ -141,7 +145,7 @@ class TrackerNode:
                 self.keep_other(state, source, message)
                 return
             if message.header.frame <= state.last_tracked:  # a switched-to source lagging behind
-                self.node.extra["late_detections"] = self.node.extra.get("late_detections", 0) + 1
+                self.node.count("late_detections")
                 return
             state.pending[message.header.frame] = message
         elif isinstance(message, codecs.EgoPose):
@@ -151,7 +155,7 @@ class TrackerNode:
             return
         self.process_ready(state)
 
-    def process_ready(self, state: StreamState, flush: bool = False) -> None:
+    def process_ready(self, state: TrackedStream, flush: bool = False) -> None:
         """Track the pending frames, in order, whose pose is in (all of them when flushing)."""
         for frame in sorted(state.pending):
             pose = state.poses.pop(frame, None)
@@ -163,13 +167,13 @@ class TrackerNode:
         for frame in [f for f in state.poses if state.pending and f < min(state.pending)]:
             del state.poses[frame]
 
-    def keep_other(self, state: StreamState, source: str, message: codecs.Detections) -> None:
+    def keep_other(self, state: TrackedStream, source: str, message: codecs.Detections) -> None:
         frames = state.other_sources.setdefault(source, {})
         frames[message.header.frame] = message
         for frame in sorted(frames)[:-OTHER_SOURCE_FRAMES]:
             del frames[frame]
 
-    def announce_source(self, state: StreamState, frame: int, stamp_ns: int) -> None:
+    def announce_source(self, state: TrackedStream, frame: int, stamp_ns: int) -> None:
         message = control.SourceSwitch(
             self.node.header(control.SourceSwitch, state.name, frame, stamp_ns),
             detector=state.source,
@@ -178,7 +182,7 @@ class TrackerNode:
         self.node.publish(control.source_key(state.name, self.node.name), message)
         state.announce_previous = None
 
-    def ego_matrix(self, state: StreamState, pose: codecs.EgoPose | None) -> np.ndarray | None:
+    def ego_matrix(self, state: TrackedStream, pose: codecs.EgoPose | None) -> np.ndarray | None:
         """The pose to compensate this frame with. Default mode: through the stream's EgoPoseChain
         (unreliable poses bridged at constant velocity); reference mode: valid poses only."""
         if pose is None:
@@ -200,12 +204,12 @@ class TrackerNode:
                     else "no compensation",
                 )
         if not pose.valid:
-            self.node.extra["unreliable_poses"] = self.node.extra.get("unreliable_poses", 0) + 1
+            self.node.count("unreliable_poses")
         if self.config.mode == "default":
             return state.ego_chain(pose.matrix, pose.valid)
         return pose.matrix if pose.valid else None
 
-    def track(self, state: StreamState, dets: codecs.Detections, pose: codecs.EgoPose | None) -> None:
+    def track(self, state: TrackedStream, dets: codecs.Detections, pose: codecs.EgoPose | None) -> None:
         matrix = self.ego_matrix(state, pose)
         if state.tracker is None:
             body = pose.body_from_ego if pose is not None else None
@@ -215,7 +219,7 @@ class TrackerNode:
         per_category = split_by_class(dets, self.categories)
         ignored = len(dets.classes) - sum(len(d) for d in per_category.values())
         if ignored:
-            self.node.extra["ignored_detections"] = self.node.extra.get("ignored_detections", 0) + ignored
+            self.node.count("ignored_detections", ignored)
         outputs = state.tracker.update(per_category, matrix)
         state.frames_tracked += 1
         h = dets.header
@@ -227,7 +231,7 @@ class TrackerNode:
         )
         self.node.publish(bus.tracks_key(h.stream), tracks)
 
-    def end_stream(self, state: StreamState, eos: codecs.EndOfStream) -> None:
+    def end_stream(self, state: TrackedStream, eos: codecs.EndOfStream) -> None:
         """The upstream ends its streams in the order of `eos.streams`: this end also ends the
         streams before it whose own end we missed (e.g. while we were restarted)."""
         self.process_ready(state, flush=True)
@@ -235,13 +239,13 @@ class TrackerNode:
         stream = eos.header.stream
         if eos.frames > state.frames_tracked:  # frames published while we were not there
             missed = eos.frames - state.frames_tracked
-            self.node.extra["frames_missed"] = self.node.extra.get("frames_missed", 0) + missed
+            self.node.count("frames_missed", missed)
             log.warning("stream %s: %d of its %d frames were never received", stream, missed, eos.frames)
         self.expected_streams = set(eos.streams)
         for earlier in eos.streams[: eos.streams.index(stream)] if stream in eos.streams else []:
             if earlier not in self.streams or not self.streams[earlier].ended:
                 log.warning("stream %s: its end of stream never arrived; ended by the end of %s", earlier, stream)
-                self.streams.setdefault(earlier, StreamState(earlier)).ended = True
+                self.streams.setdefault(earlier, TrackedStream(earlier)).ended = True
         self.node.publish(
             bus.eos_key(stream, self.node.name),
             codecs.EndOfStream(
@@ -274,45 +278,11 @@ def warm_up(configs: list[TrackerConfig]) -> None:
 
 def run(config: TrackerNodeConfig) -> int:
     node = bus.BusNode(config.name, config.endpoint, announce=False)
-    try:
-        tracker = TrackerNode(config, node)
-        tracker.subscribe()
-        warm_up(tracker.configs)
-        gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
-        node.announce()
-        log.info(
-            "tracking %s (%s mode, ego %s) from detections/%s; ids from %d",
-            ", ".join(tracker.categories),
-            config.mode,
-            config.ego,
-            config.detector,
-            tracker.first_id,
-        )
-        while not tracker.done():
-            received = node.receive(timeout=1.0)
-            if received is not None:
-                tracker.handle(received.message, received.key)
-        log.info(
-            "all %d stream(s) ended; %d tracks messages published",
-            len(tracker.expected_streams),
-            node.published.get(codecs.Tracks.SCHEMA, 0),
-        )
-    finally:
-        node.close()
-    return 0
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = TrackerNodeConfig()
-    p.add_argument(
-        "--detector", default=d.detector, help=f"detection source to track at the start (default: {d.detector})"
+    log.info(
+        "tracking %s (%s mode, ego %s) from detections/%s", config.categories, config.mode, config.ego, config.detector
     )
-    p.add_argument("--categories", default=d.categories, help=f"comma-separated (default: {d.categories})")
-    p.add_argument("--mode", default=d.mode, choices=["default", "reference"], help="tracker mode (default: default)")
-    p.add_argument("--ego", default=d.ego, help="pose source for ego-motion compensation, or none (default: none)")
-    p.add_argument("--eos-from", default=d.eos_from, help=f"node whose end-of-stream ends ours (default: {d.eos_from})")
-    bus.add_node_arguments(p, d.name, d.endpoint)
+    return bus.run_node(node, TrackerNode(config, node))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return bus.node_main("tracker", __doc__, add_arguments, lambda args: run(TrackerNodeConfig(**vars(args))), argv)
+    return bus.node_main("tracker", __doc__, TrackerNodeConfig, run, argv)

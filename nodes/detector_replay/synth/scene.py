@@ -38,8 +38,6 @@ from nodes.detector_replay.synth.motion import (
 )
 from nodes.detector_replay.synth.road import Road, RoadSegment, arc
 
-ACTOR_TYPES = ("Car", "Van", "Pedestrian", "Cyclist")
-
 # KITTI-like mean size (l, w, h) and spread per type, metres
 TYPE_SIZES = {
     "Car": ((4.2, 1.75, 1.55), (0.35, 0.08, 0.07)),

@@ -1,0 +1,24 @@
+"""The evaluator node's settings: its command-line options and launch-file keys (pipeline/config.py)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pipeline.config import NodeSettings, setting
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvaluatorNodeConfig(NodeSettings):
+    name: str = setting("evaluator", "node name on the bus")
+    categories: str = setting("Car,Pedestrian,Cyclist", "comma-separated categories to evaluate")
+    iou: str = setting("3d", "IoU kind", choices=("3d", "2d"))
+    threshold: float | None = setting(None, "IoU threshold (none: 0.25 in 3D, 0.5 in 2D)")
+    mode: str = setting("default", "evaluation mode", choices=("default", "reference"))
+    period: float = setting(1.0, "seconds between running metrics messages")
+    tracks_from: str = setting("tracker", "node publishing the tracks and their end of stream")
+    eos_from: str = setting("detector_replay", "node publishing the ground truth and its end of stream")
+    end_timeout: float = setting(5.0, "seconds to wait for the tracker's end of stream after the replay's")
+    inbox: int = setting(4096, "messages buffered before zenoh delivery (and so the publishers) wait for us")
+
+
+CONFIG = EvaluatorNodeConfig

@@ -1,0 +1,20 @@
+"""The tracker node's settings: its command-line options and launch-file keys (pipeline/config.py)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pipeline.config import NodeSettings, setting
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackerNodeConfig(NodeSettings):
+    name: str = setting("tracker", "node name on the bus")
+    detector: str = setting("pointrcnn", "detection source to track at the start (mot/*/detections/<source>)")
+    categories: str = setting("Car,Pedestrian,Cyclist", "comma-separated categories to track")
+    mode: str = setting("default", "tracker mode", choices=("default", "reference"))
+    ego: str = setting("none", "pose source to compensate ego motion with (mot/*/pose/<source>), or none")
+    eos_from: str = setting("detector_replay", "node whose end-of-stream messages end our streams")
+
+
+CONFIG = TrackerNodeConfig
