@@ -19,7 +19,7 @@ from pipeline import bus, codecs
 from pipeline import config as settings
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
-from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
+from pipeline.launcher import LaunchConfig, Launcher, NodeSpec, replicate
 
 REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION = "detector_replay", "tracker", "evaluator", "recorder", "ego_motion"
 LIDAR_EGO = "kiss-icp"  # the pose source the ego_motion node computes from DIR/velodyne/ in the run
@@ -44,6 +44,7 @@ class RunOptions:
     endpoint: str = "auto"
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
+    tracker_shards: tuple[str, ...] = ()  # several trackers, replica i tracking the streams tracker_shards[i] selects
 
     @classmethod
     def for_dataset(
@@ -102,18 +103,24 @@ def launch_config(o: RunOptions) -> LaunchConfig:
     ego_motion node's, whose poses it waits for); the evaluator takes the tracker's tracks. A
     node's args are the settings that differ from its defaults plus the wiring, written out."""
     tracker = replace(o.tracker, eos_from=EGO_MOTION if o.ego_motion else REPLAY)
-    consumers = [tracker] + [c for c in (o.evaluator, o.ego_motion) if c is not None]
-    replay = replace(o.replay, wait_for=",".join(c.name for c in consumers + ([o.recorder] if o.recorder else [])))
+    trackers = _spec(tracker, "tracker", o.max_restarts, "ego", "eos_from")
+    trackers = (
+        replicate(trackers, len(o.tracker_shards), list(o.tracker_shards), "tracker")
+        if o.tracker_shards
+        else [trackers]
+    )
+    consumers = [t.name for t in trackers] + [c.name for c in (o.evaluator, o.ego_motion) if c is not None]
+    replay = replace(o.replay, wait_for=",".join(consumers + ([o.recorder.name] if o.recorder else [])))
     specs = []
     if o.recorder is not None:  # it stops once the replay's consumers have left
-        recorder = replace(o.recorder, until_gone=",".join(c.name for c in consumers))
+        recorder = replace(o.recorder, until_gone=",".join(consumers))
         specs.append(_spec(recorder, "recorder", 0, "until_gone"))
     if o.evaluator is not None:
-        evaluator = replace(o.evaluator, tracks_from=tracker.name, eos_from=replay.name)
+        evaluator = replace(o.evaluator, tracks_from=",".join(t.name for t in trackers), eos_from=replay.name)
         if o.ego_motion is not None:  # the tracker trails the odometry
             evaluator = replace(evaluator, end_timeout=LIDAR_END_TIMEOUT)
         specs.append(_spec(evaluator, "evaluator", o.max_restarts, "tracks_from", "eos_from"))
-    specs.append(_spec(tracker, "tracker", o.max_restarts, "ego", "eos_from"))
+    specs += trackers
     if (
         o.ego_motion is not None
     ):  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump

@@ -42,6 +42,9 @@ FLUSH_PREFIX = "mot/@flush"  # queried (nobody answers) to know the hub routed a
 RUN_STREAM = "@all"  # header.stream of run-wide messages (health, metrics)
 HEALTH_PERIOD_S = 1.0
 RESTARTS_ENV = "MOT3D_RESTARTS"  # set by the launcher: how many times this node was restarted
+BUS_CONFIG_ENV = (
+    "MOT3D_BUS_CONFIG"  # set by the launcher: JSON {zenoh config key: value} (TLS, lease; pipeline/hosts.py)
+)
 
 log = logging.getLogger("mot3d.bus")
 
@@ -85,7 +88,8 @@ def _zenoh():
     return zenoh
 
 
-def _config(mode: str, endpoint: str):
+def _config(mode: str, endpoint: str, extra: dict | None = None):
+    """`extra`: more zenoh config entries (key path -> value), after those of $MOT3D_BUS_CONFIG."""
     zenoh = _zenoh()
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
@@ -95,16 +99,18 @@ def _config(mode: str, endpoint: str):
         config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     else:
         config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    for key, value in {**json.loads(os.environ.get(BUS_CONFIG_ENV) or "{}"), **(extra or {})}.items():
+        config.insert_json5(key, json.dumps(value))
     return config
 
 
-def open_hub(endpoint: str = DEFAULT_ENDPOINT):
+def open_hub(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
     """The router session every node connects to. Listening when this returns."""
-    return _zenoh().open(_config("router", endpoint))
+    return _zenoh().open(_config("router", endpoint, extra))
 
 
-def open_client(endpoint: str = DEFAULT_ENDPOINT):
-    return _zenoh().open(_config("client", endpoint))
+def open_client(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
+    return _zenoh().open(_config("client", endpoint, extra))
 
 
 def free_endpoint() -> str:

@@ -27,9 +27,18 @@ from typing import Any
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
-def setting(default: Any = MISSING, help: str = "", *, choices: tuple | None = None, metavar: str | None = None):
-    """A config field with its help text (and allowed values); no default = a required option."""
-    metadata = {"help": help, "choices": choices, "metavar": metavar}
+def setting(
+    default: Any = MISSING,
+    help: str = "",
+    *,
+    choices: tuple | None = None,
+    metavar: str | None = None,
+    node_list: bool = False,
+):
+    """A config field with its help text (and allowed values); no default = a required option.
+    `node_list`: a comma-separated list of node names (in a launch file, a replicated node's name
+    there stands for all its replicas)."""
+    metadata = {"help": help, "choices": choices, "metavar": "NODES" if node_list else metavar, "node_list": node_list}
     if isinstance(default, (list, dict, set)):
         raise TypeError("settings are immutable: use a tuple or a comma-separated string")
     return field(default=default, metadata=metadata)
@@ -175,6 +184,11 @@ def _convert(option: _Option, value: Any, where: str) -> Any:
     if choices and converted not in choices:
         raise ValueError(f"{where}: must be one of {', '.join(map(str, choices))}, found {value!r}")
     return converted
+
+
+def node_list_keys(cls: type) -> dict[str, Any]:
+    """The settings of `cls` that list node names (declared with `node_list=True`), with their defaults."""
+    return {o.key: _default(o) for o in _options(cls) if o.field.metadata.get("node_list")}
 
 
 def changed(config) -> dict[str, Any]:

@@ -20,6 +20,7 @@ more often than it may be restarted; the exit code is non-zero in the last two c
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -27,13 +28,14 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from pipeline import bus
+from pipeline import bus, roles
 from pipeline import config as settings
 from pipeline.errors import InputError
+from pipeline.hosts import HostsConfig, HostWatch
 
 
 @dataclass
@@ -42,6 +44,8 @@ class NodeSpec:
     node: str
     args: dict[str, Any] = field(default_factory=dict)
     max_restarts: int = 2
+    host: str | None = None  # with the launch file's `hosts`: the host it runs on
+    access: dict[str, list[str]] | None = None  # its keys (roles.Access fields), for the access control
 
     def command(self, endpoint: str) -> list[str]:
         cmd = (
@@ -58,11 +62,20 @@ class LaunchConfig:
     endpoint: str = bus.DEFAULT_ENDPOINT
     log_dir: str | None = None
     shutdown_timeout_s: float = 5.0
+    hosts: HostsConfig = field(default_factory=HostsConfig)
 
     def to_dict(self) -> dict:
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "nodes"}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("nodes", "hosts")}
         out["nodes"] = [{f.name: getattr(n, f.name) for f in fields(n)} for n in self.nodes]
+        if self.hosts.hosts:
+            out.update(hosts=self.hosts.hosts, port=self.hosts.port, lease_s=self.hosts.lease_s)
+            if self.hosts.certs:
+                out["security"] = {"certs": self.hosts.certs}
         return out
+
+    def nodes_of(self, host: str | None) -> list[NodeSpec]:
+        """The nodes one host runs (all of them without `hosts`)."""
+        return [n for n in self.nodes if host is None or n.host == host]
 
 
 def load_launch_file(path: str | os.PathLike, node_settings: Callable[[str], type] | None = None) -> LaunchConfig:
@@ -89,25 +102,43 @@ def parse_launch_config(
 ) -> LaunchConfig:
     if not isinstance(raw, dict):
         raise InputError("a launch file is a mapping with a 'nodes' list", path)
-    _check_keys(raw, {f.name for f in fields(LaunchConfig)}, path, "launch file")
+    _check_keys(raw, {f.name for f in fields(LaunchConfig)} | HOST_KEYS, path, "launch file")
+    try:
+        hosts = HostsConfig.parse({k: v for k, v in raw.items() if k in HOST_KEYS}, "launch file")
+    except ValueError as exc:
+        raise InputError(str(exc), path) from None
     if not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
         raise InputError("'nodes' must be a non-empty list", path)
-    nodes = []
+    nodes: list[NodeSpec] = []
+    replicated: dict[str, list[str]] = {}  # name -> its replicas' names
     for i, entry in enumerate(raw["nodes"]):
         where = f"nodes[{i}]"
         if not isinstance(entry, dict) or "node" not in entry:
             raise InputError(f"{where} must be a mapping with at least 'node'", path)
-        _check_keys(entry, {f.name for f in fields(NodeSpec)}, path, where)
+        _check_keys(entry, {f.name for f in fields(NodeSpec)} | REPLICA_KEYS, path, where)
         if not isinstance(entry.get("args", {}), dict):
             raise InputError(f"{where}.args must be a mapping of option -> value", path)
-        nodes.append(
-            NodeSpec(
-                name=str(entry.get("name", entry["node"])),
-                node=str(entry["node"]),
-                args=dict(entry.get("args") or {}),
-                max_restarts=int(entry.get("max_restarts", 2)),
-            )
+        spec = NodeSpec(
+            name=str(entry.get("name", entry["node"])),
+            node=str(entry["node"]),
+            args=dict(entry.get("args") or {}),
+            max_restarts=int(entry.get("max_restarts", 2)),
+            host=None if entry.get("host") is None else str(entry["host"]),
+            access=entry.get("access"),
         )
+        if hosts.hosts and spec.host not in hosts.hosts:
+            raise InputError(f"{where} ({spec.name}): 'host' must be one of {', '.join(hosts.hosts)}", path)
+        if not hosts.hosts and spec.host is not None:
+            raise InputError(f"{where} ({spec.name}): 'host' needs the launch file's 'hosts'", path)
+        try:
+            specs = replicate(spec, entry.get("replicas"), entry.get("shards"), where)
+        except ValueError as exc:
+            raise InputError(str(exc), path) from None
+        if "replicas" in entry:
+            replicated[spec.name] = [s.name for s in specs]
+        nodes += specs
+    if node_settings is not None:
+        expand_replica_names(nodes, replicated, node_settings)
     names = [n.name for n in nodes]
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
@@ -124,9 +155,20 @@ def parse_launch_config(
     for i, spec in enumerate(nodes):
         if node_settings is not None and not spec.node.endswith(".py"):
             try:
-                settings.from_mapping(
+                config = settings.from_mapping(
                     node_settings(spec.node), spec.args, f"nodes[{i}] ({spec.name}, a {spec.node}) args"
                 )
+            except ValueError as exc:
+                raise InputError(str(exc), path) from None
+            if hosts.secure and spec.access is None:
+                access = roles.access_of(spec.node, replace(config, name=spec.name))
+                spec.access = None if access is None else {k: list(v) for k, v in asdict(access).items() if v}
+        if hosts.secure:
+            where = f"nodes[{i}] ({spec.name}).access"
+            if spec.access is None:
+                raise InputError(f"{where}: under 'security' a program node must list its keys (roles.Access)", path)
+            try:
+                roles.Access.from_mapping(spec.access, where)
             except ValueError as exc:
                 raise InputError(str(exc), path) from None
     return LaunchConfig(
@@ -134,7 +176,51 @@ def parse_launch_config(
         endpoint=str(raw.get("endpoint", bus.DEFAULT_ENDPOINT)),
         log_dir=raw.get("log_dir"),
         shutdown_timeout_s=float(raw.get("shutdown_timeout_s", 5.0)),
+        hosts=hosts,
     )
+
+
+HOST_KEYS = {"hosts", "port", "lease_s", "security"}  # pipeline/hosts.py
+REPLICA_KEYS = {"replicas", "shards"}
+
+
+def replicate(spec: NodeSpec, replicas, shards, where: str) -> list[NodeSpec]:
+    """A node entry with `replicas: N` and `shards: [S0, ..., S(N-1)]` is N nodes `<name>_<i>`,
+    replica i with `streams: Si` (its key-expression chunks, e.g. "0000,0002" or "*"): trackers
+    that split the streams of a run. Without `replicas`, the node itself."""
+    if replicas is None and shards is None:
+        return [spec]
+    if not isinstance(replicas, int) or isinstance(replicas, bool) or replicas < 1:
+        raise ValueError(f"{where} ({spec.name}): 'replicas' must be a positive integer")
+    if not isinstance(shards, list) or len(shards) != replicas or not all(isinstance(s, (str, list)) for s in shards):
+        raise ValueError(
+            f"{where} ({spec.name}): 'shards' must list the streams of each of the {replicas} replica(s) "
+            '(key-expression chunks, e.g. "0000,0002")'
+        )
+    if "streams" in spec.args:
+        raise ValueError(f"{where} ({spec.name}): a replicated node's 'streams' come from 'shards', not args")
+    return [
+        replace(
+            spec,
+            name=f"{spec.name}_{i}",
+            args={**spec.args, "streams": ",".join(map(str, s)) if isinstance(s, list) else s},
+        )
+        for i, s in enumerate(shards)
+    ]
+
+
+def expand_replica_names(
+    nodes: list[NodeSpec], replicas: dict[str, list[str]], node_settings: Callable[[str], type]
+) -> None:
+    """In settings that list node names (`node_list`: wait_for, tracks_from, until_gone), the name
+    of a replicated node stands for all its replicas (`replicas`: name -> their names)."""
+    for spec in nodes:
+        if spec.node.endswith(".py"):
+            continue
+        for key, default in settings.node_list_keys(node_settings(spec.node)).items():
+            listed = roles.names(spec.args.get(key, default) or "")
+            if any(name in replicas for name in listed):
+                spec.args[key] = ",".join(n for name in listed for n in replicas.get(name, [name]))
 
 
 def _check_keys(mapping: dict, allowed: set, path: str, where: str) -> None:
@@ -174,12 +260,20 @@ class ChildState:
 
 
 class Launcher:
-    def __init__(self, config: LaunchConfig, hub=None, echo: bool = True):
+    def __init__(self, config: LaunchConfig, hub=None, echo: bool = True, host: str | None = None):
+        """`host`: with the launch file's `hosts`, the host to run (its router and nodes)."""
+        if config.hosts.hosts and host not in config.hosts.hosts:
+            raise InputError(f"this launch file runs on hosts {', '.join(config.hosts.hosts)}: say which (--host NAME)")
         self.config = config
-        self.endpoint = bus.free_endpoint() if config.endpoint == "auto" else config.endpoint
+        self.host = host
+        if host is not None:
+            self.endpoint = config.hosts.endpoint(host)
+        else:
+            self.endpoint = bus.free_endpoint() if config.endpoint == "auto" else config.endpoint
         self.hub = hub
         self.echo = echo
-        self.children = {spec.name: ChildState(spec) for spec in config.nodes}
+        self.children = {spec.name: ChildState(spec) for spec in config.nodes_of(host)}
+        self.host_watch: HostWatch | None = None
         self.events: list[str] = []  # what happened, in order (also printed)
         self._log_files = {}
         self._pumps: list[threading.Thread] = []
@@ -190,6 +284,8 @@ class Launcher:
     # -- children --------------------------------------------------------------------------
     def _start(self, child: ChildState) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1", **{bus.RESTARTS_ENV: str(child.restarts)})
+        if self.host is not None:  # its router's TLS and lease settings
+            env[bus.BUS_CONFIG_ENV] = json.dumps(self.config.hosts.client_settings(child.spec.name))
         child.process = subprocess.Popen(
             child.spec.command(self.endpoint),
             stdout=subprocess.PIPE,
@@ -228,13 +324,24 @@ class Launcher:
         self.events.append(text)
         self._emit("launcher", text)
 
+    def open_hub(self):
+        """This launch's router: on loopback, or (with `hosts`) this host's, connected to the others."""
+        if self.host is None:
+            return bus.open_hub(self.endpoint)
+        clients = {
+            n.name: roles.Access.from_mapping(n.access, n.name) for n in self.config.nodes_of(self.host) if n.access
+        }
+        return bus.open_hub(self.endpoint, self.config.hosts.router_settings(self.host, clients))
+
     # -- running ---------------------------------------------------------------------------
     def run(self) -> int:
         """Start everything and supervise until the end; return the exit code."""
         own_hub = self.hub is None
         if own_hub:
-            self.hub = bus.open_hub(self.endpoint)
+            self.hub = self.open_hub()
         self._event(f"hub listening on {self.endpoint}")
+        if self.host is not None:
+            self.host_watch = HostWatch(self.hub, self.host, list(self.config.hosts.hosts), self._event)
         try:
             for child in self.children.values():
                 self._start(child)
@@ -247,6 +354,10 @@ class Launcher:
             return 130
         finally:
             self.shutdown()
+            if self.host_watch is not None:
+                self.host_watch.close()
+                if self.host_watch.lost:
+                    self._event(f"hosts lost during the run: {', '.join(self.host_watch.lost)}")
             if own_hub:
                 self.hub.close()
             for pump in self._pumps:

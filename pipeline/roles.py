@@ -67,6 +67,12 @@ def names(value: str) -> list[str]:
     return [v.strip() for v in str(value).split(",") if v.strip()]
 
 
+def selects(selectors: str, stream: str) -> bool:
+    """Whether the comma-separated key-expression chunks `selectors` select the stream `stream`."""
+    key_expr = bus._zenoh().KeyExpr
+    return any(key_expr(f"mot/{s}").includes(key_expr(f"mot/{stream}")) for s in names(selectors))
+
+
 def common(name: str) -> Access:
     health = f"{bus.HEALTH_PREFIX}/{name}"
     return Access(

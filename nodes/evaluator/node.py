@@ -1,7 +1,7 @@
 """evaluator: the incremental KITTI 3D MOT evaluation (nodes/evaluator/engine.py) over the bus.
 
 Subscribes to mot/*/groundtruth (from the replay), mot/*/tracks and the tracker's end of
-stream (mot/*/eos/<tracks_from>), plus the replay's end of stream (mot/*/eos/<eos_from>) as a
+stream (mot/*/eos/<tracks_from>; --tracks-from may name several trackers that split the streams), plus the replay's end of stream (mot/*/eos/<eos_from>) as a
 fallback. Frame f of a stream is evaluated once its ground truth is in and either its tracks
 arrived or the tracker has moved past it (a later frame's tracks or its end of stream arrived):
 frames the tracker never answered are evaluated without tracks and counted in
@@ -35,7 +35,7 @@ from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.objects import Objects
 from nodes.evaluator.report import json_ready
 from nodes.evaluator.settings import EvaluatorNodeConfig
-from pipeline import bus, codecs, control
+from pipeline import bus, codecs, control, roles
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
 
@@ -113,13 +113,15 @@ class EvaluatorNode(bus.NodeLogic):
         self.source_frames: dict[str, dict[str, int]] = {}  # source -> stream -> frames evaluated
         self.source_without_tracks: dict[str, dict[str, int]] = {}
         self.receive_timeout = min(config.period, 0.25)
+        self.trackers = roles.names(config.tracks_from)  # several when trackers split the streams
 
     def subscribe(self) -> None:
         self.node.subscribe("mot/*/groundtruth", codecs.GroundTruth)
         self.node.subscribe("mot/*/tracks", codecs.Tracks)
-        self.node.subscribe(f"mot/*/eos/{self.config.tracks_from}", codecs.EndOfStream)
-        self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
-        self.node.subscribe(control.source_key("*", self.config.tracks_from), control.SourceSwitch)
+        for tracker in self.trackers:  # the keys of roles.evaluator
+            self.node.subscribe(bus.eos_key("*", tracker), codecs.EndOfStream)
+            self.node.subscribe(control.source_key("*", tracker), control.SourceSwitch)
+        self.node.subscribe(bus.eos_key("*", self.config.eos_from), codecs.EndOfStream)
 
     def stream(self, name: str) -> EvaluatedStream:
         if name not in self.streams:
@@ -143,7 +145,7 @@ class EvaluatorNode(bus.NodeLogic):
         elif isinstance(message, codecs.EndOfStream):
             state.frames = message.frames
             self.expected_streams = list(message.streams)
-            if message.header.source == self.config.tracks_from:
+            if message.header.source in self.trackers:
                 state.tracker_ended = True
             elif state.replay_ended_at is None:
                 state.replay_ended_at = time.monotonic()

@@ -15,7 +15,9 @@ class EvaluatorNodeConfig(NodeSettings):
     threshold: float | None = setting(None, "IoU threshold (none: 0.25 in 3D, 0.5 in 2D)")
     mode: str = setting("default", "evaluation mode", choices=("default", "reference"))
     period: float = setting(1.0, "seconds between running metrics messages")
-    tracks_from: str = setting("tracker", "node publishing the tracks and their end of stream")
+    tracks_from: str = setting(
+        "tracker", "comma-separated nodes publishing the tracks and their end of stream", node_list=True
+    )
     eos_from: str = setting("detector_replay", "node publishing the ground truth and its end of stream")
     end_timeout: float = setting(5.0, "seconds to wait for the tracker's end of stream after the replay's")
     inbox: int = setting(4096, "messages buffered before zenoh delivery (and so the publishers) wait for us")

@@ -21,7 +21,7 @@ class RecorderConfig(NodeSettings):
     flush_interval: float = setting(0.1, "seconds between flushes of the chunk in progress")
     inbox_size: int = setting(128, "messages per subscription waiting to be written before delivery blocks")
     until_gone: str = setting(
-        "", "comma-separated node names: stop once they were all seen and then all left the bus", metavar="NODES"
+        "", "comma-separated node names: stop once they were all seen and then all left the bus", node_list=True
     )
     linger: float = setting(1.0, "seconds all of --until-gone must stay away before the recorder stops")
 

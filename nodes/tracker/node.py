@@ -10,7 +10,9 @@ mot/@control/<name> (pipeline/control.py): the switch takes effect at the next f
 by a mot3d.source_switch message on mot/<stream>/source/<name> (also sent at each stream's first
 frame). The last frames of the other sources are kept so the switch needs no extra frame. When the
 upstream node (--eos-from) ends a stream, it forwards the end on mot/<stream>/eos/<name>; it
-exits once every stream the upstream announced has ended. A restarted tracker (the launcher
+exits once every stream the upstream announced has ended. With --streams (key-expression chunks,
+default `*`) it tracks only the streams they select: several trackers split a run's streams, each
+stream keeping its id and its tracks. A restarted tracker (the launcher
 sets MOT3D_RESTARTS) starts its ids at 1 + restarts * 1,000,000 so ids stay unique per stream.
 """
 
@@ -28,7 +30,7 @@ from nodes.tracker.core import FrameDetections, StreamTracker, TrackerConfig
 from nodes.tracker.ego import EgoPoseChain
 from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
 from nodes.tracker.settings import TrackerNodeConfig
-from pipeline import bus, codecs, control
+from pipeline import bus, codecs, control, roles
 from pipeline.formats.dataset import parse_categories
 
 log = logging.getLogger("mot3d.tracker")
@@ -71,11 +73,12 @@ class TrackerNode(bus.NodeLogic):
         self._requests_lock = threading.Lock()
 
     def subscribe(self) -> None:
-        self.node.subscribe("mot/*/detections/*", codecs.Detections)
+        for streams in roles.names(self.config.streams):  # the keys of roles.tracker, per stream selector
+            self.node.subscribe(bus.detections_key(streams, "*"), codecs.Detections)
+            if self.config.ego != "none":
+                self.node.subscribe(bus.pose_key(streams, self.config.ego), codecs.EgoPose)
+            self.node.subscribe(bus.eos_key(streams, self.config.eos_from), codecs.EndOfStream)
         self._control = self.node.session.declare_queryable(control.control_key(self.node.name), self.on_control)
-        if self.config.ego != "none":
-            self.node.subscribe(f"mot/*/pose/{self.config.ego}", codecs.EgoPose)
-        self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
         warm_up(self.configs)
         gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
         log.info("ids from %d", self.first_id)
@@ -241,8 +244,9 @@ class TrackerNode(bus.NodeLogic):
             missed = eos.frames - state.frames_tracked
             self.node.count("frames_missed", missed)
             log.warning("stream %s: %d of its %d frames were never received", stream, missed, eos.frames)
-        self.expected_streams = set(eos.streams)
-        for earlier in eos.streams[: eos.streams.index(stream)] if stream in eos.streams else []:
+        ours = [s for s in eos.streams if roles.selects(self.config.streams, s)]  # a shard ends its own streams
+        self.expected_streams = set(ours)
+        for earlier in ours[: ours.index(stream)] if stream in ours else []:
             if earlier not in self.streams or not self.streams[earlier].ended:
                 log.warning("stream %s: its end of stream never arrived; ended by the end of %s", earlier, stream)
                 self.streams.setdefault(earlier, TrackedStream(earlier)).ended = True

@@ -15,6 +15,11 @@ class TrackerNodeConfig(NodeSettings):
     mode: str = setting("default", "tracker mode", choices=("default", "reference"))
     ego: str = setting("none", "pose source to compensate ego motion with (mot/*/pose/<source>), or none")
     eos_from: str = setting("detector_replay", "node whose end-of-stream messages end our streams")
+    streams: str = setting(
+        "*",
+        "comma-separated key-expression chunks selecting the streams to track (mot/<chunk>/...): trackers with "
+        "disjoint selectors split a run's streams (a launch file's `replicas` + `shards`)",
+    )
 
 
 CONFIG = TrackerNodeConfig
