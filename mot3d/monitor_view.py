@@ -70,11 +70,16 @@ class MonitorState:
     def on_metrics(self, message: codecs.Metrics, label: str | None = None, now: float | None = None) -> None:
         """`label`: the metrics key after mot/@metrics/ (default: the evaluator's name)."""
         label = label or message.header.source
+        held = self.metrics.get(label)
+        if held is not None and held.header.stamp_ns > message.header.stamp_ns:
+            return  # a cached value answering our history query after a newer message
         self.metrics[label] = message
         self.metrics_at[label] = time.monotonic() if now is None else now
 
     def on_health(self, message: codecs.Health, now: float | None = None) -> None:
         status = self.nodes.setdefault(message.node, NodeStatus())
+        if status.health is not None and status.health.header.stamp_ns > message.header.stamp_ns:
+            return  # an older cached value
         status.health = message
         status.health_at = time.monotonic() if now is None else now
 

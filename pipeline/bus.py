@@ -95,6 +95,8 @@ def _config(mode: str, endpoint: str, extra: dict | None = None):
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("transport/shared_memory/enabled", "false")  # see the module docstring
+    # timestamps order the latest-value caches (zenoh.ext's AdvancedPublisher needs them)
+    config.insert_json5("timestamping/enabled", json.dumps({"router": True, "peer": True, "client": True}))
     if mode == "router":
         config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     else:
@@ -122,6 +124,22 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+def _zenoh_ext():
+    _zenoh()
+    import zenoh.ext
+
+    return zenoh.ext
+
+
+def latest_subscriber(session, key_expr: str, callback):
+    """A subscriber that also gets, at once, the last message of every latest-value publisher
+    (`Publisher(latest=True)`) already publishing on `key_expr`: a late joiner's view."""
+    ext = _zenoh_ext()
+    return ext.declare_advanced_subscriber(
+        session, key_expr, callback, history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
+    )
+
+
 def delivery_options(reliable: bool) -> dict:
     """declare_publisher options: RELIABLE + BLOCK (lossless) or BEST_EFFORT + DROP."""
     zenoh = _zenoh()
@@ -131,12 +149,20 @@ def delivery_options(reliable: bool) -> dict:
 
 
 class Publisher:
-    """Publishes messages of one type on one key; stamps the per-publisher sequence number."""
+    """Publishes messages of one type on one key; stamps the per-publisher sequence number.
+    `latest=True` keeps the last message in a cache (zenoh.ext's AdvancedPublisher) that answers
+    subscribers joining later (`latest_subscriber`): the monitor shows health and metrics at once."""
 
-    def __init__(self, session, key: str, reliable: bool):
+    def __init__(self, session, key: str, reliable: bool, latest: bool = False):
         self.key = key
         self.seq = 0
-        self._publisher = session.declare_publisher(key, **delivery_options(reliable))
+        if latest:
+            ext = _zenoh_ext()
+            self._publisher = ext.declare_advanced_publisher(
+                session, key, cache=ext.CacheConfig(1), publisher_detection=True, **delivery_options(reliable)
+            )
+        else:
+            self._publisher = session.declare_publisher(key, **delivery_options(reliable))
 
     def put(self, message: codecs.Message) -> bytes:
         message.header = replace(message.header, seq=self.seq)
@@ -179,7 +205,7 @@ class BusNode:
         self._publishers: dict[str, Publisher] = {}
         self._subscribers = []
         self._next_health = 0.0
-        self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True)
+        self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True, latest=True)
         self._token = None
         if announce:
             self.announce()
@@ -209,10 +235,10 @@ class BusNode:
             frame_id or cls.FRAME_ID or "none",
         )
 
-    def publish(self, key: str, message: codecs.Message, reliable: bool = True) -> None:
+    def publish(self, key: str, message: codecs.Message, reliable: bool = True, latest: bool = False) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publishers[key] = Publisher(self.session, key, reliable)
+            publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest)
         publisher.put(message)
         self.published[message.SCHEMA] = self.published.get(message.SCHEMA, 0) + 1
 

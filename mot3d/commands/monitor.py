@@ -3,7 +3,10 @@ per class, frames/s and end-to-end latency per stream, node liveness and health 
 
 The monitor only listens: its callbacks queue what arrives and never block, so it cannot slow
 the pipeline down. Liveness comes from the nodes' liveliness tokens, which the hub withdraws the
-moment a node's connection drops, so a node that dies is shown DEAD at the next refresh.
+moment a node's connection drops, so a node that dies is shown DEAD at the next refresh (a node
+on another host: when its host's link lease expires, `lease_s` of the launch file). A monitor that
+joins a running pipeline shows it at once: liveliness comes with its history, and metrics and
+health from the publishers' caches of their last message (`bus.latest_subscriber`).
 """
 
 from __future__ import annotations
@@ -46,12 +49,15 @@ class BusFeed:
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         events = self.events
         tracks_key = bus.tracks_key(stream or "*")
+        # metrics and health with history: the publishers' caches give their latest values at once
         self._subscribers = [
-            session.declare_subscriber(
-                f"{bus.METRICS_PREFIX}/**", lambda s: events.put(("metrics", s.payload.to_bytes(), str(s.key_expr)))
+            bus.latest_subscriber(
+                session,
+                f"{bus.METRICS_PREFIX}/**",
+                lambda s: events.put(("metrics", s.payload.to_bytes(), str(s.key_expr))),
             ),
-            session.declare_subscriber(
-                f"{bus.HEALTH_PREFIX}/*", lambda s: events.put(("health", s.payload.to_bytes()))
+            bus.latest_subscriber(
+                session, f"{bus.HEALTH_PREFIX}/*", lambda s: events.put(("health", s.payload.to_bytes()))
             ),
             session.declare_subscriber(
                 tracks_key, lambda s: events.put(("tracks", s.payload.to_bytes(), time.time_ns()))

@@ -246,7 +246,7 @@ class EvaluatorNode(bus.NodeLogic):
             frames_without_tracks={s.name: s.without_tracks for s in self.streams.values()},
             classes=json_ready(evaluation),
         )
-        self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}", message)
+        self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}", message, latest=True)  # late joiners see it
         for source, engine in self.source_engines.items():
             per_source = codecs.Metrics(
                 header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1),
@@ -257,7 +257,7 @@ class EvaluatorNode(bus.NodeLogic):
                 frames_without_tracks=dict(self.source_without_tracks.get(source, {})),
                 classes=json_ready(engine.metrics()),
             )
-            self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source)
+            self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source, latest=True)
         self.node.extra["frames_without_tracks"] = sum(s.without_tracks for s in self.streams.values())
         self._next_metrics = time.monotonic() + self.config.period
 
