@@ -214,6 +214,12 @@ class Collector:
                 out[h.node].append(h)
         return dict(out)
 
+    def streams(self) -> list[str]:
+        """The streams of the run: those the final metrics evaluated, and those with tracks."""
+        final = next((m for m in reversed(self.metrics()) if m.final), None)
+        names = set(final.frames_evaluated) if final else set()
+        return sorted(names | {t.header.stream for t in self.tracks()})
+
     def write(self, out: Path, seqs: list[str], categories: list[str]) -> dict:
         """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns a summary."""
         tracks = self.tracks()

@@ -113,11 +113,15 @@ def client_rules(subject: str, a: Access) -> list[dict]:
     asked = tuple(k for key in LATEST_FAMILIES for k in (key, f"{key}/@adv/**")) if a.latest else ()
     return [
         _rule(f"{subject}:publish", ("put", "delete"), ("ingress",), a.publishes),
+        # a publisher is told of the subscriptions matching its keys (zenoh drops puts nobody reads), which
+        # may be broader than its keys (the recorder's mot/**): any subscription may be announced to it
+        _rule(f"{subject}:readers", ("declare_subscriber",), ("egress",), ALL_KEYS if a.publishes else ()),
         _rule(f"{subject}:subscribe", ("declare_subscriber",), ("ingress",), a.subscribes),
         _rule(f"{subject}:delivered", ("put", "delete"), ("egress",), a.subscribes),
         _rule(f"{subject}:queryable", ("declare_queryable", "reply"), ("ingress",), a.queryables),
         _rule(f"{subject}:asked", ("query",), ("egress",), a.queryables),
         _rule(f"{subject}:query", ("query",), ("ingress",), a.queries),
+        _rule(f"{subject}:answerers", ("declare_queryable",), ("egress",), ALL_KEYS if a.queries else ()),
         _rule(f"{subject}:answered", ("reply",), ("egress",), a.queries),
         _rule(f"{subject}:token", ("liveliness_token",), ("ingress",), a.liveliness),
         _rule(

@@ -35,6 +35,14 @@ def add_parser(sub) -> None:
         help="with --once: seconds to wait for the hub and then for a snapshot (default: 10)",
     )
     p.add_argument("--endpoint", default="", help="hub endpoint (default: tcp/127.0.0.1:7447)")
+    p.add_argument(
+        "--launch",
+        default=None,
+        metavar="FILE",
+        help="with --host: join the router of that host of a launch file with 'hosts' (with its 'security': "
+        "as the client 'monitor', with the monitor's certificate)",
+    )
+    p.add_argument("--host", default=None, help="with --launch: the host whose router to join")
     p.set_defaults(func=run)
 
 
@@ -102,18 +110,33 @@ class BusFeed:
             sub.undeclare()
 
 
-def connect(endpoint: str, timeout: float):
+def connect(endpoint: str, timeout: float, extra: dict | None = None):
     """A client session, retrying while the hub is not up yet (the monitor may start first)."""
     from pipeline import bus
 
     deadline = time.monotonic() + timeout
     while True:
         try:
-            return bus.open_client(endpoint)
+            return bus.open_client(endpoint, extra)
         except Exception as exc:  # zenoh.ZError: nobody listens on the endpoint yet
             if time.monotonic() > deadline:
                 raise ConnectionError(f"no hub at {endpoint} within {timeout:.0f} s ({exc})") from None
             time.sleep(0.2)
+
+
+def launch_host_endpoint(launch_file: str | None, host: str | None) -> tuple[str, dict]:
+    """(endpoint, client settings) of the monitor on `host` of a launch file with hosts."""
+    from mot3d.node_settings import settings_of
+    from pipeline.errors import InputError
+    from pipeline.launcher import load_launch_file
+    from pipeline.roles import MONITOR
+
+    if not launch_file or not host:
+        raise InputError("--launch FILE and --host NAME go together")
+    hosts = load_launch_file(launch_file, settings_of).hosts
+    if host not in hosts.hosts:
+        raise InputError(f"no host '{host}' (hosts: {', '.join(hosts.hosts) or 'none'})", launch_file)
+    return hosts.endpoint(host), hosts.client_settings(MONITOR)
 
 
 def run(args) -> int:
@@ -123,9 +146,11 @@ def run(args) -> int:
     from mot3d.monitor_view import MonitorState, render
     from pipeline import bus
 
-    endpoint = args.endpoint or bus.DEFAULT_ENDPOINT
+    endpoint, extra = args.endpoint or bus.DEFAULT_ENDPOINT, None
+    if args.launch or args.host:
+        endpoint, extra = launch_host_endpoint(args.launch, args.host)
     try:
-        session = connect(endpoint, args.timeout if args.once else float("inf"))
+        session = connect(endpoint, args.timeout if args.once else float("inf"), extra)
     except ConnectionError as exc:
         print(f"mot3d monitor: error: {exc}", file=sys.stderr)
         return 1
