@@ -214,6 +214,17 @@ class Collector:
                 out[h.node].append(h)
         return dict(out)
 
+    def tracks_latency_ms(self) -> dict[str, float]:
+        """p50 / p99 / max of tracks receive time (here) minus their stamp (the detections' publish time)."""
+        import numpy as np
+
+        from pipeline.mcap_io import peek_header
+
+        values = [(t - peek_header(p)["stamp_ns"]) / 1e6 for t, _, p in self.received["tracks"]]
+        if not values:
+            return {}
+        return {"p50": float(np.median(values)), "p99": float(np.percentile(values, 99)), "max": float(max(values))}
+
     def streams(self) -> list[str]:
         """The streams of the run: those the final metrics evaluated, and those with tracks."""
         final = next((m for m in reversed(self.metrics()) if m.final), None)

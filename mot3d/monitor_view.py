@@ -137,6 +137,7 @@ class MonitorState:
                 "rejected": sum(h.rejected.values()) if h else 0,
                 "gaps": sum(h.gaps.values()) if h else 0,
                 "health_age_s": now - status.health_at if h else None,
+                "input_missing_s": h.extra.get("input_missing_s") if h else None,
             }
         return out
 
@@ -211,11 +212,14 @@ def render(snapshot: dict):
     )
     for name, n in snapshot["nodes"].items():
         alive = "[green]alive[/green]" if n["alive"] else "[bold red]DEAD[/bold red]"
-        bad = n["dropped"] or n["rejected"] or n["gaps"]
+        bad = n["dropped"] or n["rejected"] or n["gaps"] or n.get("input_missing_s")
+        state = n["state"] or "-"
+        if n.get("input_missing_s"):
+            state = f"[bold red]NO INPUT {n['input_missing_s']:.0f} s[/bold red]"
         nodes.add_row(
             name,
             alive,
-            n["state"] or "-",
+            state,
             str(n["pid"] or "-"),
             _count(n["restarts"]),
             "-" if n["uptime_s"] is None else f"{n['uptime_s']:.1f}",

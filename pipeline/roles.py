@@ -101,6 +101,7 @@ def tracker(s) -> Access:
         if s.ego != "none":
             subscribes.append(bus.pose_key(streams, s.ego))
         publishes += [bus.tracks_key(streams), source_key(streams, s.name), bus.eos_key(streams, s.name)]
+    subscribes.append(f"{bus.HEALTH_PREFIX}/{s.eos_from}")  # pipeline/watch.py: what it published
     return Access(publishes=tuple(publishes), subscribes=tuple(subscribes), queryables=(control_key(s.name),))
 
 
@@ -110,6 +111,7 @@ def evaluator(s) -> Access:
     subscribes = [bus.groundtruth_key("*"), bus.tracks_key("*"), bus.eos_key("*", s.eos_from)]
     for tracker_name in names(s.tracks_from):
         subscribes += [bus.eos_key("*", tracker_name), source_key("*", tracker_name)]
+        subscribes.append(f"{bus.HEALTH_PREFIX}/{tracker_name}")  # pipeline/watch.py
     metrics = (f"{bus.METRICS_PREFIX}/{s.name}", f"{bus.METRICS_PREFIX}/{s.name}/*")
     return Access(publishes=metrics, latest=metrics, subscribes=tuple(subscribes))
 

@@ -100,6 +100,7 @@ def test_state_snapshot_and_view():
         "rejected": 1,
         "gaps": 0,
         "health_age_s": 1.0,
+        "input_missing_s": None,
     }
     state.on_alive("tracker", False)
     text = text_of(render(state.snapshot(now=1.0)))

@@ -3,10 +3,17 @@ Each benchmark is a module of `mot3d.benchmarks` with `add_arguments(parser)` an
 
 from __future__ import annotations
 
-from mot3d.benchmarks import ego, record, streaming, track
+from mot3d.benchmarks import ego, hosts, record, streaming, track
 from mot3d.benchmarks import eval as eval_benchmark
 
-BENCHMARKS = {"track": track, "eval": eval_benchmark, "pipeline": streaming, "ego": ego, "record": record}
+BENCHMARKS = {
+    "track": track,
+    "eval": eval_benchmark,
+    "pipeline": streaming,
+    "ego": ego,
+    "record": record,
+    "hosts": hosts,
+}
 
 
 def add_parser(sub) -> None:

@@ -50,6 +50,7 @@ def run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     summary = collector.write(out, collector.streams(), [])
+    summary["tracks_latency_ms"] = collector.tracks_latency_ms()
     lost = launcher.host_watch.lost if launcher.host_watch is not None else []
     summary["launcher"] = {"exit_code": code, "events": launcher.events, "hosts_lost": lost}
     (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")

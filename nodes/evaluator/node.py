@@ -38,6 +38,7 @@ from nodes.evaluator.settings import EvaluatorNodeConfig
 from pipeline import bus, codecs, control, roles
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
+from pipeline.watch import InputWatch
 
 log = logging.getLogger("mot3d.evaluator")
 
@@ -122,6 +123,7 @@ class EvaluatorNode(bus.NodeLogic):
             self.node.subscribe(bus.eos_key("*", tracker), codecs.EndOfStream)
             self.node.subscribe(control.source_key("*", tracker), control.SourceSwitch)
         self.node.subscribe(bus.eos_key("*", self.config.eos_from), codecs.EndOfStream)
+        self.input_watch = InputWatch(self.node, codecs.Tracks.SCHEMA, self.trackers, self.config.input_timeout)
 
     def stream(self, name: str) -> EvaluatedStream:
         if name not in self.streams:
@@ -225,8 +227,10 @@ class EvaluatorNode(bus.NodeLogic):
                 self.advance(state)
         if time.monotonic() >= self._next_metrics:
             self.publish_metrics(final=False)
+        self.input_watch.check()
 
     def finish(self) -> None:
+        self.input_watch.close()
         self.publish_metrics(final=True)
         log.info(
             "final metrics published: %d stream(s), %d frames, %d without tracks",

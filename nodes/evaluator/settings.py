@@ -20,6 +20,9 @@ class EvaluatorNodeConfig(NodeSettings):
     )
     eos_from: str = setting("detector_replay", "node publishing the ground truth and its end of stream")
     end_timeout: float = setting(5.0, "seconds to wait for the tracker's end of stream after the replay's")
+    input_timeout: float = setting(
+        5.0, "s the trackers may publish tracks that never arrive before we warn (pipeline/watch.py)"
+    )
     inbox: int = setting(4096, "messages buffered before zenoh delivery (and so the publishers) wait for us")
 
 

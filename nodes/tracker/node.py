@@ -32,6 +32,7 @@ from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
 from nodes.tracker.settings import TrackerNodeConfig
 from pipeline import bus, codecs, control, roles
 from pipeline.formats.dataset import parse_categories
+from pipeline.watch import InputWatch
 
 log = logging.getLogger("mot3d.tracker")
 IDS_PER_RESTART = 1_000_000
@@ -79,6 +80,9 @@ class TrackerNode(bus.NodeLogic):
                 self.node.subscribe(bus.pose_key(streams, self.config.ego), codecs.EgoPose)
             self.node.subscribe(bus.eos_key(streams, self.config.eos_from), codecs.EndOfStream)
         self._control = self.node.session.declare_queryable(control.control_key(self.node.name), self.on_control)
+        self.input_watch = InputWatch(
+            self.node, codecs.Detections.SCHEMA, [self.config.eos_from], self.config.input_timeout
+        )
         warm_up(self.configs)
         gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
         log.info("ids from %d", self.first_id)
@@ -88,7 +92,11 @@ class TrackerNode(bus.NodeLogic):
             s in self.streams and self.streams[s].ended for s in self.expected_streams
         )
 
+    def tick(self) -> None:
+        self.input_watch.check()
+
     def finish(self) -> None:
+        self.input_watch.close()
         log.info(
             "all %d stream(s) ended; %d tracks messages published",
             len(self.expected_streams),

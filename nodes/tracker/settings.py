@@ -15,6 +15,9 @@ class TrackerNodeConfig(NodeSettings):
     mode: str = setting("default", "tracker mode", choices=("default", "reference"))
     ego: str = setting("none", "pose source to compensate ego motion with (mot/*/pose/<source>), or none")
     eos_from: str = setting("detector_replay", "node whose end-of-stream messages end our streams")
+    input_timeout: float = setting(
+        5.0, "s the --eos-from node may publish detections that never arrive before we warn (pipeline/watch.py)"
+    )
     streams: str = setting(
         "*",
         "comma-separated key-expression chunks selecting the streams to track (mot/<chunk>/...): trackers with "
