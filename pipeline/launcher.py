@@ -163,7 +163,7 @@ def parse_launch_config(
             if hosts.secure and spec.access is None:
                 access = roles.access_of(spec.node, replace(config, name=spec.name))
                 spec.access = None if access is None else {k: list(v) for k, v in asdict(access).items() if v}
-        if hosts.secure:
+        if hosts.secure and (spec.access is not None or spec.node.endswith(".py")):
             where = f"nodes[{i}] ({spec.name}).access"
             if spec.access is None:
                 raise InputError(f"{where}: under 'security' a program node must list its keys (roles.Access)", path)
@@ -328,6 +328,9 @@ class Launcher:
         """This launch's router: on loopback, or (with `hosts`) this host's, connected to the others."""
         if self.host is None:
             return bus.open_hub(self.endpoint)
+        missing = [n.name for n in self.config.nodes_of(self.host) if n.access is None and self.config.hosts.secure]
+        if missing:  # the launch file was loaded without the nodes' settings, which give their keys
+            raise InputError(f"no keys known for the access control of {', '.join(missing)}")
         clients = {
             n.name: roles.Access.from_mapping(n.access, n.name) for n in self.config.nodes_of(self.host) if n.access
         }

@@ -15,6 +15,7 @@ import yaml
 
 from mot3d.cli import main as mot3d
 from mot3d.dataset_run import RunOptions, run_dataset, tracks_text
+from mot3d.node_settings import settings_of
 from pipeline.errors import InputError
 from pipeline.launcher import load_launch_file
 
@@ -32,6 +33,17 @@ def test_the_example_launch_files_are_valid():
     for name in ("kitti_train.yaml", "kitti_ego_orbslam3.yaml"):
         assert [n.node for n in files[name].nodes] == ["evaluator", "tracker", "detector_replay"]
     assert files["kitti_ego_orbslam3.yaml"].nodes[1].args["ego"] == "orbslam3"
+    three = load_launch_file(REPO / "launch" / "three_hosts.yaml", settings_of)
+    assert three.hosts.hosts == {"lidar": "10.231.0.1", "perception": "10.231.0.2", "logging": "10.231.0.3"}
+    assert {n.name: n.host for n in three.nodes} == {
+        "recorder": "logging",
+        "evaluator": "logging",
+        "tracker": "perception",
+        "detector_replay": "lidar",
+    }
+    tracker = next(n for n in three.nodes if n.name == "tracker")
+    assert "mot/*/detections/*" in tracker.access["subscribes"] and "mot/*/tracks" in tracker.access["publishes"]
+    assert not any("detections" in key for key in tracker.access["publishes"])
 
 
 @pytest.mark.parametrize(
