@@ -49,7 +49,8 @@ def test_each_router_allows_its_clients_only_their_keys(tmp_path):
         "mot/@health/tracker",
         "mot/@health/tracker/@adv/**",
     }
-    assert allowed(tracker, "liveliness_token", "ingress") == {"mot/@alive/tracker"}
+    cache = {"mot/@health/tracker", "mot/@health/tracker/@adv/**"}  # zenoh.ext's cache announces itself
+    assert allowed(tracker, "liveliness_token", "ingress") == {"mot/@alive/tracker"} | cache
     monitor = rules_of(acl, "client:monitor")
     assert allowed(monitor, "put", "ingress") == set() and allowed(monitor, "declare_queryable", "ingress") == set()
     assert settings["transport/link/tls/enable_mtls"] is True
