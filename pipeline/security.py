@@ -52,14 +52,6 @@ ALL_KEYS = (
     "mot/@flush/**",
     "mot/@hosts/**",
 )
-CACHE_MESSAGES = (
-    "query",
-    "reply",
-    "declare_queryable",
-    "liveliness_token",
-    "liveliness_query",
-    "declare_liveliness_subscriber",
-)
 
 
 def certificate_paths(directory: str | Path, name: str) -> tuple[Path, Path]:
@@ -108,7 +100,8 @@ def access_control(clients: dict[str, Access], routers: list[str]) -> dict:
 
 
 def client_rules(subject: str, a: Access) -> list[dict]:
-    cached = tuple(k for key in a.latest + a.reads_latest for k in (key, f"{key}/@adv/**"))
+    cache = tuple(k for key in a.latest for k in (key, f"{key}/@adv/**"))
+    history = tuple(k for key in a.reads_latest for k in (key, f"{key}/@adv/**"))
     # a cache is asked with the late joiner's key expression, which a rule must include
     asked = tuple(k for key in LATEST_FAMILIES for k in (key, f"{key}/@adv/**")) if a.latest else ()
     return [
@@ -131,8 +124,14 @@ def client_rules(subject: str, a: Access) -> list[dict]:
             a.watches,
         ),
         _rule(f"{subject}:watched", ("liveliness_token", "reply"), ("egress",), a.watches),
-        _rule(f"{subject}:cache", CACHE_MESSAGES, ("ingress", "egress"), cached),
-        _rule(f"{subject}:cache-asked", ("query",), ("egress",), asked),
+        # zenoh.ext's cache of its latest-value keys: it announces itself and answers queries
+        _rule(f"{subject}:cache", ("declare_queryable", "reply", "liveliness_token"), ("ingress",), cache),
+        _rule(f"{subject}:cache-asked", ("query",), ("egress",), cache + asked),
+        # a late joiner: finds the caches and queries them
+        _rule(
+            f"{subject}:history", ("query", "liveliness_query", "declare_liveliness_subscriber"), ("ingress",), history
+        ),
+        _rule(f"{subject}:history-answered", ("reply", "liveliness_token"), ("egress",), history),
     ]
 
 

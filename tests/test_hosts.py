@@ -35,6 +35,7 @@ def test_three_hosts_with_mutual_tls_and_access_control_equal_one_host(kitti_roo
         "tracks equal the single-host run",
         "final metrics equal the single-host run",
         "tracker certificate cannot inject detections",
+        "the monitor sees health across hosts through the access control",
         "frozen host shown dead within the lease",
         "the run's summary names the lost host",
     ], lines

@@ -71,7 +71,8 @@ def inject(endpoint: str, certs: str, name: str, stream: str, n: int, wait_for: 
 
 
 def watch(endpoint: str, certs: str, seconds: float) -> None:
-    """As the monitor, print {"t": unix time, "alive": [...]} whenever the set of live nodes changes."""
+    """As the monitor, print {"t": unix time, "alive": [...], "health": [...]} whenever the nodes it
+    sees alive, or with a health message, change."""
     from mot3d.commands.monitor import BusFeed, connect
     from mot3d.monitor_view import MonitorState
 
@@ -86,9 +87,10 @@ def watch(endpoint: str, certs: str, seconds: float) -> None:
         while time.monotonic() < deadline:
             feed.pump(state, 0.02)
             alive = sorted(n for n, s in state.nodes.items() if s.alive)
-            if alive != shown:
-                shown = alive
-                print(json.dumps({"t": time.time(), "alive": alive}), flush=True)
+            health = sorted(n for n, s in state.nodes.items() if s.health is not None)
+            if (alive, health) != shown:
+                shown = (alive, health)
+                print(json.dumps({"t": time.time(), "alive": alive, "health": health}), flush=True)
     finally:
         feed.close()
         session.close()

@@ -231,14 +231,23 @@ def _liveness(result: HostsRun, ns, work: Path, data: str, seqs: list[str], rate
     ]
     watcher = subprocess.Popen(ns.command("logging", watch_argv), cwd=REPO, stdout=subprocess.PIPE, text=True)
     try:
-        alive_at = _watch_until(watcher, lambda alive: "tracker" in alive and "evaluator" in alive, 90)
+        alive_at = _watch_until(watcher, lambda event: {"tracker", "evaluator"} <= set(event["alive"]), 90)
         if alive_at is None:
             result.check("frozen host shown dead within the lease", False, "the tracker never showed alive", echo)
             return
+        health_at = _watch_until(watcher, lambda event: {"tracker", "evaluator"} <= set(event["health"]), 3)
+        result.check(
+            "the monitor sees health across hosts through the access control",
+            health_at is not None,
+            "tracker (perception) and evaluator (logging) health shown on the logging host"
+            if health_at
+            else "no health",
+            echo,
+        )
         time.sleep(0.5)
         frozen = time.time()
         signal_namespace(ns.names["perception"], signal.SIGSTOP)
-        dead_at = _watch_until(watcher, lambda alive: "tracker" not in alive, lease + 10)
+        dead_at = _watch_until(watcher, lambda event: "tracker" not in event["alive"], lease + 10)
         took = None if dead_at is None else dead_at - frozen
         result.timings["dead_after_s"] = -1.0 if took is None else took
         result.check(
@@ -268,9 +277,12 @@ def _liveness(result: HostsRun, ns, work: Path, data: str, seqs: list[str], rate
 
 
 def _watch_until(watcher: subprocess.Popen, condition, timeout: float) -> float | None:
-    """Unix time of the first watch line whose live nodes meet `condition` (None after `timeout`)."""
+    """Unix time of the first watch line that meets `condition` (None after `timeout`)."""
     import selectors
 
+    last = getattr(watcher, "last_event", None)  # the state it showed last may already meet it
+    if last is not None and condition(last):
+        return time.time()
     selector = selectors.DefaultSelector()
     selector.register(watcher.stdout, selectors.EVENT_READ)
     deadline = time.monotonic() + timeout
@@ -281,7 +293,8 @@ def _watch_until(watcher: subprocess.Popen, condition, timeout: float) -> float 
         if not line:
             return None
         event = json.loads(line)
-        if "alive" in event and condition(set(event["alive"])):
+        watcher.last_event = event if "alive" in event else None
+        if "alive" in event and condition(event):
             return event["t"]
     return None
 
