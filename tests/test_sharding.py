@@ -1,8 +1,11 @@
 """Trackers sharded by stream: replicas of a tracker split a run's streams (a key-expression
-chunk list each), streams keep their ids and their tracks are byte-identical to one tracker's;
+chunk list each), streams keep their ids and their tracks are byte-identical to one tracker's
+(also with the streams replayed concurrently, --interleave);
 the launch file's `replicas` + `shards` and the expansion of a replicated node's name."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import pytest
 import yaml
@@ -31,7 +34,9 @@ def test_two_tracker_replicas_on_eight_streams_give_one_trackers_tracks(kitti_ro
     single = run_dataset(RunOptions.for_dataset(str(data), names, evaluate=False), echo=False)
     assert single.exit_code == 0
     shards = (",".join(names[0::2]), ",".join(names[1::2]))  # interleaved: each replica gets every train sequence
-    sharded = run_dataset(RunOptions.for_dataset(str(data), names, evaluate=False, tracker_shards=shards), echo=False)
+    options = RunOptions.for_dataset(str(data), names, evaluate=False, tracker_shards=shards)
+    options = replace(options, replay=replace(options.replay, interleave=True))  # and the 8 streams concurrent
+    sharded = run_dataset(options, echo=False)
     assert sharded.exit_code == 0
     one, two = per_stream_tracks(single), per_stream_tracks(sharded)
     assert sorted(one) == names and sorted(two) == names

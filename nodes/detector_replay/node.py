@@ -5,7 +5,9 @@ Per frame of each sequence (stream = sequence name), in this order: ground truth
 LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point times and the
 calibration's ego <- velodyne extrinsic), and the detections of every
 requested category (mot/<s>/detections/<detector>). After a sequence's last frame it publishes
-its end (mot/<s>/eos/<node name>). Before the first frame it waits for the nodes named in
+its end (mot/<s>/eos/<node name>); with --interleave, frame f of every sequence goes out together
+(concurrent streams: a fleet), the end-of-stream list then ordered by length, the order the
+streams end in. Before the first frame it waits for the nodes named in
 --wait-for, so nothing is published before they listen. With --rate 0 it goes as fast as the
 slowest reliable subscriber lets it.
 """
@@ -101,6 +103,8 @@ class Replay(bus.NodeLogic):
         self.node = node
         self.sequences = sequences
         self.streams = [frames.seq for frames in sequences]
+        if config.interleave:  # streams end in this order (shortest first): consumers rely on it
+            self.streams = [f.seq for f in sorted(sequences, key=lambda f: f.n_frames)]
         self.wait_for = [n for n in config.wait_for.split(",") if n]
         self.published = 0  # sequences published so far
         self.linger_until: float | None = None
@@ -112,7 +116,11 @@ class Replay(bus.NodeLogic):
             log.info("nodes up: %s", ", ".join(self.wait_for))
 
     def tick(self) -> None:
-        if self.published < len(self.sequences):
+        if self.config.interleave and self.published < len(self.sequences):
+            self.publish_interleaved()
+            self.published = len(self.sequences)
+            self.linger_until = time.monotonic() + self.config.linger_timeout
+        elif self.published < len(self.sequences):
             self.publish_sequence(self.sequences[self.published], self.streams)
             self.published += 1
             self.linger_until = time.monotonic() + self.config.linger_timeout
@@ -134,57 +142,84 @@ class Replay(bus.NodeLogic):
         return False
 
     def publish_sequence(self, frames: SequenceFrames, streams: list[str]) -> None:
-        node, cfg, seq = self.node, self.config, frames.seq
         start = time.monotonic()
         for f in range(frames.n_frames):
-            if cfg.rate > 0:
-                delay = start + f / cfg.rate - time.monotonic()
+            if self.config.rate > 0:
+                delay = start + f / self.config.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            stamp = time.time_ns()
-            node.publish(
-                bus.groundtruth_key(seq),
-                codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
-            )
-            if frames.poses is not None:
-                pose = codecs.EgoPose(
-                    node.header(codecs.EgoPose, seq, f, stamp),
-                    matrix=frames.poses.matrices[f],
-                    body_from_ego=frames.poses.body_from_ego,
-                )
-                node.publish(bus.pose_key(seq, cfg.poses), pose)
-            if frames.velodyne is not None:
-                path = frames.velodyne / f"{f:06d}.bin"
-                if path.is_file():
-                    points, times = read_scan(path)
-                    cloud = codecs.PointCloud(
-                        node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo
-                    )
-                    node.publish(bus.points_key(seq), cloud)
-            dets = frames.detections[f]
-            node.publish(
-                bus.detections_key(seq, cfg.detector),
-                codecs.Detections(
-                    node.header(codecs.Detections, seq, f, stamp),
-                    dets.boxes,
-                    dets.scores,
-                    dets.classes,
-                    bbox2d=dets.bbox2d,
-                    alpha=dets.alpha,
-                ),
-            )
-            node.maybe_publish_health()
-        node.publish(
-            bus.eos_key(seq, node.name),
-            codecs.EndOfStream(node.header(codecs.EndOfStream, seq, -1), frames=frames.n_frames, streams=streams),
-        )
+            self.publish_frame(frames, f)
+        self.publish_end(frames, streams)
         seconds = time.monotonic() - start
         log.info(
             "published sequence %s: %d frames in %.2f s (%.0f frames/s)",
-            seq,
+            frames.seq,
             frames.n_frames,
             seconds,
             frames.n_frames / seconds if seconds > 0 else float("inf"),
+        )
+
+    def publish_interleaved(self) -> None:
+        """--interleave: frame f of every sequence at time f / rate; each sequence's end after its last frame."""
+        start, rate = time.monotonic(), self.config.rate
+        by_name = {frames.seq: frames for frames in self.sequences}
+        for f in range(max(frames.n_frames for frames in self.sequences)):
+            if rate > 0:
+                delay = start + f / rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            for frames in self.sequences:
+                if f < frames.n_frames:
+                    self.publish_frame(frames, f)
+            for seq in self.streams:
+                if by_name[seq].n_frames == f + 1:
+                    self.publish_end(by_name[seq], self.streams)
+        seconds = time.monotonic() - start
+        log.info("published %d sequences interleaved in %.2f s", len(self.sequences), seconds)
+
+    def publish_frame(self, frames: SequenceFrames, f: int) -> None:
+        node, cfg, seq = self.node, self.config, frames.seq
+        stamp = time.time_ns()
+        node.publish(
+            bus.groundtruth_key(seq),
+            codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
+        )
+        if frames.poses is not None:
+            pose = codecs.EgoPose(
+                node.header(codecs.EgoPose, seq, f, stamp),
+                matrix=frames.poses.matrices[f],
+                body_from_ego=frames.poses.body_from_ego,
+            )
+            node.publish(bus.pose_key(seq, cfg.poses), pose)
+        if frames.velodyne is not None:
+            path = frames.velodyne / f"{f:06d}.bin"
+            if path.is_file():
+                points, times = read_scan(path)
+                cloud = codecs.PointCloud(
+                    node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo
+                )
+                node.publish(bus.points_key(seq), cloud)
+        dets = frames.detections[f]
+        node.publish(
+            bus.detections_key(seq, cfg.detector),
+            codecs.Detections(
+                node.header(codecs.Detections, seq, f, stamp),
+                dets.boxes,
+                dets.scores,
+                dets.classes,
+                bbox2d=dets.bbox2d,
+                alpha=dets.alpha,
+            ),
+        )
+        node.maybe_publish_health()
+
+    def publish_end(self, frames: SequenceFrames, streams: list[str]) -> None:
+        node = self.node
+        node.publish(
+            bus.eos_key(frames.seq, node.name),
+            codecs.EndOfStream(
+                node.header(codecs.EndOfStream, frames.seq, -1), frames=frames.n_frames, streams=streams
+            ),
         )
 
 

@@ -16,6 +16,10 @@ class DetectorReplayConfig(NodeSettings):
     seqs: str | None = setting(None, "comma-separated sequences (default: all in label_02/)")
     poses: str = setting("none", "pose source to publish on mot/<s>/pose/<source>", choices=("none", "orbslam3"))
     rate: float = setting(0.0, "frames per second; 0 = as fast as the reliable subscribers allow")
+    interleave: bool = setting(
+        False,
+        "publish frame f of every sequence together (concurrent streams, a fleet) instead of one sequence after another",
+    )
     wait_for: str = setting("", "comma-separated node names to wait for before the first frame", node_list=True)
     wait_timeout: float = setting(60.0, "seconds to wait for the --wait-for nodes")
     linger_timeout: float = setting(300.0, "seconds to wait, after the last frame, for the --wait-for nodes to finish")
