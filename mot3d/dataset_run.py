@@ -216,14 +216,17 @@ class Collector:
 
     def tracks_latency_ms(self) -> dict[str, float]:
         """p50 / p99 / max of tracks receive time (here) minus their stamp (the detections' publish time)."""
-        import numpy as np
+        return latency_stats([v for values in self.tracks_latencies().values() for v in values])
 
+    def tracks_latencies(self) -> dict[str, list[float]]:
+        """Per stream, each tracks message's receive time minus its stamp, in ms."""
         from pipeline.mcap_io import peek_header
 
-        values = [(t - peek_header(p)["stamp_ns"]) / 1e6 for t, _, p in self.received["tracks"]]
-        if not values:
-            return {}
-        return {"p50": float(np.median(values)), "p99": float(np.percentile(values, 99)), "max": float(max(values))}
+        out: dict[str, list[float]] = defaultdict(list)
+        for t, _, payload in self.received["tracks"]:
+            header = peek_header(payload)
+            out[header["stream"]].append((t - header["stamp_ns"]) / 1e6)
+        return dict(out)
 
     def streams(self) -> list[str]:
         """The streams of the run: those the final metrics evaluated, and those with tracks."""
@@ -256,6 +259,15 @@ class Collector:
             "gaps": {h.node: h.gaps for h in health if h.gaps},
             "rejected": {h.node: h.rejected for h in health if h.rejected},
         }
+
+
+def latency_stats(values: list[float]) -> dict[str, float]:
+    """p50 / p99 / max of latencies (empty without any)."""
+    import numpy as np
+
+    if not values:
+        return {}
+    return {"p50": float(np.median(values)), "p99": float(np.percentile(values, 99)), "max": float(max(values))}
 
 
 def tracks_text(frames: dict[int, codecs.Tracks]) -> str:

@@ -3,7 +3,7 @@ Each benchmark is a module of `mot3d.benchmarks` with `add_arguments(parser)` an
 
 from __future__ import annotations
 
-from mot3d.benchmarks import ego, hosts, record, streaming, track
+from mot3d.benchmarks import ego, fleet, hosts, record, streaming, track
 from mot3d.benchmarks import eval as eval_benchmark
 
 BENCHMARKS = {
@@ -13,6 +13,7 @@ BENCHMARKS = {
     "ego": ego,
     "record": record,
     "hosts": hosts,
+    "fleet": fleet,
 }
 
 

@@ -30,7 +30,7 @@ def run(args) -> int:
     import json
     from pathlib import Path
 
-    from mot3d.dataset_run import Collector
+    from mot3d.dataset_run import Collector, latency_stats
     from mot3d.node_settings import settings_of
     from pipeline.launcher import Launcher, load_launch_file
 
@@ -51,6 +51,7 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     summary = collector.write(out, collector.streams(), [])
     summary["tracks_latency_ms"] = collector.tracks_latency_ms()
+    summary["tracks_latency_ms_by_stream"] = {s: latency_stats(v) for s, v in collector.tracks_latencies().items()}
     lost = launcher.host_watch.lost if launcher.host_watch is not None else []
     summary["launcher"] = {"exit_code": code, "events": launcher.events, "hosts_lost": lost}
     (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
