@@ -34,6 +34,7 @@ def test_three_hosts_with_mutual_tls_and_access_control_equal_one_host(kitti_roo
         "three-host launch",
         "tracks equal the single-host run",
         "final metrics equal the single-host run",
+        "equal offline mot3d track / mot3d eval",
         "tracker certificate cannot inject detections",
         "the monitor sees health across hosts through the access control",
         "frozen host shown dead within the lease",

@@ -4,7 +4,8 @@ N streams are the train sequences replayed under distinct names (`s000`, `s001`,
 to reach N, cut to --frames frames: mot3d/stream_data.py), all at once (`detector_replay
 --interleave`): frame f of every stream at f / rate. Per stream, the latency of each frame is the
 tracks' receive time on the hub minus the detections' publish time; a configuration holds N when
-the worst stream's p99 stays under --target-ms. N grows through --streams until it fails.
+the worst stream's p99 stays under --target-ms (every stream, not the pooled frames: a fleet is
+as good as its worst vehicle; with --frames 100, a stream's p99 is about its second-worst frame). N grows through --streams until it fails.
 Configurations: `1` = one tracker, `2` = two tracker replicas splitting the streams (alternately),
 both on this machine's loopback; `hosts` = the same two replicas on two network-namespace hosts
 (replay + tracker_0 on the first, tracker_1 on the second; plain TCP, needs root). No evaluator
@@ -43,11 +44,11 @@ def shards(names: list[str], replicas: int) -> tuple[str, ...]:
     return tuple(",".join(names[i::replicas]) for i in range(replicas))
 
 
-def measure_local(data: Path, names: list[str], replicas: int, rate: float) -> dict[str, list[float]]:
-    """Per stream latencies (ms) of one run on loopback."""
+def measure_local(data: Path, names: list[str], replicas: int, rate: float) -> tuple[dict, dict]:
+    """(per stream, all frames) latency p50 / p99 / max in ms of one run on loopback."""
     from dataclasses import replace
 
-    from mot3d.dataset_run import RunOptions, run_dataset
+    from mot3d.dataset_run import RunOptions, latency_stats, run_dataset
 
     options = RunOptions.for_dataset(
         str(data), names, evaluate=False, rate=rate, tracker_shards=shards(names, replicas) if replicas > 1 else ()
@@ -56,11 +57,12 @@ def measure_local(data: Path, names: list[str], replicas: int, rate: float) -> d
     result = run_dataset(options, echo=False)
     if result.exit_code != 0:
         raise RuntimeError(f"the fleet run failed: {'; '.join(result.launcher.events[-3:])}")
-    return result.collector.tracks_latencies()
+    latencies = result.collector.tracks_latencies()
+    return {s: latency_stats(v) for s, v in latencies.items()}, result.collector.tracks_latency_ms()
 
 
-def measure_hosts(data: Path, names: list[str], rate: float, work: Path) -> dict[str, list[float]]:
-    """Per stream p50 / p99 (ms) with tracker_0 beside the replay and tracker_1 on a second namespace host."""
+def measure_hosts(data: Path, names: list[str], rate: float, work: Path) -> tuple[dict, dict]:
+    """As measure_local, with tracker_0 beside the replay and tracker_1 on a second namespace host."""
     import yaml
 
     from mot3d.netns import Namespaces
@@ -103,17 +105,15 @@ def measure_hosts(data: Path, names: list[str], rate: float, work: Path) -> dict
         second.wait(timeout=60)
         if first.returncode != 0:
             raise RuntimeError(f"the two-host fleet run failed: {first.stdout[-500:]}")
-    return json.loads((work / "out" / "run.json").read_text())["tracks_latency_ms_by_stream"]
+    summary = json.loads((work / "out" / "run.json").read_text())
+    return summary["tracks_latency_ms_by_stream"], summary["tracks_latency_ms"]
 
 
 def summary(per_stream: dict) -> tuple[float, float]:
     """(median of the streams' p50, worst stream's p99) in ms."""
     import numpy as np
 
-    from mot3d.dataset_run import latency_stats
-
-    stats = [v if isinstance(v, dict) else latency_stats(v) for v in per_stream.values()]
-    return float(np.median([s["p50"] for s in stats])), float(max(s["p99"] for s in stats))
+    return float(np.median([s["p50"] for s in per_stream.values()])), float(max(s["p99"] for s in per_stream.values()))
 
 
 def run(args) -> int:
@@ -143,14 +143,15 @@ def run(args) -> int:
                 renamed_dataset(data, folder, names, frames=args.frames)
             started = time.monotonic()
             if config == "hosts":
-                per_stream = measure_hosts(folder, list(names), args.rate, work / f"hosts_{n}")
+                per_stream, pooled = measure_hosts(folder, list(names), args.rate, work / f"hosts_{n}")
             else:
-                per_stream = measure_local(folder, list(names), int(config), args.rate)
+                per_stream, pooled = measure_local(folder, list(names), int(config), args.rate)
             p50, p99 = summary(per_stream)
             held = p99 < args.target_ms and len(per_stream) == n
             label = {"1": "1 tracker", "2": "2 replicas", "hosts": "2 replicas on 2 hosts"}[config]
             print(
-                f"  {label:22s} N={n:3d}: p50 {p50:7.2f} ms (median stream), p99 {p99:8.2f} ms (worst stream) "
+                f"  {label:22s} N={n:3d}: p50 {p50:7.2f} ms (median stream), p99 {p99:8.2f} ms (worst stream; "
+                f"{pooled['p99']:.2f} over all frames) "
                 f"{'holds' if held else 'FAILS'} < {args.target_ms:g} ms  [{time.monotonic() - started:.0f} s, "
                 f"load {os.getloadavg()[0]:.2f}]",
                 flush=True,

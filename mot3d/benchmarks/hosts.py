@@ -132,6 +132,7 @@ def run_hosts(data: str, seqs: list[str], out: Path, rate: float = 20.0, lease: 
         result.timings["three_hosts_s"] = time.monotonic() - started
         result.check("three-host launch", all(c == 0 for c in codes.values()), f"exit codes {codes}", echo)
         _compare(result, single, out, seqs, echo)
+        _compare_offline(result, data, seqs, out, work / "offline", echo)
         frames = _frames(data, seqs)
         received = _tracker_received(out / "health.json")
         result.check(
@@ -174,6 +175,33 @@ def _compare(result: HostsRun, single: Path, out: Path, seqs: list[str], echo) -
         "final metrics equal the single-host run",
         metrics is not None and metrics == _read(single / "metrics.json"),
         "metrics.json identical" if metrics else "no metrics.json",
+        echo,
+    )
+
+
+def _compare_offline(result: HostsRun, data: str, seqs: list[str], out: Path, offline: Path, echo) -> None:
+    """OUT/data_0 and OUT/metrics.json against `mot3d track` and `mot3d eval` run offline (ego none)."""
+    import contextlib
+    import io
+
+    from mot3d.cli import main as mot3d
+    from nodes.evaluator.offline import evaluate_kitti
+    from nodes.evaluator.report import json_ready
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = mot3d(["track", "--data", data, "--seqs", ",".join(seqs), "--out", str(offline)])
+    same = [s for s in seqs if _read(offline / "data_0" / f"{s}.txt") == _read(out / "data_0" / f"{s}.txt")]
+    metrics = None
+    if (out / "metrics.json").is_file():
+        from nodes.evaluator.config import EvalConfig
+
+        categories = ("car", "pedestrian", "cyclist")
+        evaluation = evaluate_kitti(data, offline / "data_0", seqs, categories, EvalConfig.from_mode("default"))
+        metrics = json.loads(json.dumps(json_ready(evaluation))) == json.loads((out / "metrics.json").read_text())
+    result.check(
+        "equal offline mot3d track / mot3d eval",
+        code == 0 and same == seqs and metrics,
+        f"tracks {len(same)} of {len(seqs)} sequences, metrics {'equal' if metrics else 'DIFFER'}",
         echo,
     )
 
