@@ -11,8 +11,15 @@ Launch file (YAML):
                                    # repository root, e.g. examples/noisy_detector.py) runs that program
         max_restarts: 2            # a node that exits non-zero is restarted this many times
         args: {categories: "Car,Pedestrian,Cyclist", mode: default}   # -> --categories ... --mode ...
+        replicas: 2                # optional: nodes tracker_0, tracker_1 ...
+        shards: ["0000,0002", "0003,0004"]   # ... replica i with --streams shards[i]; "tracker" in other
+                                   # nodes' node-list settings (wait_for, tracks_from) stands for all of them
+        host: perception           # with `hosts` (pipeline/hosts.py): the host it runs on
+        access: {publishes: [...]} # with `security`, for a program node: its keys (pipeline/roles.py)
+    hosts: {lidar: 10.231.0.1, perception: 10.231.0.2}   # optional, with port, lease_s, security: pipeline/hosts.py
 
 The hub (a Zenoh router session) lives in the launcher process; nodes connect to it as clients.
+With `hosts`, one launcher runs per host (`Launcher(config, host=NAME)`): that host's router and nodes.
 Each node's output lines are printed prefixed with its name. The launch ends when every node
 has exited by itself (nodes stop at the end of their streams), on Ctrl-C, or when a node failed
 more often than it may be restarted; the exit code is non-zero in the last two cases.
