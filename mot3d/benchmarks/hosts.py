@@ -188,7 +188,7 @@ def _compare_offline(result: HostsRun, data: str, seqs: list[str], out: Path, of
     from nodes.evaluator.offline import evaluate_kitti
     from nodes.evaluator.report import json_ready
 
-    with contextlib.redirect_stdout(io.StringIO()):
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         code = mot3d(["track", "--data", data, "--seqs", ",".join(seqs), "--out", str(offline)])
     same = [s for s in seqs if _read(offline / "data_0" / f"{s}.txt") == _read(out / "data_0" / f"{s}.txt")]
     metrics = None
