@@ -54,3 +54,22 @@ def test_bench_record_loses_nothing_with_point_clouds(kitti_root, tmp_path):
     assert done.returncode == 0, done.stdout + done.stderr
     # 144 frames: one point cloud and one detections message each
     assert "288 messages" in done.stdout and "messages lost or duplicated per run: 0;" in done.stdout, done.stdout
+
+
+@pytest.mark.pipeline
+def test_bench_fleet_measures_each_stream_and_the_largest_n(kitti_root, tmp_path):
+    argv = ["bench", "fleet", "--data", str(kitti_root), "--seqs", "0003,0017", "--streams", "2,3"]
+    argv += ["--frames", "10", "--rate", "20", "--configs", "1,2", "--target-ms", "10000", "--out", str(tmp_path)]
+    done = subprocess.run([sys.executable, "-m", "mot3d.cli", *argv], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.count("holds < 10000 ms") == 4, done.stdout  # N = 2, 3 with 1 tracker and with 2 replicas
+    assert "largest N with p99 < 10000 ms, 1: 3" in done.stdout and "largest N with p99 < 10000 ms, 2: 3" in done.stdout
+    assert sorted(p.name for p in (tmp_path / "data_3" / "label_02").iterdir()) == ["s000.txt", "s001.txt", "s002.txt"]
+
+
+def test_bench_hosts_without_root_skips_with_a_clear_message(monkeypatch, capsys):
+    from mot3d.cli import main as mot3d
+
+    monkeypatch.setattr("os.geteuid", lambda: 1000)
+    assert mot3d(["bench", "hosts", "--out", "unused"]) == 0
+    assert "mot3d bench hosts: skipped: needs root (network namespaces)" in capsys.readouterr().out
