@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from nodes.detector_replay.settings import DetectorReplayConfig
@@ -207,8 +207,8 @@ class Collector:
                 out[h.node].append(h)
         return dict(out)
 
-    def write(self, out: Path, seqs: list[str], categories: list[str]) -> dict:
-        """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns a summary."""
+    def write(self, out: Path, seqs: list[str]) -> RunSummary:
+        """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns the run's summary."""
         tracks = self.tracks()
         by_stream: dict[str, dict[int, codecs.Tracks]] = defaultdict(dict)
         for t in tracks:
@@ -223,15 +223,39 @@ class Collector:
         (out / "health.json").write_text(
             json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n"
         )
-        return {
-            "tracks_messages": len(tracks),
-            "metrics_messages": len(metrics),
-            "final_metrics": final is not None,
-            "frames_evaluated": final.frames_evaluated if final else None,
-            "frames_without_tracks": final.frames_without_tracks if final else None,
-            "gaps": {h.node: h.gaps for h in health if h.gaps},
-            "rejected": {h.node: h.rejected for h in health if h.rejected},
-        }
+        return RunSummary(
+            tracks_messages=len(tracks),
+            metrics_messages=len(metrics),
+            final_metrics=final is not None,
+            frames_evaluated=final.frames_evaluated if final else None,
+            frames_without_tracks=final.frames_without_tracks if final else None,
+            gaps={h.node: h.gaps for h in health if h.gaps},
+            rejected={h.node: h.rejected for h in health if h.rejected},
+        )
+
+
+@dataclass
+class LauncherSummary:
+    exit_code: int
+    events: list[str]  # what the launcher did, in order
+    restarts: dict[str, int]  # per node
+
+
+@dataclass
+class RunSummary:
+    """What OUT/run.json holds: counts of what arrived, and the launcher's account."""
+
+    tracks_messages: int
+    metrics_messages: int
+    final_metrics: bool
+    frames_evaluated: dict[str, int] | None  # per stream, from the final metrics
+    frames_without_tracks: dict[str, int] | None
+    gaps: dict[str, dict[str, int]]  # node -> key -> messages missing
+    rejected: dict[str, dict[str, int]]  # node -> reason -> payloads rejected
+    launcher: LauncherSummary | None = None
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2) + "\n"
 
 
 def tracks_text(frames: dict[int, codecs.Tracks]) -> str:

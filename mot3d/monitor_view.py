@@ -12,13 +12,59 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 from pipeline import codecs
 
 METRIC_FRACTIONS = ("MOTA", "MOTP", "sAMOTA", "AMOTA", "AMOTP")
 METRIC_COUNTS = ("IDS", "FRAG", "FP", "FN")
 RATE_WINDOW_S = 2.0  # frames/s and latency are over the tracks of the last RATE_WINDOW_S seconds
+
+
+@dataclass
+class MetricsView:
+    final: bool
+    iou: str
+    threshold: float
+    age_s: float  # since the message arrived
+    classes: dict[str, dict[str, float | int | None]]  # class -> METRIC_FRACTIONS + METRIC_COUNTS
+
+
+@dataclass
+class StreamView:
+    frames_evaluated: int | None
+    frames_without_tracks: int | None
+    tracks_seen: int
+    fps: float
+    latency_p50_ms: float | None
+    latency_max_ms: float | None
+
+
+@dataclass
+class NodeView:
+    alive: bool
+    state: str | None
+    pid: int | None
+    restarts: int | None
+    uptime_s: float | None
+    received: int
+    published: int
+    dropped: int
+    rejected: int
+    gaps: int
+    health_age_s: float | None
+
+
+@dataclass
+class MonitorSnapshot:
+    """What the monitor shows at one moment, by evaluator (metrics), stream and node."""
+
+    metrics: dict[str, MetricsView] = field(default_factory=dict)
+    streams: dict[str, StreamView] = field(default_factory=dict)
+    nodes: dict[str, NodeView] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
 
 
 @dataclass
@@ -95,44 +141,44 @@ class MonitorState:
         evaluated = any(sum(m.frames_evaluated.values()) > 0 for label, m in self.metrics.items() if "/" not in label)
         return evaluated and all(s.health is not None for s in self.nodes.values() if s.alive)
 
-    def snapshot(self, now: float | None = None) -> dict:
-        """Everything the view shows, as plain data (what `--once --json` prints)."""
+    def snapshot(self, now: float | None = None) -> MonitorSnapshot:
+        """Everything the view shows (`--once --json` prints it as JSON)."""
         now = time.monotonic() if now is None else now
-        out = {"metrics": {}, "streams": {}, "nodes": {}}
+        out = MonitorSnapshot()
         for source, m in sorted(self.metrics.items()):
-            out["metrics"][source] = {
-                "final": m.final,
-                "iou": m.iou,
-                "threshold": m.threshold,
-                "age_s": now - self.metrics_at[source],
-                "classes": {c: {k: v.get(k) for k in METRIC_FRACTIONS + METRIC_COUNTS} for c, v in m.classes.items()},
-            }
+            out.metrics[source] = MetricsView(
+                final=m.final,
+                iou=m.iou,
+                threshold=m.threshold,
+                age_s=now - self.metrics_at[source],
+                classes={c: {k: v.get(k) for k in METRIC_FRACTIONS + METRIC_COUNTS} for c, v in m.classes.items()},
+            )
         for name in self.stream_names():
             stats = self.streams.get(name, StreamStats())
             latency = stats.latency()
-            out["streams"][name] = {
-                "frames_evaluated": self._per_stream("frames_evaluated", name),
-                "frames_without_tracks": self._per_stream("frames_without_tracks", name),
-                "tracks_seen": stats.frames_seen,
-                "fps": stats.fps(now),
-                "latency_p50_ms": latency[0] if latency else None,
-                "latency_max_ms": latency[1] if latency else None,
-            }
+            out.streams[name] = StreamView(
+                frames_evaluated=self._per_stream("frames_evaluated", name),
+                frames_without_tracks=self._per_stream("frames_without_tracks", name),
+                tracks_seen=stats.frames_seen,
+                fps=stats.fps(now),
+                latency_p50_ms=latency[0] if latency else None,
+                latency_max_ms=latency[1] if latency else None,
+            )
         for name, status in sorted(self.nodes.items()):
             h = status.health
-            out["nodes"][name] = {
-                "alive": status.alive,
-                "state": h.state if h else None,
-                "pid": h.pid if h else None,
-                "restarts": h.restarts if h else None,
-                "uptime_s": h.uptime_s if h else None,
-                "received": sum(h.received.values()) if h else 0,
-                "published": sum(h.published.values()) if h else 0,
-                "dropped": int(h.extra.get("dropped", 0)) if h else 0,
-                "rejected": sum(h.rejected.values()) if h else 0,
-                "gaps": sum(h.gaps.values()) if h else 0,
-                "health_age_s": now - status.health_at if h else None,
-            }
+            out.nodes[name] = NodeView(
+                alive=status.alive,
+                state=h.state if h else None,
+                pid=h.pid if h else None,
+                restarts=h.restarts if h else None,
+                uptime_s=h.uptime_s if h else None,
+                received=sum(h.received.values()) if h else 0,
+                published=sum(h.published.values()) if h else 0,
+                dropped=int(h.extra.get("dropped", 0)) if h else 0,
+                rejected=sum(h.rejected.values()) if h else 0,
+                gaps=sum(h.gaps.values()) if h else 0,
+                health_age_s=now - status.health_at if h else None,
+            )
         return out
 
     def stream_names(self) -> list[str]:
@@ -150,7 +196,7 @@ class MonitorState:
         return max(values) if values else None
 
 
-def render(snapshot: dict):
+def render(snapshot: MonitorSnapshot):
     """rich renderables of a snapshot: metrics per evaluator and class, streams, nodes."""
     from rich.console import Group
     from rich.table import Table
@@ -158,9 +204,9 @@ def render(snapshot: dict):
     metrics = Table(
         "evaluator", "class", *METRIC_FRACTIONS, *METRIC_COUNTS, title="running metrics (%)", title_justify="left"
     )
-    for source, m in snapshot["metrics"].items():
-        label = f"{source} ({'final' if m['final'] else 'running'}, {m['iou']} IoU {m['threshold']:.2f})"
-        for cls, values in m["classes"].items():
+    for source, m in snapshot.metrics.items():
+        label = f"{source} ({'final' if m.final else 'running'}, {m.iou} IoU {m.threshold:.2f})"
+        for cls, values in m.classes.items():
             metrics.add_row(
                 label,
                 cls,
@@ -179,15 +225,15 @@ def render(snapshot: dict):
         title="streams",
         title_justify="left",
     )
-    for name, s in snapshot["streams"].items():
+    for name, s in snapshot.streams.items():
         streams.add_row(
             name,
-            _count(s["frames_evaluated"]),
-            _count(s["frames_without_tracks"]),
-            str(s["tracks_seen"]),
-            f"{s['fps']:.1f}",
-            _ms(s["latency_p50_ms"]),
-            _ms(s["latency_max_ms"]),
+            _count(s.frames_evaluated),
+            _count(s.frames_without_tracks),
+            str(s.tracks_seen),
+            f"{s.fps:.1f}",
+            _ms(s.latency_p50_ms),
+            _ms(s.latency_max_ms),
         )
     nodes = Table(
         "node",
@@ -204,22 +250,22 @@ def render(snapshot: dict):
         title="nodes",
         title_justify="left",
     )
-    for name, n in snapshot["nodes"].items():
-        alive = "[green]alive[/green]" if n["alive"] else "[bold red]DEAD[/bold red]"
-        bad = n["dropped"] or n["rejected"] or n["gaps"]
+    for name, n in snapshot.nodes.items():
+        alive = "[green]alive[/green]" if n.alive else "[bold red]DEAD[/bold red]"
+        bad = n.dropped or n.rejected or n.gaps
         nodes.add_row(
             name,
             alive,
-            n["state"] or "-",
-            str(n["pid"] or "-"),
-            _count(n["restarts"]),
-            "-" if n["uptime_s"] is None else f"{n['uptime_s']:.1f}",
-            str(n["received"]),
-            str(n["published"]),
-            str(n["dropped"]),
-            str(n["rejected"]),
-            str(n["gaps"]),
-            style="red" if not n["alive"] or bad else None,
+            n.state or "-",
+            str(n.pid or "-"),
+            _count(n.restarts),
+            "-" if n.uptime_s is None else f"{n.uptime_s:.1f}",
+            str(n.received),
+            str(n.published),
+            str(n.dropped),
+            str(n.rejected),
+            str(n.gaps),
+            style="red" if not n.alive or bad else None,
         )
     return Group(metrics, streams, nodes)
 

@@ -2,8 +2,8 @@
 
 import subprocess
 import sys
-import time
 
+import numpy as np
 import pytest
 
 from mot3d.benchmarks import echo
@@ -16,15 +16,24 @@ def test_echo_baseline_returns_every_payload_with_its_latency():
     assert (latencies > 0).all() and (latencies < 10_000).all()
 
 
+class FakeClock:
+    """A clock whose sleeps take what they are asked plus a scripted overshoot."""
+
+    def __init__(self, overshoots_s):
+        self.now, self.overshoots = 0.0, list(overshoots_s)
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds + self.overshoots.pop(0)
+
+
 def test_sleep_overshoot_is_measured_per_sleep():
-    start = time.perf_counter()
-    overshoot = echo.sleep_overshoot_ms(0.2, sleep_s=0.001)
-    elapsed_ms = (time.perf_counter() - start) * 1e3
-    assert 1 <= len(overshoot) <= 200  # each sleep takes at least 1 ms
-    assert (overshoot >= 0).all()
-    # the sleeps and their overshoots are most of the time spent (the rest is the loop's own work)
-    slept_ms = len(overshoot) * 1.0 + overshoot.sum()
-    assert 0.5 * 200.0 <= slept_ms <= elapsed_ms
+    clock = FakeClock([0.0, 0.002, 0.0005, 0.040])  # the last sleep wakes 40 ms late
+    overshoot = echo.sleep_overshoot_ms(0.045, sleep_s=0.001, clock=clock, sleep=clock.sleep)
+    np.testing.assert_allclose(overshoot, [0.0, 2.0, 0.5, 40.0], atol=1e-9)
+    assert clock.now == pytest.approx(0.0465) and not clock.overshoots  # it stopped once the time was up
 
 
 @pytest.mark.pipeline

@@ -8,6 +8,8 @@ import sys
 import pytest
 import yaml
 
+from mot3d.commands.demo import SYNTH_STAMP
+
 pytestmark = pytest.mark.pipeline
 FRAMES = 36
 
@@ -21,33 +23,41 @@ def test_demo_runs_the_pipeline_end_to_end_and_caches_the_scenario(tmp_path):
     out = tmp_path / "demo"
     first = demo(out)
     assert first.returncode == 0, first.stdout + first.stderr
-    assert "mot3d synth" in first.stdout and "--lidar" in first.stdout
-    assert len(list((out / "data" / "velodyne" / "0000").glob("*.bin"))) == FRAMES
+    scans = sorted((out / "data" / "velodyne" / "0000").glob("*.bin"))
+    assert len(scans) == FRAMES
     launch = {n["name"]: n for n in yaml.safe_load((out / "launch.yaml").read_text())["nodes"]}
     assert set(launch) == {"detector_replay", "ego_motion", "tracker", "evaluator", "recorder"}
-    assert "[monitor] stream 0000:" in first.stdout  # not a terminal: the monitor's progress lines
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"car", "pedestrian", "cyclist"}
     assert metrics["car"]["sAMOTA"] > 0.6 and metrics["car"]["TP"] > 100  # measured: 0.69
-    for key in ("sAMOTA", "AMOTA", "AMOTP", "MOTA", "MOTP", "IDS", "FRAG"):
-        assert key in first.stdout
-    assert f"{100 * metrics['car']['sAMOTA']:.2f}" in first.stdout
-    assert "absolute trajectory error" in first.stdout and "every pose reliable" in first.stdout
     run = json.loads((out / "run.json").read_text())
-    assert run["frames_without_tracks"] == {"0000": 0} and run["gaps"] == {}
+    assert run["final_metrics"] and run["launcher"]["exit_code"] == 0
+    assert run["frames_evaluated"] == {"0000": FRAMES} and run["frames_without_tracks"] == {"0000": 0}
+    assert run["gaps"] == {} and run["rejected"] == {}
+    health = {h["node"]: h for h in json.loads((out / "health.json").read_text())}
+    assert health["ego_motion"]["published"]["mot3d.ego_pose"] == FRAMES
+    ego = json.loads((out / "ego_trajectory.json").read_text())
+    assert ego["complete"] and ego["poses"] == FRAMES and ego["unreliable_frames"] == []
+    assert ego["metrics"]["ate_rmse"] < 0.5  # m
     assert (out / "recording.mcap").stat().st_size > FRAMES * 1_000_000  # the point clouds are in it
-    assert "mot3d run --data DIR --ego kiss-icp" in first.stdout
+    stamp = (out / "data" / SYNTH_STAMP).stat().st_mtime_ns
+    mtimes = [p.stat().st_mtime_ns for p in scans]
     second = demo(out)
-    assert second.returncode == 0 and "cached" in second.stdout and "mot3d synth" not in second.stdout
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert [p.stat().st_mtime_ns for p in scans] == mtimes  # the scenario was cached, not synthesised again
+    assert (out / "data" / SYNTH_STAMP).stat().st_mtime_ns == stamp
     again = json.loads((out / "metrics.json").read_text())  # KISS-ICP's parallel sums are not bit-reproducible
     assert all(abs(again[c]["sAMOTA"] - metrics[c]["sAMOTA"]) < 0.02 for c in metrics)
 
 
 def test_demo_on_the_degenerate_corridor_reports_unreliable_poses(tmp_path):
-    done = demo(tmp_path / "corridor", "--scene", "corridor")
+    out = tmp_path / "corridor"
+    done = demo(out, "--scene", "corridor")
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "poses UNRELIABLE (first at frame" in done.stdout and "The tracker kept running" in done.stdout
-    assert "warning [ego_motion]" in done.stdout
-    health = {h["node"]: h for h in json.loads((tmp_path / "corridor" / "health.json").read_text())}
+    ego = json.loads((out / "ego_trajectory.json").read_text())
+    assert ego["complete"] and len(ego["unreliable_frames"]) >= FRAMES - 5
+    health = {h["node"]: h for h in json.loads((out / "health.json").read_text())}
     assert health["tracker"]["extra"]["unreliable_poses"] >= FRAMES - 5
-    assert "car" in json.loads((tmp_path / "corridor" / "metrics.json").read_text())
+    assert health["ego_motion"]["extra"]["unreliable_poses"] >= FRAMES - 5
+    assert json.loads((out / "run.json").read_text())["launcher"]["exit_code"] == 0
+    assert "car" in json.loads((out / "metrics.json").read_text())

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from test_record_support import Processes, hub
+from record_support import Processes, hub
 
 from nodes.detector_replay.synth.lidar import LidarConfig, LidarSimulator
 from nodes.detector_replay.synth.scene import SCENES, build_scene

@@ -10,8 +10,8 @@ import sys
 import time
 
 import pytest
+from record_support import REPO, Processes, hub, wait_alive
 from rich.console import Console
-from test_record_support import REPO, Processes, hub, wait_alive
 
 from mot3d.commands.monitor import BusFeed
 from mot3d.monitor_view import MonitorState, render
@@ -82,7 +82,7 @@ def test_state_snapshot_and_view():
     assert state.has_snapshot()
     for i in range(11):  # tracks at 10 frames/s, 5 ms after their stamp
         state.on_tracks({"stream": "0000", "frame": i, "stamp_ns": i * 10**8}, i * 10**8 + 5_000_000, now=i * 0.1)
-    snap = state.snapshot(now=1.0)
+    snap = state.snapshot(now=1.0).to_dict()
     assert snap["metrics"]["evaluator"]["classes"]["car"]["MOTA"] == 0.85
     assert set(snap["metrics"]) == {"evaluator", "evaluator/noisy"}
     assert snap["streams"]["0000"]["frames_evaluated"] == 40 and snap["streams"]["0000"]["frames_without_tracks"] == 1
@@ -112,7 +112,7 @@ def test_stream_filter():
     state.on_tracks({"stream": "0000", "frame": 0, "stamp_ns": 0}, 1, now=0.0)
     state.on_tracks({"stream": "0003", "frame": 0, "stamp_ns": 0}, 1, now=0.0)
     state.on_metrics(metrics(40))
-    assert list(state.snapshot()["streams"]) == ["0003"]
+    assert list(state.snapshot().streams) == ["0003"]
 
 
 @pytest.mark.pipeline

@@ -143,7 +143,7 @@ def test_mid_stream_metrics_equal_offline_evaluation_of_the_frames_seen(kitti_ro
     message = partial[len(partial) // 2]
     # the tracks received, as files, then the offline engine on exactly the frames evaluated
     results = tmp_path / "data_0"
-    paced_run.collector.write(tmp_path, SEQS, ["Car", "Pedestrian", "Cyclist"])
+    paced_run.collector.write(tmp_path, SEQS)
     engine = IncrementalEvaluator(EvalConfig.from_mode("default"), ("car", "pedestrian", "cyclist"))
     for seq, n in message.frames_evaluated.items():
         gt = load_ground_truth(kitti_root / "label_02" / f"{seq}.txt", FRAMES[seq])
@@ -181,7 +181,7 @@ def test_killed_tracker_is_restarted_and_the_gap_shows(kitti_root, offline_track
     assert evaluator.extra["frames_without_tracks"] == missing
 
     # what was streamed is still exactly what the offline evaluation says of the tracks received
-    result.collector.write(tmp_path, SEQS, ["Car", "Pedestrian", "Cyclist"])
+    result.collector.write(tmp_path, SEQS)
     assert final.classes == offline_metrics(kitti_root, tmp_path / "data_0")
     assert final.classes != offline_metrics(kitti_root, offline_tracks)
 
@@ -258,7 +258,7 @@ def test_malformed_payloads_are_logged_counted_and_skipped(kitti_root, offline_t
         for reason in MALFORMED:
             assert len([line for line in log if f"rejected a message on {key}: {reason}:" in line]) == 1, (node, reason)
     # nothing of it reached the tracks or the metrics
-    result.collector.write(tmp_path, SEQS, ["Car", "Pedestrian", "Cyclist"])
+    result.collector.write(tmp_path, SEQS)
     for seq in SEQS:
         assert (tmp_path / "data_0" / f"{seq}.txt").read_text() == (offline_tracks / f"{seq}.txt").read_text()
     assert result.collector.metrics()[-1].classes == offline_metrics(kitti_root, offline_tracks)

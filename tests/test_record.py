@@ -12,7 +12,7 @@ import time
 import jsonschema
 import numpy as np
 import pytest
-from test_record_support import REPO, Processes, hub, recorded_payloads, wait_alive, wait_until
+from record_support import REPO, Processes, hub, recorded_payloads, wait_alive, wait_until
 
 from nodes.recorder.mcap_writer import RecordingWriter, WriterConfig
 from pipeline import bus, codecs

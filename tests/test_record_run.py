@@ -9,7 +9,7 @@ import sys
 from collections import Counter
 
 import pytest
-from test_record_support import REPO, recorded
+from record_support import REPO, recorded
 from test_replay import track_file
 
 from pipeline.mcap_io import Recording, peek_header, summarize

@@ -9,8 +9,8 @@ import sys
 import time
 
 import pytest
+from record_support import REPO, Processes, hub, recorded, recorded_payloads, wait_alive
 from test_record import detections
-from test_record_support import REPO, Processes, hub, recorded, recorded_payloads, wait_alive
 
 from mot3d.commands.replay import KeyFilter, parse_rate, parse_remap, remapped
 from nodes.recorder.mcap_writer import RecordingWriter

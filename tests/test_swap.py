@@ -9,7 +9,7 @@ import re
 from pathlib import Path
 
 import pytest
-from test_record_support import Processes, hub, recorded
+from record_support import Processes, hub, recorded
 
 from pipeline import codecs, control
 

@@ -56,13 +56,13 @@ def echo_latency_ms(rate: float, frames: int) -> np.ndarray:
     return np.array(latencies)
 
 
-def sleep_overshoot_ms(seconds: float, sleep_s: float = 0.001) -> np.ndarray:
-    """How much later than asked `time.sleep(sleep_s)` returns, in ms, over `seconds`."""
+def sleep_overshoot_ms(seconds: float, sleep_s: float = 0.001, clock=time.perf_counter, sleep=time.sleep) -> np.ndarray:
+    """How much later than asked `sleep(sleep_s)` returns, in ms, over `seconds` of `clock`."""
     out = []
-    end = time.perf_counter() + seconds
-    while (start := time.perf_counter()) < end:
-        time.sleep(sleep_s)
-        out.append((time.perf_counter() - start - sleep_s) * 1e3)
+    end = clock() + seconds
+    while (start := clock()) < end:
+        sleep(sleep_s)
+        out.append((clock() - start - sleep_s) * 1e3)
     return np.array(out)
 
 

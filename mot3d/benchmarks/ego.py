@@ -132,13 +132,13 @@ def run_tracking(frames: int, seed: int, out: str, rate: float) -> int:
         result, summary = run_and_write(options, root / ego, echo=False)
         if (
             result.exit_code != 0
-            or not summary["final_metrics"]
-            or summary["gaps"]
-            or any(summary["frames_without_tracks"].values())
+            or not summary.final_metrics
+            or summary.gaps
+            or any(summary.frames_without_tracks.values())
         ):
             problems.append(
-                f"{label}: exit code {result.exit_code}, gaps {summary['gaps']}, "
-                f"frames without tracks {summary['frames_without_tracks']}"
+                f"{label}: exit code {result.exit_code}, gaps {summary.gaps}, "
+                f"frames without tracks {summary.frames_without_tracks}"
             )
         scores[ego] = {c: v["sAMOTA"] for c, v in json.loads((root / ego / "metrics.json").read_text()).items()}
         print(f"  {label:16s} ({ego}): {time.perf_counter() - start:.1f} s")

@@ -10,6 +10,8 @@ import threading
 import time
 from pathlib import Path
 
+from mot3d.monitor_view import MonitorSnapshot
+
 SYNTH_STAMP = ".mot3d-synth.json"
 DEMO_FRAMES = 200  # 20 s of the drive (the straight, the 90-degree turn, the crosswalk): `make demo` well under 2 min
 REPLAY_RATE = (
@@ -89,14 +91,14 @@ def run(args) -> int:
     view.stop()
     print(f"[demo] pipeline finished in {time.monotonic() - start:.1f} s (launcher exit code {result.exit_code})")
     print_warnings(out / "logs")
-    if not summary["final_metrics"]:
+    if not summary.final_metrics:
         print(f"mot3d demo: no final metrics arrived; see {out / 'logs'}", file=sys.stderr)
         return result.exit_code or 1
     print_metrics(json.loads((out / "metrics.json").read_text()))
-    print_ego_error(result.collector.poses(), data, result.collector.final_health())
+    print_ego_error(result.collector.poses(), data, result.collector.final_health(), out)
     print(
         f"[demo] outputs in {out}: tracks {out / 'data_0'}, metrics {out / 'metrics.json'}, recording {out / 'recording.mcap'} "
-        f"(`mot3d record --info`, `mot3d replay`), node logs {out / 'logs'}, health {out / 'health.json'}, run summary {out / 'run.json'}"
+        f"(`mot3d record --info`, `mot3d replay`), node logs {out / 'logs'}, health {out / 'health.json'}, run summary {out / 'run.json'}, ego trajectory {out / 'ego_trajectory.json'}"
     )
     print(
         "[demo] next: the same on KITTI tracking data (laid out like ../shared/kitti, the velodyne scans in DIR/velodyne/SSSS/; "
@@ -148,24 +150,24 @@ class LiveView:
             session.close()
 
 
-def progress_line(snapshot: dict) -> str:
+def progress_line(snapshot: MonitorSnapshot) -> str:
     streams = []
-    for name, s in snapshot["streams"].items():
-        latency = "-" if s["latency_p50_ms"] is None else f"{s['latency_p50_ms']:.0f} ms"
+    for name, s in snapshot.streams.items():
+        latency = "-" if s.latency_p50_ms is None else f"{s.latency_p50_ms:.0f} ms"
         streams.append(
-            f"stream {name}: {s['frames_evaluated'] or 0} frames evaluated, {s['fps']:.1f} frames/s, latency p50 {latency}"
+            f"stream {name}: {s.frames_evaluated or 0} frames evaluated, {s.fps:.1f} frames/s, latency p50 {latency}"
         )
-    metrics = next((m for label, m in snapshot["metrics"].items() if "/" not in label), None)
+    metrics = next((m for label, m in snapshot.metrics.items() if "/" not in label), None)
     scores = (
-        ", ".join(f"{c} {100 * v['sAMOTA']:.1f}" for c, v in metrics["classes"].items() if v.get("sAMOTA") is not None)
+        ", ".join(f"{c} {100 * v['sAMOTA']:.1f}" for c, v in metrics.classes.items() if v.get("sAMOTA") is not None)
         if metrics
         else ""
     )
-    alive = sum(n["alive"] for n in snapshot["nodes"].values())
+    alive = sum(n.alive for n in snapshot.nodes.values())
     return (
         f"[monitor] {'; '.join(streams) or 'waiting for tracks'}"
         + (f" | sAMOTA {scores}" if scores else "")
-        + f" | nodes alive {alive}/{len(snapshot['nodes'])}"
+        + f" | nodes alive {alive}/{len(snapshot.nodes)}"
     )
 
 
@@ -201,8 +203,11 @@ def print_metrics(classes: dict) -> None:
     console.print(table)
 
 
-def print_ego_error(poses: list, data: Path, health: dict) -> None:
-    """KISS-ICP's trajectory against the simulated truth, and what the ego node flagged."""
+def print_ego_error(poses: list, data: Path, health: dict, out: Path) -> None:
+    """KISS-ICP's trajectory against the simulated truth, and what the ego node flagged; the same
+    as data in OUT/ego_trajectory.json."""
+    from dataclasses import asdict
+
     from mot3d.dataset_run import EGO_MOTION
     from nodes.ego_motion.odometry_metrics import describe, trajectory_metrics
     from pipeline.formats import kitti
@@ -210,7 +215,9 @@ def print_ego_error(poses: list, data: Path, health: dict) -> None:
     by_frame = {p.header.frame: p for p in poses if p.header.source == EGO_MOTION}
     frames = sorted(by_frame)
     truth = kitti.camera_poses_to_ego(kitti.read_poses(data / "poses_orbslam3" / "0000.txt"))
-    if len(frames) < 2 or frames != list(range(len(frames))):
+    report = {"poses": len(frames), "complete": len(frames) >= 2 and frames == list(range(len(frames)))}
+    if not report["complete"]:
+        (out / "ego_trajectory.json").write_text(json.dumps(report, indent=2) + "\n")
         print(f"[demo] ego trajectory: {len(frames)} KISS-ICP poses arrived, not a complete trajectory")
         return
     print(
@@ -220,11 +227,14 @@ def print_ego_error(poses: list, data: Path, health: dict) -> None:
     for line in describe(metrics):
         print(f"         {line}")
     flagged = [f for f in frames if not by_frame[f].valid]
+    first_reliable = next((f for f in frames if by_frame[f].valid), len(frames))
+    bridged = sum(int(h.extra.get("unreliable_poses", 0)) for h in health.get("tracker", [])) - first_reliable
+    report.update(metrics=asdict(metrics), unreliable_frames=flagged, first_reliable_frame=first_reliable)
+    report["bridged_by_the_tracker"] = bridged if flagged else 0
+    (out / "ego_trajectory.json").write_text(json.dumps(report, indent=2) + "\n")
     if not flagged:
         print("[demo] the ego_motion node marked every pose reliable (its checks: translation observability, jumps)")
         return
-    first_reliable = next((f for f in frames if by_frame[f].valid), len(frames))
-    bridged = sum(int(h.extra.get("unreliable_poses", 0)) for h in health.get("tracker", [])) - first_reliable
     print(
         f"[demo] the ego_motion node flagged {len(flagged)} of {len(frames)} poses UNRELIABLE (first at frame {flagged[0]}: "
         f"degenerate geometry or a jump). The tracker kept running: {first_reliable} frame(s) before the first reliable pose "

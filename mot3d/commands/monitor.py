@@ -132,7 +132,7 @@ def run(args) -> int:
                 feed.pump(state, REFRESH_S)
             snapshot = state.snapshot()
             if args.json:
-                print(json.dumps(snapshot, indent=2))
+                print(json.dumps(snapshot.to_dict(), indent=2))
             else:
                 Console(highlight=False, width=None if sys.stdout.isatty() else 160).print(render(snapshot))
             if not state.has_snapshot():

@@ -86,10 +86,10 @@ def run(args) -> int:
     out = Path(args.out)
     result, summary = run_and_write(options, out, echo=not args.quiet)
     print(
-        f"mot3d run: {summary['tracks_messages']} tracks messages over {len(options.seqs)} sequence(s) -> {out / 'data_0'}; "
-        f"final metrics: {'yes' if summary['final_metrics'] else 'NO'} -> {out / 'metrics.json'}; launcher exit code {result.exit_code}"
+        f"mot3d run: {summary.tracks_messages} tracks messages over {len(options.seqs)} sequence(s) -> {out / 'data_0'}; "
+        f"final metrics: {'yes' if summary.final_metrics else 'NO'} -> {out / 'metrics.json'}; launcher exit code {result.exit_code}"
     )
-    if result.exit_code == 0 and not summary["final_metrics"]:
+    if result.exit_code == 0 and not summary.final_metrics:
         return 1
     return result.exit_code
 
@@ -97,20 +97,18 @@ def run(args) -> int:
 def run_and_write(options, out, echo: bool = True, on_start=None):
     """Run the pipeline and write OUT/launch.yaml, data_0/, metrics.json, health.json and run.json
     (the summary, returned with the DatasetRun)."""
-    import json
-
     import yaml
 
-    from mot3d.dataset_run import launch_config, run_dataset
+    from mot3d.dataset_run import LauncherSummary, launch_config, run_dataset
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "launch.yaml").write_text(yaml.safe_dump(launch_config(options).to_dict(), sort_keys=False))
     result = run_dataset(options, echo=echo, on_start=on_start)
-    summary = result.collector.write(out, options.seqs, options.categories)
-    summary["launcher"] = {
-        "exit_code": result.exit_code,
-        "events": result.launcher.events,
-        "restarts": {name: c.restarts for name, c in result.launcher.children.items()},
-    }
-    (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary = result.collector.write(out, options.seqs)
+    summary.launcher = LauncherSummary(
+        exit_code=result.exit_code,
+        events=result.launcher.events,
+        restarts={name: c.restarts for name, c in result.launcher.children.items()},
+    )
+    (out / "run.json").write_text(summary.to_json())
     return result, summary

@@ -109,10 +109,10 @@ class _ClassData:
         self.n_res += len(tracks)
         self._arrays = None
 
-    def arrays(self) -> dict:
+    def arrays(self) -> ClassArrays:
         if self._arrays is None:
             gt_ignored = concat_chunks(self.gt_ignored, bool)
-            self._arrays = dict(
+            self._arrays = ClassArrays(
                 gt_frame=concat_chunks(self.gt_frame, np.int64),
                 gt_ignored=gt_ignored,
                 res_track=concat_chunks(self.res_track, np.int64),
@@ -120,6 +120,18 @@ class _ClassData:
                 layout=TrajectoryLayout(concat_chunks(self.gt_traj, np.int64), gt_ignored),
             )
         return self._arrays
+
+
+@dataclass(frozen=True)
+class ClassArrays:
+    """A class's accumulated boxes as flat arrays: ground truth rows (frame, ignored, their
+    trajectories) and result rows (track index, whether ignorable when unmatched)."""
+
+    gt_frame: np.ndarray
+    gt_ignored: np.ndarray
+    res_track: np.ndarray
+    res_ignorable: np.ndarray
+    layout: TrajectoryLayout
 
 
 class IncrementalEvaluator:
@@ -291,9 +303,9 @@ class _Passes:
         a = data.arrays()
         self.config = config
         self.n_frames = n_frames
-        self.gt_frame, self.gt_ignored = a["gt_frame"], a["gt_ignored"]
-        self.res_track, self.res_ignorable = a["res_track"], a["res_ignorable"]
-        self.layout = a["layout"]
+        self.gt_frame, self.gt_ignored = a.gt_frame, a.gt_ignored
+        self.res_track, self.res_ignorable = a.res_track, a.res_ignorable
+        self.layout = a.layout
         self.matcher = Matcher(data.graph, len(self.gt_frame), data.assignment_cache)
         self.means = TrackMeans(data.track_scores, config.reaverage_scores)
         self.ever_matched = np.zeros(len(self.res_track), dtype=bool)
