@@ -125,7 +125,7 @@ def parse_launch_config(
         if node_settings is not None and not spec.node.endswith(".py"):
             try:
                 settings.from_mapping(
-                    node_settings(spec.node), spec.args, f"nodes[{i}] ({spec.name}, a {spec.node}) args"
+                    node_settings(spec.node), spec.args, f"nodes[{i}] (name {spec.name}, node {spec.node}) args"
                 )
             except ValueError as exc:
                 raise InputError(str(exc), path) from None

@@ -15,6 +15,7 @@ import yaml
 
 from mot3d.cli import main as mot3d
 from mot3d.dataset_run import RunOptions, run_dataset, tracks_text
+from mot3d.node_settings import settings_of
 from pipeline.errors import InputError
 from pipeline.launcher import load_launch_file
 
@@ -50,6 +51,30 @@ def test_bad_launch_files_name_the_problem(tmp_path, config, message):
     with pytest.raises(InputError) as err:
         load_launch_file(path)
     assert message in str(err.value) and str(path) in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            {"colour": "red"},
+            "nodes[0] (name tracker, node tracker) args: unknown key 'colour' (allowed: detector, categories",
+        ),
+        ({"mode": "fancy"}, "nodes[0] (name tracker, node tracker) args.mode: must be one of default, reference"),
+        ({"name": "other"}, "'name' is set by the launcher"),
+    ],
+)
+def test_a_nodes_args_are_checked_against_its_settings(tmp_path, args, message):
+    path = write(tmp_path, {"nodes": [{"node": "tracker", "args": args}]})
+    with pytest.raises(InputError) as err:
+        load_launch_file(path, settings_of)
+    assert message in str(err.value) and str(path) in str(err.value)
+
+
+def test_mot3d_launch_rejects_an_unknown_node_key_before_starting_anything(tmp_path, capsys):
+    path = write(tmp_path, {"nodes": [{"node": "ego_motion", "args": {"voxel_size": 1.2, "voxel": 3}}]})
+    assert mot3d(["launch", str(path)]) == 2
+    assert f"{path}: nodes[0] (name ego_motion, node ego_motion) args: unknown key 'voxel'" in capsys.readouterr().err
 
 
 def launch(tmp_path: Path, config: dict) -> subprocess.Popen:
