@@ -145,7 +145,11 @@ def detections_payload(stream: str, frame: int, seq: int, source: str, fields: d
 
 
 def end_of_stream_payload(stream: str, source: str, frames: int, streams: list[str]) -> bytes:
-    message = {"header": header("mot3d.end_of_stream", stream, -1, 0, source, "none"), "frames": frames, "streams": streams}
+    message = {
+        "header": header("mot3d.end_of_stream", stream, -1, 0, source, "none"),
+        "frames": frames,
+        "streams": streams,
+    }
     return msgpack.packb(message, use_bin_type=True)
 
 
@@ -199,10 +203,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument("--data", required=True, help="KITTI-layout folder (detections/, seqmap)")
     parser.add_argument("--seqs", default=None, help="comma-separated sequences (default: every one of the seqmap)")
-    parser.add_argument("--name", default="pointrcnn", help="this detector's name S: its keys, token and header.source (default: pointrcnn)")
-    parser.add_argument("--detections", default=None, help="detection files DIR/detections/<this>_<Category>/ (default: --name)")
-    parser.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="the hub's endpoint (default: tcp/127.0.0.1:7447)")
-    parser.add_argument("--wait-for", default="tracker", help="nodes to wait for before the first frame (default: tracker)")
+    parser.add_argument(
+        "--name",
+        default="pointrcnn",
+        help="this detector's name S: its keys, token and header.source (default: pointrcnn)",
+    )
+    parser.add_argument(
+        "--detections", default=None, help="detection files DIR/detections/<this>_<Category>/ (default: --name)"
+    )
+    parser.add_argument(
+        "--endpoint", default="tcp/127.0.0.1:7447", help="the hub's endpoint (default: tcp/127.0.0.1:7447)"
+    )
+    parser.add_argument(
+        "--wait-for", default="tracker", help="nodes to wait for before the first frame (default: tracker)"
+    )
     parser.add_argument("--wait-timeout", type=float, default=60.0, help="seconds (default: 60)")
     return publish(parser.parse_args(argv))
 
