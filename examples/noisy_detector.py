@@ -86,7 +86,9 @@ class NoisyDetector(bus.NodeLogic):
         fields = perturb(message, cfg, self.rng)
         node.publish(
             bus.detections_key(h.stream, cfg.output),
-            codecs.Detections(node.header(codecs.Detections, h.stream, h.frame, h.stamp_ns), **fields),
+            codecs.Detections(
+                node.header(codecs.Detections, h.stream, h.frame, h.stamp_ns, source=cfg.output), **fields
+            ),
         )
         if not self.switched and h.frame >= cfg.switch_at_frame:
             reply = control.request_switch(node.session, cfg.switch_tracker, cfg.output)

@@ -190,8 +190,16 @@ class BusNode:
 
     # -- publishing ------------------------------------------------------------------------
     def header(
-        self, cls: type, stream: str, frame: int, stamp_ns: int | None = None, frame_id: str | None = None
+        self,
+        cls: type,
+        stream: str,
+        frame: int,
+        stamp_ns: int | None = None,
+        frame_id: str | None = None,
+        source: str | None = None,
     ) -> codecs.Header:
+        """`source`: header.source when it is not this node's name (schemas/README.md section 5:
+        a detections message carries the source chunk of its key)."""
         return codecs.Header(
             cls.SCHEMA,
             cls.VERSION,
@@ -199,7 +207,7 @@ class BusNode:
             frame,
             time.time_ns() if stamp_ns is None else stamp_ns,
             0,
-            self.name,
+            source or self.name,
             frame_id or cls.FRAME_ID or "none",
         )
 

@@ -50,11 +50,14 @@ def test_mot3d_run_records_every_message(tmp_path, kitti_root):
             assert summary.channels[topic].messages == frames, topic
         assert summary.channels[f"mot/{seq}/eos/detector_replay"].messages == 1
 
-    # as many messages per node and type as its last health message says it published
+    # as many messages per node and type as its last health message says it published (a detections
+    # message names its key's source, pointrcnn, not the node: schemas/README.md section 5)
     recorded_counts = Counter()
     for m in Recording(recording).messages():
         header = peek_header(m.data)
-        recorded_counts[header["source"], header["schema"]] += 1
+        node = "detector_replay" if header["schema"] == "mot3d.detections" else header["source"]
+        assert header["source"] == ("pointrcnn" if header["schema"] == "mot3d.detections" else node)
+        recorded_counts[node, header["schema"]] += 1
     for health in json.loads((out / "health.json").read_text()):
         for schema, count in health["published"].items():
             assert recorded_counts[health["node"], schema] == count, (health["node"], schema)

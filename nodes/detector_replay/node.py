@@ -4,10 +4,12 @@ Per frame of each sequence (stream = sequence name), in this order: ground truth
 (mot/<s>/groundtruth), the ego pose when a pose source is set (mot/<s>/pose/<source>), the
 LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point times and the
 calibration's ego <- velodyne extrinsic), and the detections of every
-requested category (mot/<s>/detections/<detector>). After a sequence's last frame it publishes
-its end (mot/<s>/eos/<node name>). Before the first frame it waits for the nodes named in
---wait-for, so nothing is published before they listen. With --rate 0 it goes as fast as the
-slowest reliable subscriber lets it.
+requested category (mot/<s>/detections/<detector>, header.source <detector>; none with
+--detector none, when an external detector publishes the detections). After a sequence's last
+frame it publishes its end (mot/<s>/eos/<node name>). Before the first frame it waits for the
+nodes named in --wait-for, so nothing is published before they listen; after the last one it
+stays until the --linger-for nodes (default: the --wait-for ones) have left. With --rate 0 it
+goes as fast as the slowest reliable subscriber lets it.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nodes.detector_replay.settings import DetectorReplayConfig
+from nodes.detector_replay.settings import NO_DETECTOR, DetectorReplayConfig
 from pipeline import bus, codecs
 from pipeline.errors import InputError
 from pipeline.formats import kitti
@@ -42,7 +44,7 @@ class SequenceFrames:
 
     seq: str
     n_frames: int
-    detections: list[DetectionFrame]
+    detections: list[DetectionFrame] | None  # None: the replay publishes no detections
     groundtruth: list  # per frame: GroundTruth fields
     poses: EgoPoses | None
     velodyne: Path | None
@@ -50,7 +52,12 @@ class SequenceFrames:
 
 
 def load_frames(layout: KittiLayout, seq: str, config: DetectorReplayConfig, n_frames: int) -> SequenceFrames:
-    detections = read_detection_frames(layout, seq, config.detector, parse_categories(config.categories), n_frames)
+    categories = parse_categories(config.categories)
+    detections = (
+        None
+        if config.detector == NO_DETECTOR
+        else read_detection_frames(layout, seq, config.detector, categories, n_frames)
+    )
     poses = read_ego_poses(layout, seq, config.poses, n_frames)
     velodyne = layout.velodyne_dir(seq) if layout.velodyne_dir(seq).is_dir() else None
     ego_from_velo = kitti.ego_from_velo(kitti.read_calib(layout.calib_path(seq))) if velodyne is not None else None
@@ -91,8 +98,8 @@ def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
 
 class Replay(bus.NodeLogic):
     """Waits for the --wait-for nodes (before its own token and first health message), publishes one
-    sequence per tick, then lingers until those nodes have left the bus (closing a session drops
-    what a slow subscriber has not taken yet)."""
+    sequence per tick, then lingers until the --linger-for nodes (default: those) have left the bus
+    (closing a session drops what a slow subscriber has not taken yet)."""
 
     receive_timeout = 0.0  # nothing is subscribed: ticks follow each other
 
@@ -102,6 +109,7 @@ class Replay(bus.NodeLogic):
         self.sequences = sequences
         self.streams = [frames.seq for frames in sequences]
         self.wait_for = [n for n in config.wait_for.split(",") if n]
+        self.linger_for = self.wait_for if config.linger_for is None else [n for n in config.linger_for.split(",") if n]
         self.published = 0  # sequences published so far
         self.linger_until: float | None = None
 
@@ -122,12 +130,12 @@ class Replay(bus.NodeLogic):
     def done(self) -> bool:
         if self.published < len(self.sequences):
             return False
-        if not self.wait_for or not set(self.wait_for) & self.node.alive_nodes():
+        if not self.linger_for or not set(self.linger_for) & self.node.alive_nodes():
             return True
         if time.monotonic() > self.linger_until:
             log.warning(
                 "nodes %s still running %.0f s after the end of the replay; leaving",
-                ", ".join(self.wait_for),
+                ", ".join(self.linger_for),
                 self.config.linger_timeout,
             )
             return True
@@ -161,18 +169,19 @@ class Replay(bus.NodeLogic):
                         node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo
                     )
                     node.publish(bus.points_key(seq), cloud)
-            dets = frames.detections[f]
-            node.publish(
-                bus.detections_key(seq, cfg.detector),
-                codecs.Detections(
-                    node.header(codecs.Detections, seq, f, stamp),
-                    dets.boxes,
-                    dets.scores,
-                    dets.classes,
-                    bbox2d=dets.bbox2d,
-                    alpha=dets.alpha,
-                ),
-            )
+            if frames.detections is not None:
+                dets = frames.detections[f]
+                node.publish(
+                    bus.detections_key(seq, cfg.detector),
+                    codecs.Detections(
+                        node.header(codecs.Detections, seq, f, stamp, source=cfg.detector),
+                        dets.boxes,
+                        dets.scores,
+                        dets.classes,
+                        bbox2d=dets.bbox2d,
+                        alpha=dets.alpha,
+                    ),
+                )
             node.maybe_publish_health()
         node.publish(
             bus.eos_key(seq, node.name),
