@@ -10,7 +10,7 @@ from collections import defaultdict
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from nodes.detector_replay.settings import DetectorReplayConfig
+from nodes.detector_replay.settings import NO_DETECTOR, DetectorReplayConfig
 from nodes.ego_motion.settings import EgoMotionNodeConfig
 from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.recorder.settings import RecorderConfig
@@ -26,6 +26,7 @@ LIDAR_EGO = "kiss-icp"  # the pose source the ego_motion node computes from DIR/
 LIDAR_END_TIMEOUT = (
     30.0  # s the evaluator waits for the tracker's end after the replay's: the tracker trails the odometry
 )
+EXTERNAL_END_TIMEOUT = 120.0  # the same, behind an external detector, which may trail the replay's ground truth
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,12 @@ class RunOptions:
     (with `ego="kiss-icp"`, detector_replay -> ego_motion -> tracker; with a recorder config, a
     recorder). Composed of the nodes' own settings (their defaults live there, once);
     `launch_config` adds the wiring between them (who waits for whom, whose end of stream
-    counts). Build it with `RunOptions.for_dataset`."""
+    counts). Build it with `RunOptions.for_dataset`.
+
+    With `external_detector=S` a detector outside the launch publishes the detections
+    (schemas/README.md section 9): the replay publishes the ground truth (and poses) but no
+    detections and also waits for S's liveliness token, the tracker tracks S and ends its streams
+    on S's ends of stream, and the evaluator waits longer for the tracker's ends."""
 
     replay: DetectorReplayConfig
     tracker: TrackerNodeConfig
@@ -44,6 +50,7 @@ class RunOptions:
     endpoint: str = "auto"
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
+    external_detector: str | None = None  # name S of a detector publishing mot/<s>/detections/S itself
 
     @classmethod
     def for_dataset(
@@ -62,6 +69,7 @@ class RunOptions:
         threshold: float | None = None,
         rate: float | None = None,
         metrics_period: float | None = None,
+        wait_timeout: float | None = None,
         **run,
     ) -> RunOptions:
         """The standard run of `seqs` of `data`; a setting left None keeps its node's default.
@@ -74,7 +82,7 @@ class RunOptions:
             data=str(Path(data).resolve()),
             seqs=",".join(seqs),
             poses="none" if lidar else ego,
-            **given(detector=detector, categories=cats, rate=rate),
+            **given(detector=detector, categories=cats, rate=rate, wait_timeout=wait_timeout),
         )
         tracker = TrackerNodeConfig(name=TRACKER, ego=ego, **given(detector=detector, categories=cats, mode=mode))
         evaluator = None
@@ -104,6 +112,11 @@ def launch_config(o: RunOptions) -> LaunchConfig:
     tracker = replace(o.tracker, eos_from=EGO_MOTION if o.ego_motion else REPLAY)
     consumers = [tracker] + [c for c in (o.evaluator, o.ego_motion) if c is not None]
     replay = replace(o.replay, wait_for=",".join(c.name for c in consumers + ([o.recorder] if o.recorder else [])))
+    external = ("detector", "eos_from") if o.external_detector else ()
+    if o.external_detector:  # it need not outlast the detector, which may keep running
+        tracker = replace(tracker, detector=o.external_detector, eos_from=o.external_detector)
+        wait_for = f"{replay.wait_for},{o.external_detector}"
+        replay = replace(replay, detector=NO_DETECTOR, linger_for=replay.wait_for, wait_for=wait_for)
     specs = []
     if o.recorder is not None:  # it stops once the replay's consumers have left
         recorder = replace(o.recorder, until_gone=",".join(c.name for c in consumers))
@@ -112,13 +125,17 @@ def launch_config(o: RunOptions) -> LaunchConfig:
         evaluator = replace(o.evaluator, tracks_from=tracker.name, eos_from=replay.name)
         if o.ego_motion is not None:  # the tracker trails the odometry
             evaluator = replace(evaluator, end_timeout=LIDAR_END_TIMEOUT)
+        if o.external_detector:
+            evaluator = replace(evaluator, end_timeout=EXTERNAL_END_TIMEOUT)
         specs.append(_spec(evaluator, "evaluator", o.max_restarts, "tracks_from", "eos_from"))
-    specs.append(_spec(tracker, "tracker", o.max_restarts, "ego", "eos_from"))
+    specs.append(_spec(tracker, "tracker", o.max_restarts, "ego", "eos_from", *external))
     if (
         o.ego_motion is not None
     ):  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump
         specs.append(_spec(replace(o.ego_motion, eos_from=replay.name), "ego_motion", 0, "source", "eos_from"))
-    specs.append(_spec(replay, "detector_replay", 0, "poses", "wait_for"))
+    specs.append(
+        _spec(replay, "detector_replay", 0, "poses", "wait_for", *(("detector", "linger_for") if external else ()))
+    )
     return LaunchConfig(nodes=specs, endpoint=o.endpoint, log_dir=o.log_dir)
 
 
@@ -139,7 +156,12 @@ def run_dataset(options: RunOptions, echo: bool = True, on_start=None, record_al
     """Launch the pipeline with the hub in this process and a Collector on it; returns when it
     ended. `on_start(launcher, collector)` runs in a thread once the children are started (tests
     use it to kill or disturb nodes)."""
-    launcher = Launcher(launch_config(options), echo=echo)
+    return run_launch(launch_config(options), echo, on_start, record_all)
+
+
+def run_launch(config: LaunchConfig, echo: bool = True, on_start=None, record_all: bool = False) -> DatasetRun:
+    """Any launch configuration, run as `run_dataset` runs the standard one (`mot3d launch`)."""
+    launcher = Launcher(config, echo=echo)
     hub = bus.open_hub(launcher.endpoint)
     launcher.hub = hub
     collector = Collector(hub, record_all)
@@ -151,6 +173,29 @@ def run_dataset(options: RunOptions, echo: bool = True, on_start=None, record_al
         collector.stop()
         hub.close()
     return DatasetRun(code, launcher, collector)
+
+
+def write_outputs(result: DatasetRun, out: Path, seqs: list[str] | None = None) -> RunSummary:
+    """OUT/data_0/SSSS.txt, metrics.json, health.json and run.json (the summary, returned) of a
+    finished run; `seqs` None: every stream that has tracks."""
+    if seqs is None:
+        seqs = sorted({t.header.stream for t in result.collector.tracks()})
+    summary = result.collector.write(out, seqs)
+    summary.launcher = LauncherSummary(
+        exit_code=result.exit_code,
+        events=result.launcher.events,
+        restarts={name: c.restarts for name, c in result.launcher.children.items()},
+    )
+    (out / "run.json").write_text(summary.to_json())
+    return summary
+
+
+def summary_line(command: str, summary: RunSummary, streams: int, out: Path) -> str:
+    return (
+        f"{command}: {summary.tracks_messages} tracks messages over {streams} sequence(s) -> {out / 'data_0'}; "
+        f"final metrics: {'yes' if summary.final_metrics else 'NO'} -> {out / 'metrics.json'}; "
+        f"launcher exit code {summary.launcher.exit_code}"
+    )
 
 
 class Collector:

@@ -39,6 +39,15 @@ def add_parser(sub) -> None:
     settings.add_argument_from(p, EvaluatorNodeConfig, "threshold")
     settings.add_argument_from(p, DetectorReplayConfig, "rate")
     settings.add_argument_from(p, EvaluatorNodeConfig, "period", "--metrics-period")
+    p.add_argument(
+        "--external-detector",
+        default=None,
+        metavar="S",
+        help="the detections come from a detector named S outside the run (schemas/README.md section 9): the replay "
+        "publishes ground truth but no detections, the run waits for S's token mot/@alive/S, the tracker tracks "
+        "mot/*/detections/S and ends on mot/*/eos/S; connect S to --endpoint",
+    )
+    settings.add_argument_from(p, DetectorReplayConfig, "wait_timeout")
     p.add_argument("--endpoint", default="auto", help="hub endpoint (default: auto = a free port on 127.0.0.1)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
@@ -54,12 +63,17 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from pathlib import Path
 
-    from mot3d.dataset_run import LIDAR_EGO, RunOptions
+    from mot3d.dataset_run import LIDAR_EGO, RunOptions, summary_line
     from pipeline.errors import InputError
     from pipeline.formats.dataset import KittiLayout, parse_categories
 
     layout = KittiLayout(args.data)
     seqs = layout.resolve_sequences(args.seqs)
+    if args.external_detector and args.ego == LIDAR_EGO:
+        raise InputError(
+            f"--external-detector with --ego {LIDAR_EGO} is not supported: the tracker would end its streams on the "
+            "detector's end while the LiDAR poses may still be on their way"
+        )
     if args.ego == LIDAR_EGO:
         missing = [s for s in seqs if not layout.velodyne_dir(s).is_dir()]
         if missing:
@@ -82,13 +96,22 @@ def run(args) -> int:
         endpoint=args.endpoint,
         log_dir=str(Path(args.out) / "logs"),
         record=None if args.no_record else args.record or str(Path(args.out) / "recording.mcap"),
+        external_detector=args.external_detector,
+        wait_timeout=args.wait_timeout,
     )
     out = Path(args.out)
-    result, summary = run_and_write(options, out, echo=not args.quiet)
-    print(
-        f"mot3d run: {summary.tracks_messages} tracks messages over {len(options.seqs)} sequence(s) -> {out / 'data_0'}; "
-        f"final metrics: {'yes' if summary.final_metrics else 'NO'} -> {out / 'metrics.json'}; launcher exit code {result.exit_code}"
-    )
+    on_start = None
+    if args.external_detector:
+
+        def on_start(launcher, collector) -> None:
+            print(
+                f"mot3d run: waiting up to {options.replay.wait_timeout:.0f} s for the detector "
+                f"{args.external_detector} (mot/@alive/{args.external_detector}) on {launcher.endpoint}",
+                flush=True,
+            )
+
+    result, summary = run_and_write(options, out, echo=not args.quiet, on_start=on_start)
+    print(summary_line("mot3d run", summary, len(options.seqs), out))
     if result.exit_code == 0 and not summary.final_metrics:
         return 1
     return result.exit_code
@@ -99,16 +122,9 @@ def run_and_write(options, out, echo: bool = True, on_start=None):
     (the summary, returned with the DatasetRun)."""
     import yaml
 
-    from mot3d.dataset_run import LauncherSummary, launch_config, run_dataset
+    from mot3d.dataset_run import launch_config, run_dataset, write_outputs
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "launch.yaml").write_text(yaml.safe_dump(launch_config(options).to_dict(), sort_keys=False))
     result = run_dataset(options, echo=echo, on_start=on_start)
-    summary = result.collector.write(out, options.seqs)
-    summary.launcher = LauncherSummary(
-        exit_code=result.exit_code,
-        events=result.launcher.events,
-        restarts={name: c.restarts for name, c in result.launcher.children.items()},
-    )
-    (out / "run.json").write_text(summary.to_json())
-    return result, summary
+    return result, write_outputs(result, out, options.seqs)
