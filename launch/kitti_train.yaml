@@ -1,8 +1,10 @@
 # The streaming pipeline on the shared KITTI train split (run from the repository root):
-#   mot3d launch launch/kitti_train.yaml
+#   mot3d launch launch/kitti_train.yaml --param data=../shared/kitti
 # detector_replay -> tracker -> evaluator; watch it with `mot3d monitor`, record it with a recorder node.
 endpoint: tcp/127.0.0.1:7447
-log_dir: runs/kitti_train/logs
+params: {data: null, out: runs/kitti_train}  # mot3d launch launch/kitti_train.yaml --param data=DIR [--param out=OUT]
+log_dir: ${out}/logs
+out: ${out}
 shutdown_timeout_s: 5
 nodes:
   - name: evaluator
@@ -15,4 +17,4 @@ nodes:
   - name: detector_replay
     node: detector_replay
     max_restarts: 0
-    args: {data: ../shared/kitti, detector: pointrcnn, rate: 10, wait_for: "tracker,evaluator"}
+    args: {data: "${data}", detector: pointrcnn, rate: 10, wait_for: "tracker,evaluator"}

@@ -1,4 +1,4 @@
-# Detector swap mid-run (run from the repository root: mot3d launch launch/swap.yaml).
+# Detector swap mid-run (run from the repository root: mot3d launch launch/swap.yaml --param data=../shared/kitti).
 # detector_replay publishes PointRCNN detections of two train sequences at 20 frames/s;
 # examples/noisy_detector.py republishes them perturbed as detections/noisy and, after frame 80,
 # asks the tracker to switch to them. The evaluator publishes overall metrics and, per detection
@@ -6,12 +6,14 @@
 # endpoint below. The recorder writes everything to runs/swap/recording.mcap
 # (`mot3d record --info runs/swap/recording.mcap`).
 endpoint: tcp/127.0.0.1:7447
-log_dir: runs/swap/logs
+params: {data: null, out: runs/swap}  # mot3d launch launch/swap.yaml --param data=DIR [--param out=OUT]
+log_dir: ${out}/logs
+out: ${out}
 nodes:
   - name: recorder
     node: recorder
     max_restarts: 0
-    args: {out: runs/swap/recording.mcap, until_gone: "noisy_detector,tracker,evaluator"}  # detector_replay lingers until the recorder left
+    args: {out: "${out}/recording.mcap", until_gone: "noisy_detector,tracker,evaluator"}  # detector_replay lingers until the recorder left
   - name: evaluator
     node: evaluator
     args: {period: 0.5}
@@ -25,4 +27,4 @@ nodes:
   - name: detector_replay
     node: detector_replay
     max_restarts: 0
-    args: {data: ../shared/kitti, seqs: "0000,0003", rate: 20, wait_for: "recorder,evaluator,tracker,noisy_detector"}
+    args: {data: "${data}", seqs: "0000,0003", rate: 20, wait_for: "recorder,evaluator,tracker,noisy_detector"}

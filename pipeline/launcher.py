@@ -2,8 +2,11 @@
 
 Launch file (YAML):
 
+    params: {data: null, out: runs/kitti}   # optional: parameters, used as ${data} in any string value below;
+                                   # null = no default (`mot3d launch FILE --param data=DIR` must give it)
     endpoint: tcp/127.0.0.1:7447   # hub endpoint; "auto" = a free port on 127.0.0.1
-    log_dir: runs/logs             # optional: also write each node's output to <log_dir>/<name>.log
+    log_dir: ${out}/logs           # optional: also write each node's output to <log_dir>/<name>.log
+    out: ${out}                    # optional: `mot3d launch` writes the run's data_0/, metrics.json, ... there
     shutdown_timeout_s: 5          # after Ctrl-C / a failure: seconds before children are killed
     nodes:
       - name: tracker              # unique; the node's name on the bus (--name)
@@ -21,6 +24,7 @@ more often than it may be restarted; the exit code is non-zero in the last two c
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -58,6 +62,8 @@ class LaunchConfig:
     endpoint: str = bus.DEFAULT_ENDPOINT
     log_dir: str | None = None
     shutdown_timeout_s: float = 5.0
+    out: str | None = None  # where `mot3d launch` writes the run's outputs (data_0/, metrics.json, ...)
+    params: dict[str, Any] = field(default_factory=dict)  # the values ${name} was replaced by
 
     def to_dict(self) -> dict:
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "nodes"}
@@ -65,9 +71,15 @@ class LaunchConfig:
         return out
 
 
-def load_launch_file(path: str | os.PathLike, node_settings: Callable[[str], type] | None = None) -> LaunchConfig:
+PARAMETER = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
+
+
+def load_launch_file(
+    path: str | os.PathLike, node_settings: Callable[[str], type] | None = None, params: dict[str, str] | None = None
+) -> LaunchConfig:
     """A launch file, checked; with `node_settings` (node type -> its settings dataclass, given by
-    the application, which knows the nodes) every node's `args` are checked against its settings."""
+    the application, which knows the nodes) every node's `args` are checked against its settings.
+    `params` override the values of the file's parameters."""
     import yaml
 
     path = str(path)
@@ -81,15 +93,20 @@ def load_launch_file(path: str | os.PathLike, node_settings: Callable[[str], typ
         raise InputError(
             f"not valid YAML: {getattr(exc, 'problem', exc)}", path, None if line is None else line + 1
         ) from None
-    return parse_launch_config(raw, path, node_settings)
+    return parse_launch_config(raw, path, node_settings, params)
 
 
 def parse_launch_config(
-    raw: Any, path: str = "<launch config>", node_settings: Callable[[str], type] | None = None
+    raw: Any,
+    path: str = "<launch config>",
+    node_settings: Callable[[str], type] | None = None,
+    params: dict[str, str] | None = None,
 ) -> LaunchConfig:
     if not isinstance(raw, dict):
         raise InputError("a launch file is a mapping with a 'nodes' list", path)
     _check_keys(raw, {f.name for f in fields(LaunchConfig)}, path, "launch file")
+    values = _parameters(raw.get("params"), params or {}, path)
+    raw = {key: value if key == "params" else _substitute(value, values, path, key) for key, value in raw.items()}
     if not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
         raise InputError("'nodes' must be a non-empty list", path)
     nodes = []
@@ -134,7 +151,45 @@ def parse_launch_config(
         endpoint=str(raw.get("endpoint", bus.DEFAULT_ENDPOINT)),
         log_dir=raw.get("log_dir"),
         shutdown_timeout_s=float(raw.get("shutdown_timeout_s", 5.0)),
+        out=raw.get("out"),
+        params=values,
     )
+
+
+def _parameters(declared: Any, given: dict[str, str], path: str) -> dict[str, Any]:
+    """The file's `params` (name -> default, None = none) with the given values applied."""
+    if declared is None:
+        declared = {}
+    if not isinstance(declared, dict) or not all(
+        isinstance(k, str) and PARAMETER.fullmatch(f"${{{k}}}") for k in declared
+    ):
+        raise InputError("'params' must map parameter names (letters, digits, _) to default values or null", path)
+    unknown = sorted(set(given) - set(declared))
+    if unknown:
+        known = ", ".join(sorted(declared)) or "none"
+        raise InputError(f"unknown parameter(s) {', '.join(unknown)} (this launch file declares: {known})", path)
+    return {**declared, **given}
+
+
+def _substitute(value: Any, params: dict[str, Any], path: str, where: str) -> Any:
+    """`value` with every ${name} in its strings replaced by the parameter's value."""
+    if isinstance(value, dict):
+        return {k: _substitute(v, params, path, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, list):
+        return [_substitute(v, params, path, f"{where}[{i}]") for i, v in enumerate(value)]
+    if not isinstance(value, str):
+        return value
+
+    def one(match: re.Match) -> str:
+        name = match.group(1)
+        if name not in params:
+            known = ", ".join(sorted(params)) or "none"
+            raise InputError(f"{where}: unknown parameter ${{{name}}} (declared in 'params': {known})", path)
+        if params[name] is None:
+            raise InputError(f"{where}: parameter '{name}' has no value: pass --param {name}=VALUE", path)
+        return str(params[name])
+
+    return PARAMETER.sub(one, value)
 
 
 def _check_keys(mapping: dict, allowed: set, path: str, where: str) -> None:
@@ -210,9 +265,11 @@ class Launcher:
 
     def _pump(self, name: str, stream) -> None:
         for line in stream:
-            self._emit(name, line.rstrip("\n"))
+            self.emit(name, line.rstrip("\n"))
 
-    def _emit(self, name: str, line: str) -> None:
+    def emit(self, name: str, line: str) -> None:
+        """One output line of `name` (a node, the launcher, or a program run beside them): printed with
+        its prefix and appended to <log_dir>/<name>.log."""
         with self._print_lock:
             if self.echo:
                 print(f"[{name}] {line}", flush=True)
@@ -226,7 +283,7 @@ class Launcher:
 
     def _event(self, text: str) -> None:
         self.events.append(text)
-        self._emit("launcher", text)
+        self.emit("launcher", text)
 
     # -- running ---------------------------------------------------------------------------
     def run(self) -> int:

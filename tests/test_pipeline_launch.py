@@ -3,6 +3,7 @@ codes, Ctrl-C; and the pipeline with ego-motion compensation (reference mode) ov
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -28,11 +29,18 @@ def write(tmp_path: Path, config) -> Path:
     return path
 
 
-def test_the_example_launch_files_are_valid():
-    files = {path.name: load_launch_file(path) for path in sorted((REPO / "launch").glob("*.yaml"))}
+def test_the_example_launch_files_are_valid_and_take_the_data_folder_as_a_parameter(tmp_path):
+    paths = sorted((REPO / "launch").glob("*.yaml"))
+    files = {path.name: load_launch_file(path, settings_of, {"data": "/data/kitti"}) for path in paths}
     for name in ("kitti_train.yaml", "kitti_ego_orbslam3.yaml"):
         assert [n.node for n in files[name].nodes] == ["evaluator", "tracker", "detector_replay"]
+        assert files[name].nodes[2].args["data"] == "/data/kitti" and files[name].out == f"runs/{name[:-5]}"
     assert files["kitti_ego_orbslam3.yaml"].nodes[1].args["ego"] == "orbslam3"
+    for path in paths:  # the data folder has no default: it is wherever the data is on this machine
+        with pytest.raises(InputError, match="parameter 'data' has no value: pass --param data=VALUE"):
+            load_launch_file(path)
+    other = load_launch_file(REPO / "launch" / "swap.yaml", settings_of, {"data": "d", "out": str(tmp_path)})
+    assert other.log_dir == f"{tmp_path}/logs" and other.nodes[0].args["out"] == f"{tmp_path}/recording.mcap"
 
 
 @pytest.mark.parametrize(
@@ -43,6 +51,11 @@ def test_the_example_launch_files_are_valid():
         ({"nodes": [{"node": "tracker"}, {"node": "tracker"}]}, "node names must be unique: tracker"),
         ({"nodes": []}, "'nodes' must be a non-empty list"),
         ({"hub": "x", "nodes": [{"node": "tracker"}]}, "unknown key(s) hub in launch file"),
+        (
+            {"nodes": [{"node": "tracker", "args": {"detector": "${det}"}}]},
+            "nodes[0].args.detector: unknown parameter ${det}",
+        ),
+        ({"params": ["data"], "nodes": [{"node": "tracker"}]}, "'params' must map parameter names"),
         ("nodes: [\n  - {node: tracker\n", "not valid YAML"),
     ],
 )
@@ -77,9 +90,9 @@ def test_mot3d_launch_rejects_an_unknown_node_key_before_starting_anything(tmp_p
     assert f"{path}: nodes[0] (name ego_motion, node ego_motion) args: unknown key 'voxel'" in capsys.readouterr().err
 
 
-def launch(tmp_path: Path, config: dict) -> subprocess.Popen:
+def launch(tmp_path: Path, config: dict, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "mot3d.cli", "launch", str(write(tmp_path, config))],
+        [sys.executable, "-m", "mot3d.cli", "launch", str(write(tmp_path, config)), *args],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -89,10 +102,12 @@ def launch(tmp_path: Path, config: dict) -> subprocess.Popen:
 
 
 @pytest.mark.pipeline
-def test_launch_runs_the_nodes_with_prefixed_logs(kitti_root, tmp_path):
+def test_launch_runs_the_nodes_with_prefixed_logs_and_writes_the_outputs_of_a_run(kitti_root, tmp_path):
     config = {
+        "params": {"data": None, "out": str(tmp_path / "run")},
         "endpoint": "auto",
-        "log_dir": str(tmp_path / "logs"),
+        "log_dir": "${out}/logs",
+        "out": "${out}",
         "nodes": [
             {"name": "evaluator", "node": "evaluator", "args": {"period": 0.2}},
             {"name": "tracker", "node": "tracker"},
@@ -100,17 +115,23 @@ def test_launch_runs_the_nodes_with_prefixed_logs(kitti_root, tmp_path):
                 "name": "detector_replay",
                 "node": "detector_replay",
                 "max_restarts": 0,
-                "args": {"data": str(kitti_root), "seqs": "0017", "wait_for": "tracker,evaluator"},
+                "args": {"data": "${data}", "seqs": "0017", "wait_for": "tracker,evaluator"},
             },
         ],
     }
-    proc = launch(tmp_path, config)
+    proc = launch(tmp_path, config, "--param", f"data={kitti_root}")
     out, _ = proc.communicate(timeout=90)
     assert proc.returncode == 0, out
     assert "[evaluator] " in out and "final metrics published: 1 stream(s), 145 frames, 0 without tracks" in out
     assert "[tracker] " in out and "[detector_replay] " in out
     assert "[launcher] evaluator finished" in out
-    assert "published sequence 0017: 145 frames" in (tmp_path / "logs" / "detector_replay.log").read_text()
+    run = tmp_path / "run"
+    assert "published sequence 0017: 145 frames" in (run / "logs" / "detector_replay.log").read_text()
+    assert f"mot3d launch: 145 tracks messages over 1 sequence(s) -> {run / 'data_0'}; final metrics: yes" in out
+    assert mot3d(["track", "--data", str(kitti_root), "--seqs", "0017", "--out", str(tmp_path / "offline")]) == 0
+    assert (run / "data_0" / "0017.txt").read_text() == (tmp_path / "offline" / "data_0" / "0017.txt").read_text()
+    assert set(json.loads((run / "metrics.json").read_text())) == {"car", "pedestrian", "cyclist"}
+    assert json.loads((run / "run.json").read_text())["frames_evaluated"] == {"0017": 145}
 
 
 @pytest.mark.pipeline

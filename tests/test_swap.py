@@ -122,12 +122,13 @@ def test_detector_swap_mid_run_is_followed_and_evaluated_per_source(tmp_path, ki
 def test_swap_launch_file_runs_and_records_both_segments(tmp_path, kitti_root):
     from pipeline.launcher import Launcher, load_launch_file
 
-    config = load_launch_file(Path(__file__).resolve().parents[1] / "launch" / "swap.yaml")
-    config.endpoint, config.log_dir = "auto", str(tmp_path / "logs")
+    path = Path(__file__).resolve().parents[1] / "launch" / "swap.yaml"
+    config = load_launch_file(path, params={"data": str(kitti_root), "out": str(tmp_path)})
+    config.endpoint = "auto"
     nodes = {n.name: n for n in config.nodes}
     assert nodes["noisy_detector"].node == "examples/noisy_detector.py"
-    nodes["recorder"].args["out"] = str(tmp_path / "recording.mcap")
-    nodes["detector_replay"].args.update(data=str(kitti_root), rate=100)  # faster than the file's 20 frames/s
+    assert nodes["recorder"].args["out"] == str(tmp_path / "recording.mcap") and config.log_dir == f"{tmp_path}/logs"
+    nodes["detector_replay"].args.update(rate=100)  # faster than the file's 20 frames/s
     assert Launcher(config, echo=False).run() == 0
     finals = {t: m for t, m in recorded(tmp_path / "recording.mcap", "mot/@metrics/") if m.final}
     assert set(finals) == {"mot/@metrics/evaluator", "mot/@metrics/evaluator/pointrcnn", "mot/@metrics/evaluator/noisy"}

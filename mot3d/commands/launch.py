@@ -1,4 +1,5 @@
-"""`mot3d launch CONFIG.yaml`: run the hub and the nodes of a launch file (see pipeline/launcher.py)."""
+"""`mot3d launch CONFIG.yaml`: run the hub and the nodes of a launch file (see pipeline/launcher.py),
+and, when the file (or --out) names an output folder, write the run's outputs as `mot3d run` does."""
 
 from __future__ import annotations
 
@@ -8,18 +9,47 @@ def add_parser(sub) -> None:
         "launch",
         help="run the hub and the nodes of a launch file",
         description="Start the Zenoh hub and every node of the YAML launch file as child processes, prefix their logs, "
-        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or when all nodes finished.",
+        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or when all nodes finished. With an output "
+        "folder (the file's `out`, or --out), write OUT/data_0/SSSS.txt (the tracks of every stream), "
+        "OUT/metrics.json (the final metrics), OUT/health.json and OUT/run.json, as `mot3d run` does.",
     )
-    p.add_argument("config", help="launch file (YAML), e.g. launch/kitti.yaml")
+    p.add_argument("config", help="launch file (YAML), e.g. launch/kitti_train.yaml")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="value of a parameter of the launch file (its `params`), e.g. --param data=../shared/kitti",
+    )
+    p.add_argument("--out", default=None, help="output folder (default: the launch file's `out`, else none)")
     p.add_argument("--endpoint", default=None, help="override the launch file's hub endpoint ('auto' = a free port)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from pathlib import Path
+
+    from mot3d.dataset_run import run_launch, summary_line, write_outputs
     from mot3d.node_settings import settings_of
+    from pipeline.errors import InputError
     from pipeline.launcher import Launcher, load_launch_file
 
-    config = load_launch_file(args.config, settings_of)
+    params = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise InputError(f"--param takes NAME=VALUE, found {item!r}")
+        params[name] = value
+    config = load_launch_file(args.config, settings_of, params)
     if args.endpoint:
         config.endpoint = args.endpoint
-    return Launcher(config).run()
+    out = args.out or config.out
+    if out is None:
+        return Launcher(config).run()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_launch(config)
+    summary = write_outputs(result, out)
+    streams = len(list((out / "data_0").glob("*.txt"))) if (out / "data_0").is_dir() else 0
+    print(summary_line("mot3d launch", summary, streams, out))
+    return result.exit_code
