@@ -33,22 +33,48 @@ def test_every_message_type_has_a_valid_schema_and_a_golden_example():
         assert (EXAMPLES / f"{name}.msgpack").is_file() and (EXAMPLES / f"{name}.json").is_file()
 
 
-@pytest.mark.parametrize("name", NAMES)
+GOLDEN = sorted(path.stem for path in EXAMPLES.glob("*.msgpack"))  # <type>.msgpack, and e.g. detections_empty
+
+
+@pytest.mark.parametrize("name", GOLDEN)
 def test_golden_payload_decodes_to_its_json_rendering_and_validates(name):
     payload = (EXAMPLES / f"{name}.msgpack").read_bytes()
     message = codecs.decode_any(payload)
-    assert message.SCHEMA == f"mot3d.{name}"
+    assert name == message.SCHEMA.split(".")[1] or name.startswith(message.SCHEMA.split(".")[1] + "_")
+    assert f"`{name}`" in (codecs.SCHEMA_DIR / "README.md").read_text()  # listed in section 15
     assert codecs.to_jsonable(codecs.to_obj(message)) == json.loads((EXAMPLES / f"{name}.json").read_text())
     assert codecs.encode(message) == payload  # the codec writes exactly the golden bytes back
     codecs.validate_against_schema(codecs.unpack(payload))
 
 
 def test_golden_detections_hold_the_documented_values():
+    """The worked example of schemas/README.md section 7: the KITTI row, its box as the document
+    gives it, and the document's formulas (plain float64 arithmetic, in its order) give those bits."""
     message = codecs.decode(codecs.Detections, (EXAMPLES / "detections.msgpack").read_bytes())
-    assert message.header.frame == 7 and message.header.frame_id == "ego" and message.classes == ["Car", "Car"]
-    assert message.boxes.shape == (2, 7) and message.boxes.dtype == np.dtype("<f8")
-    np.testing.assert_array_equal(message.scores, [8.2981, 1.3104])
-    np.testing.assert_array_equal(message.bbox2d[1], [1050.4751, 177.0771, 1241.0, 239.375])
+    h = message.header
+    assert (h.stream, h.frame, h.seq, h.source, h.frame_id) == ("0003", 87, 87, "pointrcnn", "ego")
+    assert (
+        message.classes == ["Car", "Car"] and message.boxes.shape == (2, 7) and message.boxes.dtype == np.dtype("<f8")
+    )
+    np.testing.assert_array_equal(message.scores, [11.6206, 0.2579])
+    np.testing.assert_array_equal(message.bbox2d[0], [560.5619, 174.0994, 622.5722, 233.1814])
+    np.testing.assert_array_equal(message.alpha, [-1.5797, 1.8945])
+    documented = [22.5251, 0.6483, -0.8700000000000001, 4.4097, 1.7463, 1.6538, 0.037703673205103705]
+    assert message.boxes[0].tolist() == documented and message.boxes[1, 6] == -3.1055963267948963
+    assert message.boxes.tobytes()[:8].hex(" ") == "2d 21 1f f4 6c 86 36 40"
+    row = "87,2,560.5619,174.0994,622.5722,233.1814,11.6206,1.6538,1.7463,4.4097,-0.6483,1.6969,22.5251,-1.6085,-1.5797"
+    _, _, _, _, _, _, _, hh, w, length, xc, yc, zc, ry, _ = (float(v) for v in row.split(","))
+    pi = 3.141592653589793
+    yaw = ((-ry - pi / 2 + pi) % (2 * pi)) - pi
+    assert [zc, -xc, -yc + hh / 2, length, w, hh, yaw] == documented
+
+
+def test_golden_empty_frame_has_zero_rows_and_empty_bytes():
+    message = codecs.decode(codecs.Detections, (EXAMPLES / "detections_empty.msgpack").read_bytes())
+    assert (message.header.stream, message.header.frame) == ("0007", 256) and message.classes == []
+    raw = msgpack.unpackb((EXAMPLES / "detections_empty.msgpack").read_bytes())
+    assert raw["boxes"] == {"dtype": "float64", "shape": [0, 7], "data": b""} and raw["classes"] == []
+    assert raw["bbox2d"]["shape"] == [0, 4] and raw["scores"]["shape"] == [0]
 
 
 def test_point_cloud_is_float32_bytes():
