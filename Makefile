@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-fast lint clean
+.PHONY: setup demo test test-fast test-interop lint clean
 
 $(STAMP): pyproject.toml scripts/setup-system.sh
 	bash scripts/setup-system.sh
@@ -28,6 +28,18 @@ test: lint
 # the development lane: no node processes, no full reproduction matrix (about a minute)
 test-fast: lint
 	$(PY) -m pytest -q -m "not pipeline and not full"
+
+# The Rust reference detector (examples/rust_detector/, written from schemas/ alone) against the real tracker and
+# evaluator, with the checks the Python one passes in `make test` (mot3d conformance: every rule, and tracks identical
+# to `mot3d track`). Not part of `make test`: it needs cargo, and its first build compiles zenoh (README: measured time).
+KITTI ?= ../shared/kitti
+RUST_DETECTOR := examples/rust_detector/target/release/rust_detector
+test-interop: $(STAMP)
+	@command -v cargo >/dev/null || { echo "make test-interop needs cargo (https://rustup.rs)"; exit 2; }
+	@start=$$(date +%s); cd examples/rust_detector && cargo build --release --locked && \
+		echo "rust_detector built in $$(( $$(date +%s) - start )) s"
+	$(VENV)/bin/mot3d conformance --detector pointrcnn --data $(KITTI) --seqs 0000,0007 --quiet \
+		--command "$(RUST_DETECTOR) --data $(KITTI) --seqs 0000,0007 --endpoint {endpoint} --wait-for tracker,evaluator"
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
