@@ -2,7 +2,8 @@
 
 Request: a Zenoh query on `mot/@control/<tracker>` whose payload is JSON
 `{"detector": "<source>"}` (optionally `"stream": "<stream>"`, default every stream). The tracker
-replies JSON `{"ok": true, "detector": ..., "previous": {stream: source}}` at once, and switches
+replies JSON `{"ok": true, "detector": ..., "stream": ... or null, "previous": {stream: {"source": ...,
+"last_frame": ...}}}` at once (schemas/README.md section 10), and switches
 each stream at the next frame it tracks, using that source's detections of that frame (it keeps
 the last frames of every source for this). It then publishes a `mot3d.source_switch` message on
 `mot/<stream>/source/<tracker>` before the tracks of that frame — also at a stream's first
