@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 
 from pipeline import codecs
 from pipeline.config import DEFAULT_ENDPOINT
+from pipeline.logs import RateLimitedLog
 
 ALIVE_PREFIX = "mot/@alive"
 HEALTH_PREFIX = "mot/@health"
@@ -99,8 +100,16 @@ def _config(mode: str, endpoint: str):
 
 
 def open_hub(endpoint: str = DEFAULT_ENDPOINT):
-    """The router session every node connects to. Listening when this returns."""
-    return _zenoh().open(_config("router", endpoint))
+    """The router session every node connects to. Listening when this returns; an endpoint it
+    cannot listen on (port taken, unknown address) is an InputError naming it."""
+    from pipeline.errors import InputError
+
+    zenoh = _zenoh()
+    try:
+        return zenoh.open(_config("router", endpoint))
+    except zenoh.ZError as exc:
+        reason = str(exc).split(" at /", 1)[0]  # zenoh appends the Rust source location
+        raise InputError(f"the hub cannot listen on {endpoint}: {reason}") from None
 
 
 def open_client(endpoint: str = DEFAULT_ENDPOINT):
@@ -170,6 +179,7 @@ class BusNode:
         self.publisher_resets: dict[str, int] = {}
         self.extra: dict[str, float] = {}
         self._last_seq: dict[str, int] = {}
+        self._rejections = RateLimitedLog(log)  # one line per reason per second, however many arrive
         self._publishers: dict[str, Publisher] = {}
         self._subscribers = []
         self._next_health = 0.0
@@ -236,7 +246,8 @@ class BusNode:
 
     def receive(self, timeout: float) -> Received | None:
         """Next valid message, or None after `timeout` seconds without one. Malformed payloads
-        are logged (one line), counted in health and skipped. Publishes health when due."""
+        are counted in health, logged (one line per reason per second) and skipped. Publishes
+        health when due."""
         deadline = time.monotonic() + timeout
         while True:
             self.maybe_publish_health()
@@ -250,7 +261,7 @@ class BusNode:
                 message = codecs.decode(cls, payload)
             except codecs.MessageError as exc:
                 self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-                log.warning("rejected a message on %s: %s", key, exc)
+                self._rejections.warning(exc.reason, "rejected a message on %s: %s", key, exc)
                 continue
             self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
             self._check_sequence(key, message.header.seq)
@@ -328,6 +339,7 @@ class BusNode:
     def close(self) -> None:
         """Publish the final health message, flush, and leave the bus."""
         self._health.put(self.health_message("stopping"))
+        self._rejections.flush()
         self.flush()
         if self._token is not None:
             self._token.undeclare()
