@@ -34,6 +34,7 @@ from typing import Any
 from pipeline import bus
 from pipeline import config as settings
 from pipeline.errors import InputError
+from pipeline.formats.text import read_text
 
 
 @dataclass
@@ -72,10 +73,7 @@ def load_launch_file(path: str | os.PathLike, node_settings: Callable[[str], typ
 
     path = str(path)
     try:
-        with open(path) as f:
-            raw = yaml.safe_load(f)
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", path) from None
+        raw = yaml.safe_load(read_text(path))
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         raise InputError(

@@ -101,6 +101,11 @@ class Recording:
                     return
                 except (EndOfFile, struct.error, McapError, ValueError):
                     # the file ends inside a record (or a chunk whose bytes are incomplete)
+                    if not started:
+                        size = self.path.stat().st_size
+                        raise InputError(
+                            f"not an MCAP recording: it ends before its first record ({size} bytes)", str(self.path)
+                        ) from None
                     return
                 started = True
                 if isinstance(record, Schema):

@@ -58,11 +58,16 @@ def run(args) -> int:
     from nodes.evaluator.report import TABLE_COUNTS, TABLE_FRACTIONS, format_value, table_rows, write_json, write_plots
     from pipeline.errors import InputError
     from pipeline.formats.dataset import parse_categories
+    from pipeline.formats.text import check_output_file, check_output_folder
 
     try:
         config = EvalConfig.from_mode(args.mode, args.iou, args.threshold)
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    if args.json:
+        check_output_file(args.json, "--json")
+    if args.plots:
+        check_output_folder(args.plots, "--plots")
     categories = [c.lower() for c in parse_categories(args.categories)]
     console = Console(stderr=True)
     columns = (TextColumn("evaluating {task.fields[seq]}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())

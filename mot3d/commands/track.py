@@ -70,12 +70,18 @@ def run(args) -> int:
     from nodes.tracker.offline import load_sequence
     from pipeline.formats import kitti
     from pipeline.formats.dataset import KittiLayout, parse_categories
+    from pipeline.formats.text import check_output_file, check_output_folder
 
     wall = time.perf_counter()
     console = Console(stderr=True)
     layout = KittiLayout(args.data)
     categories = parse_categories(args.categories)
     seqs = layout.resolve_sequences(args.seqs)
+    out_dir = Path(args.out) / "data_0"
+    check_output_folder(args.out, "--out")
+    check_output_folder(out_dir, "--out")
+    for seq in seqs:
+        check_output_file(out_dir / f"{seq}.txt", "--out")
     counts = layout.frame_counts()
     inputs = [
         load_sequence(layout, s, args.detector, categories, args.ego, counts.get(s) or layout.count_frames(s))
@@ -96,7 +102,6 @@ def run(args) -> int:
             progress.advance(task, next(i.n_frames for i in inputs if i.seq == seq))
     frames = sum(i.n_frames for i in inputs)
 
-    out_dir = Path(args.out) / "data_0"
     for seq, text in sorted(texts.items()):
         kitti.write_text_atomic(out_dir / f"{seq}.txt", text)
     fps = frames / loop_seconds if loop_seconds > 0 else float("inf")

@@ -18,10 +18,13 @@ def load_ground_truth(path: Path, n_frames: int) -> Objects:
     return Objects.from_table(table)
 
 
-def load_results(path: Path, n_frames: int) -> Objects:
+def load_results(path: Path, n_frames: int, iou: str = "3d") -> Objects:
     """A KITTI tracking result file (18 fields). Rejects unknown or DontCare types, negative ids other
-    than -1 (rows with id -1 are skipped, as KITTI does), frames outside the sequence and a (frame, id)
-    pair that occurs twice within one evaluated class."""
+    than -1 (rows with id -1 are skipped, as KITTI does), frames outside the sequence, a (frame, id)
+    pair that occurs twice within one evaluated class, and box sizes that are not positive where the
+    evaluation uses the 3D box (3D IoU)."""
+    if path.is_dir():
+        raise InputError("results file for this sequence is a folder, not a file", str(path))
     if not path.is_file():
         raise InputError("results file for this sequence is missing", str(path))
     table = read_tracking_file(path, results=True)
@@ -41,7 +44,18 @@ def load_results(path: Path, n_frames: int) -> Objects:
     _check_frames(table, n_frames)
     for spec in CLASS_SPECS.values():
         _check_unique_ids(table, np.isin(types, spec.types) & (table.track_id != -1))
+    if iou == "3d":
+        _check_sizes(table, table.track_id != -1)
     return Objects.from_table(table)
+
+
+def _check_sizes(table: TrackingTable, rows: np.ndarray) -> None:
+    bad = np.flatnonzero(rows & ~np.all(table.hwl > 0, axis=1))
+    if len(bad):
+        h, w, length = table.hwl[bad[0]].tolist()
+        raise InputError(
+            f"box size (h w l) must be positive, found {h:g} {w:g} {length:g}", table.path, int(table.line[bad[0]])
+        )
 
 
 def _check_frames(table: TrackingTable, n_frames: int) -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 from nodes.evaluator.config import EvalConfig
 from nodes.evaluator.engine import Evaluation, IncrementalEvaluator
 from nodes.evaluator.loading import load_ground_truth, load_results
+from pipeline.errors import InputError
 from pipeline.formats.dataset import KittiLayout
 
 
@@ -34,11 +35,14 @@ def evaluate_kitti(
     reference mode's -inf MOTA of a class without ground truth, as null)."""
     layout = KittiLayout(data_dir)
     results_dir = Path(results_dir)
+    if not results_dir.is_dir():
+        raise InputError("the results folder does not exist or is not a folder", str(results_dir))
     frames = evaluation_sequences(layout, seqs)
-    evaluator = IncrementalEvaluator(config or EvalConfig(), categories)
+    config = config or EvalConfig()
+    evaluator = IncrementalEvaluator(config, categories)
     for done, (seq, n_frames) in enumerate(frames.items(), start=1):
         gt = load_ground_truth(layout.label_path(seq), n_frames)
-        results = load_results(results_dir / f"{seq}.txt", n_frames)
+        results = load_results(results_dir / f"{seq}.txt", n_frames, config.iou)
         evaluator.add_sequence(seq, n_frames, gt, results)
         if progress is not None:
             progress(seq, done, len(frames))

@@ -17,6 +17,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.formats import kitti
+from pipeline.formats.text import read_text
 
 CATEGORIES = ("Car", "Pedestrian", "Cyclist")
 POSE_SOURCES = {"orbslam3": "poses_orbslam3"}
@@ -70,7 +71,7 @@ class KittiLayout:
         counts = [0]
         pose = self.root / "poses_orbslam3" / f"{seq}.txt"
         if pose.is_file():
-            counts.append(sum(1 for line in pose.read_text().splitlines() if line.strip()))
+            counts.append(sum(1 for line in read_text(pose).splitlines() if line.strip()))
         if self.label_path(seq).is_file():
             frames = kitti.read_tracking_file(self.label_path(seq), results=False).frame
             if len(frames):
@@ -85,6 +86,8 @@ class KittiLayout:
                 raise InputError("no sequences found (label_02/*.txt is empty or missing)", str(self.root))
             return available
         wanted = [s.strip() for s in seqs.split(",") if s.strip()]
+        if not wanted:
+            raise InputError(f"--seqs {seqs!r} names no sequence (give e.g. --seqs 0000,0002, or leave it out for all)")
         missing = [s for s in wanted if s not in available]
         if missing:
             raise InputError(f"sequence(s) {', '.join(missing)} not found in {self.root / 'label_02'}")
@@ -125,9 +128,12 @@ def read_detection_frames(
         if not path.is_file():
             raise InputError(f"no detections for {category} (expected {path})", str(path))
         table = kitti.read_detections(path)
-        if len(table) and table.frame.max() >= n_frames:
+        beyond = np.flatnonzero(table.frame >= n_frames)
+        if len(beyond):
             raise InputError(
-                f"detection frame {int(table.frame.max())} is beyond the sequence's {n_frames} frames", table.path
+                f"detection frame {int(table.frame[beyond[0]])} is beyond the sequence's {n_frames} frames",
+                table.path,
+                int(table.line[beyond[0]]),
             )
         tables.append(
             (

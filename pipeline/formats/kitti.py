@@ -2,6 +2,9 @@
 
 Readers return column arrays and raise `InputError` naming file and line for malformed input.
 Writers write to a temporary file and rename it, so a failed write leaves nothing half written.
+Limits that keep a typo from costing all the memory: frames below MAX_FRAMES (a label frame of
+9e9 would make a sequence of 9e9 frames), track ids integers below 2^53 (exact as the float a
+row is parsed into).
 
 Frames. KITTI boxes live in the rectified camera frame (x right, y down, z forward) as
 `h w l x y z ry` with (x, y, z) the centre of the bottom face and `ry` the yaw about y.
@@ -22,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
+from pipeline.formats.text import read_text
 
 # ego = CAM_TO_EGO @ cam   (x_e = z_c, y_e = -x_c, z_e = -y_c)
 CAM_TO_EGO = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -31,6 +35,9 @@ DETECTION_TYPES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
 DETECTION_TYPE_IDS = {name: code for code, name in DETECTION_TYPES.items()}
 LABEL_FIELDS = 17  # frame id type truncated occluded alpha x1 y1 x2 y2 h w l x y z ry
 RESULT_FIELDS = 18  # label fields + score
+MAX_FRAMES = 1_000_000  # frames of a sequence (28 h at 10 Hz; KITTI's longest has 1,176)
+MAX_TRACK_ID = 2**53  # larger integers are not exact once parsed as a float
+ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| and |det R - 1| of a pose's rotation (printed poses: ~1e-6)
 
 
 def wrap_angle(a):
@@ -60,15 +67,6 @@ def ego_to_kitti_boxes(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     xyz = np.stack([-boxes[:, 1], -(boxes[:, 2] - boxes[:, 5] / 2.0), boxes[:, 0]], axis=1)
     ry = wrap_angle(-boxes[:, 6] - np.pi / 2.0)
     return hwl, xyz, ry
-
-
-def read_text(path: str) -> str:
-    """A whole text file; an unreadable one is an InputError naming it."""
-    try:
-        with open(path) as f:
-            return f.read()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", path) from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -143,15 +141,13 @@ def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
             raise InputError("NaN or infinite value", path, lines[int(np.flatnonzero(not_finite)[0])])
         if want == LABEL_FIELDS:
             arr = np.concatenate([arr, np.full((len(arr), 1), math.nan)], axis=1)
-    frame = arr[:, 0].astype(np.int64)
-    if np.any(frame != arr[:, 0]) or np.any(frame < 0):
-        bad = int(np.flatnonzero((frame != arr[:, 0]) | (frame < 0))[0])
-        raise InputError("frame must be a non-negative integer", path, lines[bad])
+    frame = _integers(arr[:, 0], 0, MAX_FRAMES, "frame", path, lines)
+    track_id = _integers(arr[:, 1], -MAX_TRACK_ID, MAX_TRACK_ID, "track id", path, lines)
     return TrackingTable(
         path=path,
         line=np.array(lines, dtype=np.int64),
         frame=frame,
-        track_id=arr[:, 1].astype(np.int64),
+        track_id=track_id,
         obj_type=np.array(types, dtype=object),
         truncated=arr[:, 2],
         occluded=arr[:, 3],
@@ -162,6 +158,21 @@ def read_tracking_file(path: str | os.PathLike, results: bool) -> TrackingTable:
         ry=arr[:, 15],
         score=arr[:, 16],
     )
+
+
+def _integers(values: np.ndarray, low: int, high: int, name: str, path: str, lines: list[int]) -> np.ndarray:
+    """A column that must hold integers in [low, high) -> int64 (else an InputError naming the first bad line)."""
+    inside = (values >= low) & (values < high)
+    whole = inside & (values == np.trunc(values))
+    if not np.all(whole):
+        bad = int(np.flatnonzero(~whole)[0])
+        value = f"{values[bad]:.17g}"
+        if not inside[bad]:
+            raise InputError(
+                f"{name} {value} is out of range (must be at least {low:,} and below {high:,})", path, lines[bad]
+            )
+        raise InputError(f"{name} must be an integer, found {value}", path, lines[bad])
+    return values.astype(np.int64)
 
 
 def _parse_rows_checked(path: str, lines: list[int], fields: list[list[str]], results: bool, want: int) -> np.ndarray:
@@ -206,17 +217,33 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Write a file whole or not at all (temporary file in the same folder, then rename)."""
+    """Write a file whole or not at all (temporary file in the same folder, then rename), with the
+    permissions `open()` would give it (0666 less the umask; mkstemp's own are 0600)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it (Linux /proc; else set and restore it)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 # ----------------------------------------------------------------------------------------------
@@ -228,6 +255,7 @@ class DetectionTable:
     """AB3DMOT-style detections of one file: `frame,type,x1,y1,x2,y2,score,h,w,l,x,y,z,ry,alpha`."""
 
     path: str
+    line: np.ndarray  # 1-based source line of each row
     frame: np.ndarray
     type_id: np.ndarray
     bbox2d: np.ndarray
@@ -266,7 +294,7 @@ def read_detections(path: str | os.PathLike) -> DetectionTable:
     """Read an AB3DMOT detection file. Validates every row; errors name file:line and column."""
     path = str(path)
     text = read_text(path)
-    rows = []
+    rows, lines = [], []
     for number, raw in enumerate(text.splitlines(), start=1):
         raw = raw.strip()
         if not raw:
@@ -276,9 +304,11 @@ def read_detections(path: str | os.PathLike) -> DetectionTable:
         if problem:
             raise InputError(problem, path, number)
         rows.append(raw)
+        lines.append(number)
     arr = np.array([r.split(",") for r in rows], dtype=float).reshape(-1, len(DETECTION_COLUMNS))
     return DetectionTable(
         path=path,
+        line=np.array(lines, dtype=np.int64),
         frame=arr[:, 0].astype(np.int64),
         type_id=arr[:, 1].astype(np.int64),
         bbox2d=arr[:, 2:6],
@@ -390,7 +420,9 @@ def format_calib(P2: np.ndarray, R0_rect: np.ndarray, Tr_velo_to_cam: np.ndarray
 
 
 def read_poses(path: str | os.PathLike) -> np.ndarray:
-    """A pose file (one 3x4 row-major [R|t] per line) -> (N, 4, 4)."""
+    """A pose file (one 3x4 row-major [R|t] per line) -> (N, 4, 4). Each R must be a rotation
+    (orthonormal with determinant +1, within ROTATION_TOLERANCE): an all-zero row, a scaled or
+    mirrored matrix is an InputError naming the line, not a singular matrix deep in the tracker."""
     path = str(path)
     rows = []
     text = read_text(path)
@@ -406,10 +438,23 @@ def read_poses(path: str | os.PathLike) -> np.ndarray:
             raise InputError("non-numeric value in a pose row", path, number) from None
         if not all(math.isfinite(v) for v in values):
             raise InputError("NaN or infinite value in a pose row", path, number)
+        problem = _rotation_problem(np.array(values).reshape(3, 4)[:, :3])
+        if problem:
+            raise InputError(f"the pose's rotation (columns 1-3, 5-7, 9-11) {problem}", path, number)
         rows.append(values)
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     poses[:, :3, :] = np.array(rows, dtype=float).reshape(-1, 3, 4)
     return poses
+
+
+def _rotation_problem(r: np.ndarray) -> str | None:
+    orthogonality = float(np.abs(r.T @ r - np.eye(3)).max())
+    if orthogonality > ROTATION_TOLERANCE:
+        return f"is not orthonormal (max |R^T R - I| = {orthogonality:.3g} > {ROTATION_TOLERANCE:g})"
+    det = float(np.linalg.det(r))
+    if abs(det - 1.0) > ROTATION_TOLERANCE:
+        return f"is not a rotation (determinant {det:.6g}, must be 1)"
+    return None
 
 
 def format_poses(poses: np.ndarray) -> str:
@@ -426,6 +471,8 @@ def read_seqmap(path: str | os.PathLike) -> dict[str, int]:
             continue
         if len(fields) != 4 or not fields[3].isdigit():
             raise InputError("expected 'SSSS empty 000000 NNNNNN'", path, number)
+        if int(fields[3]) >= MAX_FRAMES:
+            raise InputError(f"{int(fields[3])} frames: a sequence must have fewer than {MAX_FRAMES:,}", path, number)
         seqs[fields[0]] = int(fields[3])
     return seqs
 
