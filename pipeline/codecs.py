@@ -260,6 +260,8 @@ class Tracks(Message):
 @message
 class GroundTruth(Message):
     SCHEMA: ClassVar[str] = "mot3d.groundtruth"
+    VERSION: ClassVar[int] = 2  # v2 added `image_from_ego` and `image_size`
+    READS_VERSIONS: ClassVar[tuple] = (1,)
     FRAME_ID: ClassVar[str] = "ego"
     header: Header
     ids: np.ndarray = wire(Array("int64", ("N",)))
@@ -270,6 +272,10 @@ class GroundTruth(Message):
     alpha: np.ndarray = wire(Array("float64", ("N",)))
     bbox2d: np.ndarray = wire(Array("float64", ("N", 4)))
     dontcare_bbox2d: np.ndarray = wire(Array("float64", ("M", 4)))
+    # ego-frame points -> homogeneous pixels of the image the 2D boxes are in (KITTI: P2 @ ego_to_camera),
+    # and that image's width and height: the evaluator projects tracks without 2D boxes with them
+    image_from_ego: np.ndarray | None = wire(Array("float64", (3, 4), optional=True))
+    image_size: np.ndarray | None = wire(Array("float64", (2,), optional=True))
 
 
 @message

@@ -264,3 +264,51 @@ def _image_intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
     h = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
     return np.where((w > 0) & (h > 0), w * h, 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# boxes in the image
+
+BOX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
+NEAR_DEPTH = 0.1  # m: the part of a box nearer to the camera plane than this is cut off before projecting
+
+
+def project_boxes_to_image(boxes, image_from_ego, image_size=None, near: float = NEAR_DEPTH) -> np.ndarray:
+    """2D image boxes `x1 y1 x2 y2` (N, 4) of 3D boxes (N, 7): the bounds of the projected part of
+    each box at depth >= `near` (the box is cut at that plane, so a box reaching behind the camera
+    still gets the image extent of its visible part), clipped to the pixel centres of an image of
+    `image_size` (width, height) — 0..width-1, 0..height-1, as KITTI's boxes are — when given.
+    `image_from_ego` is the 3x4 projection of ego-frame points to homogeneous pixels (its third
+    row gives the depth). A box with no part in front of the plane or in the image gets 0 0 0 0."""
+    b = as_boxes(boxes)
+    if len(b) == 0:
+        return np.zeros((0, 4))
+    p = np.asarray(image_from_ego, dtype=float).reshape(3, 4)
+    corners = box_corners(b)
+    projected = corners @ p[:, :3].T + p[:, 3]  # (N, 8, 3): u*d, v*d, d (affine in the corner)
+    depth = projected[..., 2] - near
+    start, end = projected[:, BOX_EDGES[:, 0]], projected[:, BOX_EDGES[:, 1]]
+    d0, d1 = depth[:, BOX_EDGES[:, 0]], depth[:, BOX_EDGES[:, 1]]
+    crosses = d0 * d1 < 0
+    t = np.where(crosses, d0 / np.where(crosses, d0 - d1, 1.0), 0.0)
+    cut = start + t[..., None] * (end - start)  # where an edge crosses the plane
+    points = np.concatenate([projected, cut], axis=1)
+    valid = np.concatenate([depth >= 0, crosses], axis=1)
+    d = np.where(valid, points[..., 2], 1.0)
+    u, v = points[..., 0] / d, points[..., 1] / d
+    out = np.stack(
+        [
+            np.where(valid, u, np.inf).min(axis=1),
+            np.where(valid, v, np.inf).min(axis=1),
+            np.where(valid, u, -np.inf).max(axis=1),
+            np.where(valid, v, -np.inf).max(axis=1),
+        ],
+        axis=1,
+    )
+    visible = valid.any(axis=1)
+    if image_size is not None:
+        width, height = (float(s) for s in np.asarray(image_size).reshape(2))
+        visible &= (out[:, 2] >= 0) & (out[:, 0] <= width - 1) & (out[:, 3] >= 0) & (out[:, 1] <= height - 1)
+        out = np.clip(out, 0.0, [width - 1, height - 1, width - 1, height - 1])
+    out[~visible] = 0.0
+    return out

@@ -7,7 +7,8 @@ calibration's ego <- velodyne extrinsic), and the detections of every
 requested category (mot/<s>/detections/<detector>). After a sequence's last frame it publishes
 its end (mot/<s>/eos/<node name>). Before the first frame it waits for the nodes named in
 --wait-for, so nothing is published before they listen. With --rate 0 it goes as fast as the
-slowest reliable subscriber lets it.
+slowest reliable subscriber lets it. Ground truth carries the camera projection of
+DIR/calib/<s>.txt when there is one (the evaluator projects tracks without 2D boxes with it).
 """
 
 from __future__ import annotations
@@ -53,13 +54,16 @@ def load_frames(layout: KittiLayout, seq: str, config: DetectorReplayConfig, n_f
     detections = read_detection_frames(layout, seq, config.detector, parse_categories(config.categories), n_frames)
     poses = read_ego_poses(layout, seq, config.poses, n_frames)
     velodyne = layout.velodyne_dir(seq) if layout.velodyne_dir(seq).is_dir() else None
-    ego_from_velo = kitti.ego_from_velo(kitti.read_calib(layout.calib_path(seq))) if velodyne is not None else None
-    return SequenceFrames(
-        seq, n_frames, detections, groundtruth_frames(layout.label_path(seq), n_frames), poses, velodyne, ego_from_velo
-    )
+    calib_path = layout.calib_path(seq)
+    calib = kitti.read_calib(calib_path) if velodyne is not None or calib_path.is_file() else None
+    ego_from_velo = kitti.ego_from_velo(calib) if velodyne is not None else None
+    groundtruth = groundtruth_frames(layout.label_path(seq), n_frames, calib)
+    return SequenceFrames(seq, n_frames, detections, groundtruth, poses, velodyne, ego_from_velo)
 
 
-def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
+def groundtruth_frames(path: Path, n_frames: int, calib: kitti.Calib | None = None) -> list[dict]:
+    """Per frame, the fields of its mot3d.groundtruth; with `calib`, the image projection that lets
+    the evaluator give tracks without 2D boxes the image box of their 3D box."""
     table = kitti.read_tracking_file(path, results=False)
     beyond = table.frame >= n_frames
     if beyond.any():
@@ -71,6 +75,9 @@ def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
     dontcare = table.obj_type == "DontCare"
     objects = table.select(~dontcare)
     boxes = kitti.kitti_to_ego_boxes(objects.hwl, objects.xyz, objects.ry)
+    camera = {}
+    if calib is not None:
+        camera = dict(image_from_ego=kitti.image_from_ego(calib), image_size=np.array(kitti.KITTI_IMAGE_SIZE, float))
     out = []
     for f in range(n_frames):
         rows = objects.frame == f
@@ -84,6 +91,7 @@ def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
                 alpha=objects.alpha[rows],
                 bbox2d=objects.bbox2d[rows],
                 dontcare_bbox2d=table.bbox2d[dontcare & (table.frame == f)],
+                **camera,
             )
         )
     return out

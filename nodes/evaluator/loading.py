@@ -9,7 +9,14 @@ import numpy as np
 from nodes.evaluator.config import CLASS_SPECS, DONTCARE, KITTI_TYPES
 from nodes.evaluator.objects import Objects, lower_case
 from pipeline.errors import InputError
-from pipeline.formats.kitti import TrackingTable, read_tracking_file
+from pipeline.formats.kitti import (
+    KITTI_IMAGE_SIZE,
+    TrackingTable,
+    image_from_ego,
+    missing_bbox2d,
+    read_calib,
+    read_tracking_file,
+)
 
 
 def load_ground_truth(path: Path, n_frames: int) -> Objects:
@@ -18,11 +25,13 @@ def load_ground_truth(path: Path, n_frames: int) -> Objects:
     return Objects.from_table(table)
 
 
-def load_results(path: Path, n_frames: int, iou: str = "3d") -> Objects:
+def load_results(path: Path, n_frames: int, iou: str = "3d", calib_path: Path | None = None) -> Objects:
     """A KITTI tracking result file (18 fields). Rejects unknown or DontCare types, negative ids other
     than -1 (rows with id -1 are skipped, as KITTI does), frames outside the sequence, a (frame, id)
     pair that occurs twice within one evaluated class, and box sizes that are not positive where the
-    evaluation uses the 3D box (3D IoU)."""
+    evaluation uses the 3D box (3D IoU, or a row without a 2D box). A row whose 2D box is missing
+    (`kitti.missing_bbox2d`: all four -1 or all four 0) gets the image box of its 3D box, projected
+    with the calibration `calib_path` and clipped to KITTI's 1242 x 375 image."""
     if path.is_dir():
         raise InputError("results file for this sequence is a folder, not a file", str(path))
     if not path.is_file():
@@ -44,9 +53,20 @@ def load_results(path: Path, n_frames: int, iou: str = "3d") -> Objects:
     _check_frames(table, n_frames)
     for spec in CLASS_SPECS.values():
         _check_unique_ids(table, np.isin(types, spec.types) & (table.track_id != -1))
-    if iou == "3d":
-        _check_sizes(table, table.track_id != -1)
-    return Objects.from_table(table)
+    without_2d = missing_bbox2d(table.bbox2d) & (table.track_id != -1)
+    _check_sizes(table, (table.track_id != -1) if iou == "3d" else without_2d)
+    objects = Objects.from_table(table)
+    if not without_2d.any():
+        return objects
+    if calib_path is None or not Path(calib_path).is_file():
+        first = int(table.line[np.flatnonzero(without_2d)[0]])
+        raise InputError(
+            f"{int(without_2d.sum())} result row(s) without a 2D box (all four bbox values -1 or 0); projecting their "
+            f"3D boxes needs the sequence's calibration {calib_path or '(none given)'}, which is missing",
+            table.path,
+            first,
+        )
+    return objects.with_projected_bbox2d(image_from_ego(read_calib(calib_path)), KITTI_IMAGE_SIZE)
 
 
 def _check_sizes(table: TrackingTable, rows: np.ndarray) -> None:

@@ -19,6 +19,9 @@ source's frames), so the effect of a detector switch is visible.
 
 Tracks are evaluated at the precision of a KITTI result file (each written value rounded as
 "%f" does), so the streamed metrics equal `mot3d eval` of the result files `mot3d run` writes.
+Tracks without 2D boxes (no bbox2d, or rows of -1 or 0, as such a file holds them) get the image
+box of their 3D box, projected with the ground truth's `image_from_ego`, as `mot3d eval` projects
+such rows with the sequence's calibration.
 """
 
 from __future__ import annotations
@@ -75,14 +78,19 @@ def kitti_precision(values: np.ndarray) -> np.ndarray:
     return np.char.mod("%f", values).astype(float).reshape(values.shape) if values.size else values
 
 
-def result_objects(frame: int, tracks: codecs.Tracks | None) -> Objects:
+def result_objects(frame: int, tracks: codecs.Tracks | None, gt: codecs.GroundTruth | None = None) -> Objects:
+    """The frame's tracks as the rows of a KITTI result file; missing 2D boxes projected with `gt`'s camera."""
     if tracks is None or not len(tracks.ids):
         return Objects.of_frame(frame, [], [], np.zeros((0, 4)), np.zeros((0, 7)), score=[])
     hwl, xyz, ry = kitti.ego_to_kitti_boxes(tracks.boxes)
     boxes = kitti.kitti_to_ego_boxes(kitti_precision(hwl), kitti_precision(xyz), kitti_precision(ry))
-    return Objects.of_frame(
-        frame, tracks.ids, tracks.classes, kitti_precision(tracks.bbox2d), boxes, score=kitti_precision(tracks.scores)
+    bbox2d = np.full((len(tracks.ids), 4), kitti.NO_BBOX2D) if tracks.bbox2d is None else tracks.bbox2d
+    objects = Objects.of_frame(
+        frame, tracks.ids, tracks.classes, kitti_precision(bbox2d), boxes, score=kitti_precision(tracks.scores)
     )
+    if gt is None or gt.image_from_ego is None:
+        return objects
+    return objects.with_projected_bbox2d(gt.image_from_ego, gt.image_size)
 
 
 def groundtruth_objects(frame: int, gt: codecs.GroundTruth) -> Objects:
@@ -169,7 +177,7 @@ class EvaluatorNode(bus.NodeLogic):
             if tracks is None:
                 state.without_tracks += 1
             del state.groundtruth[f]
-            gt_objects, track_objects = groundtruth_objects(f, gt), result_objects(f, tracks)
+            gt_objects, track_objects = groundtruth_objects(f, gt), result_objects(f, tracks, gt)
             self.add_to_source(state, f, gt_objects, track_objects, tracks is None)
             self.engine.add_frame(state.name, f, gt_objects, track_objects)
             state.next_frame = f + 1

@@ -3,16 +3,21 @@
 Every overlap is computed once, with one call of the shared geometry functions (pipeline.geometry)
 per frame (per run of a few frames for the cheap 2D box functions), and flattened into
 (row, column, value) pair arrays.
+
+Results without a 2D box (a LiDAR-only tracker; `kitti.missing_bbox2d`: all four -1 or all four
+0) get the image box of their 3D box (`with_projected_bbox2d`), so the rules that look at the
+image — the 25 px minimum height of an unmatched result, DontCare regions, 2D IoU — treat them
+like any other tracker's.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pipeline.formats.kitti import TrackingTable, kitti_to_ego_boxes
-from pipeline.geometry import boxes_iou3d, image_boxes_iou, image_boxes_overlap_of_first
+from pipeline.formats.kitti import TrackingTable, kitti_to_ego_boxes, missing_bbox2d
+from pipeline.geometry import boxes_iou3d, image_boxes_iou, image_boxes_overlap_of_first, project_boxes_to_image
 
 
 @dataclass
@@ -76,6 +81,16 @@ class Objects:
             occluded=column(occluded, 0, np.int64),
             score=column(score, np.nan, float),
         )
+
+    def with_projected_bbox2d(self, image_from_ego: np.ndarray, image_size) -> Objects:
+        """These objects with each missing 2D box (`kitti.missing_bbox2d`) replaced by the image
+        box of the 3D box (`pipeline.geometry.project_boxes_to_image`, clipped to `image_size`)."""
+        missing = missing_bbox2d(self.bbox2d)
+        if not missing.any():
+            return self
+        bbox2d = self.bbox2d.copy()
+        bbox2d[missing] = project_boxes_to_image(self.boxes[missing], image_from_ego, image_size)
+        return replace(self, bbox2d=bbox2d)
 
     @staticmethod
     def empty() -> Objects:

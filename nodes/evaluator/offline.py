@@ -28,7 +28,8 @@ def evaluate_kitti(
     config: EvalConfig | None = None,
     progress=None,
 ) -> Evaluation:
-    """Evaluate RESULTS_DIR/SSSS.txt against DATA_DIR/label_02/SSSS.txt.
+    """Evaluate RESULTS_DIR/SSSS.txt against DATA_DIR/label_02/SSSS.txt (result rows without a 2D box
+    get the projection of their 3D box with DATA_DIR/calib/SSSS.txt, `loading.load_results`).
 
     `progress(seq, done, total)` is called after each sequence. Returns an Evaluation whose
     `.metrics` is the dict `mot3d eval --json` writes (which writes a non-finite number, the
@@ -42,7 +43,7 @@ def evaluate_kitti(
     evaluator = IncrementalEvaluator(config, categories)
     for done, (seq, n_frames) in enumerate(frames.items(), start=1):
         gt = load_ground_truth(layout.label_path(seq), n_frames)
-        results = load_results(results_dir / f"{seq}.txt", n_frames, config.iou)
+        results = load_results(results_dir / f"{seq}.txt", n_frames, config.iou, layout.calib_path(seq))
         evaluator.add_sequence(seq, n_frames, gt, results)
         if progress is not None:
             progress(seq, done, len(frames))

@@ -35,6 +35,9 @@ DETECTION_TYPES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
 DETECTION_TYPE_IDS = {name: code for code, name in DETECTION_TYPES.items()}
 LABEL_FIELDS = 17  # frame id type truncated occluded alpha x1 y1 x2 y2 h w l x y z ry
 RESULT_FIELDS = 18  # label fields + score
+# KITTI tracking's (most common) left colour image size; the calibration files do not give it
+KITTI_IMAGE_SIZE = (1242, 375)  # width, height in pixels
+NO_BBOX2D, NO_ALPHA = -1.0, -10.0  # what a result row without a 2D box / observation angle holds
 MAX_FRAMES = 1_000_000  # frames of a sequence (28 h at 10 Hz; KITTI's longest has 1,176)
 MAX_TRACK_ID = 2**53  # larger integers are not exact once parsed as a float
 ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| and |det R - 1| of a pose's rotation (printed poses: ~1e-6)
@@ -244,6 +247,13 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
+
+
+def missing_bbox2d(bbox2d: np.ndarray) -> np.ndarray:
+    """Rows (N,) whose 2D box is missing: all four values -1 (what mot3d writes for a track
+    without one) or all four 0 (a tracker that carries a missing box as zeros)."""
+    bbox2d = np.asarray(bbox2d, dtype=float).reshape(-1, 4)
+    return np.all(bbox2d == NO_BBOX2D, axis=1) | np.all(bbox2d == 0.0, axis=1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -499,6 +509,12 @@ def ego_from_velo(calib: Calib) -> np.ndarray:
     return _cam_to_ego_h() @ calib.cam_from_velo
 
 
+def image_from_ego(calib: Calib) -> np.ndarray:
+    """The 3x4 projection of ego-frame points to the left colour image's homogeneous pixels:
+    `P2 @ ego_to_camera` (boxes are in the rectified camera's axes, so R0_rect is not involved)."""
+    return calib.P2 @ _cam_to_ego_h().T
+
+
 def reference_body_from_ego(calib: Calib) -> np.ndarray:
     """IMU <- ego: the frame in which AB3DMOT computes its ego compensation (`C^-1` of the
     reference description, composed with the camera-to-ego axis change)."""
@@ -515,15 +531,16 @@ def frame_rows(frame: np.ndarray, n_frames: int) -> list[np.ndarray]:
 def format_tracks_text(frames) -> str:
     """KITTI tracking result rows of a stream's tracks, from `(frame, tracks)` pairs in frame order;
     `tracks` has the fields of a mot3d.tracks message (ids, classes, boxes in the ego frame,
-    alpha, bbox2d, scores). The one place tracks become result rows (`mot3d track` and `mot3d run`)."""
+    alpha, bbox2d, scores); a message without the optional bbox2d / alpha gets rows with -1 -1 -1 -1
+    / -10 (`missing_bbox2d`). The one place tracks become result rows (`mot3d track` and `mot3d run`)."""
     parts = [(f, t) for f, t in frames if len(t.ids)]
     if not parts:
         return ""
     frame = np.concatenate([np.full(len(t.ids), f) for f, t in parts])
     ids = np.concatenate([t.ids for _, t in parts])
     classes = [c for _, t in parts for c in t.classes]
-    alpha = np.concatenate([t.alpha for _, t in parts])
-    bbox2d = np.concatenate([t.bbox2d for _, t in parts])
+    alpha = np.concatenate([np.full(len(t.ids), NO_ALPHA) if t.alpha is None else t.alpha for _, t in parts])
+    bbox2d = np.concatenate([np.full((len(t.ids), 4), NO_BBOX2D) if t.bbox2d is None else t.bbox2d for _, t in parts])
     hwl, xyz, ry = ego_to_kitti_boxes(np.concatenate([t.boxes for _, t in parts]))
     return format_tracking_rows(
         frame, ids, classes, alpha, bbox2d, hwl, xyz, ry, np.concatenate([t.scores for _, t in parts])
