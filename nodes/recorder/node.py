@@ -20,6 +20,7 @@ import time
 from nodes.recorder.mcap_writer import RecordingWriter, WriterConfig
 from nodes.recorder.settings import RecorderConfig
 from pipeline import bus
+from pipeline.liveliness import UntilGone
 
 log = logging.getLogger("mot3d.recorder")
 
@@ -134,54 +135,6 @@ class Recorder(bus.NodeLogic):
             self.write_one(timeout=0.01)
         while self.write_one(timeout=0.0):
             pass
-
-
-class UntilGone:
-    """Whether the watched nodes were all seen alive and have all been gone for `linger` s.
-    Follows their liveliness tokens with a subscriber, so a node alive for a moment is seen too."""
-
-    def __init__(self, session, names: list[str], linger: float):
-        import threading
-
-        self.names = set(names)
-        self.linger = linger
-        self.seen: set[str] = set()
-        self.alive: set[str] = set()
-        self.gone_since: float | None = None
-        self._lock = threading.Lock()
-        self._subscriber = None
-        if self.names:
-            self._subscriber = session.liveliness().declare_subscriber(
-                f"{bus.ALIVE_PREFIX}/*", self._on_token, history=True
-            )
-
-    def _on_token(self, sample) -> None:
-        import zenoh
-
-        name = str(sample.key_expr).rsplit("/", 1)[1]
-        with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.seen.add(name)
-                self.alive.add(name)
-            else:
-                self.alive.discard(name)
-
-    def __call__(self) -> bool:
-        if not self.names:
-            return False
-        with self._lock:
-            waiting = self.seen & self.names != self.names or self.alive & self.names
-        now = time.monotonic()
-        if waiting:
-            self.gone_since = None
-            return False
-        if self.gone_since is None:
-            self.gone_since = now
-        return now - self.gone_since >= self.linger
-
-    def close(self) -> None:
-        if self._subscriber is not None:
-            self._subscriber.undeclare()
 
 
 def run(config: RecorderConfig) -> int:

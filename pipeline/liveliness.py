@@ -1,0 +1,60 @@
+"""Following other nodes' presence on the bus by their liveliness tokens (`mot/@alive/<node>`).
+
+`UntilGone` is how a node that serves the others (the recorder, the viewer) knows the run is over:
+the nodes it watches were all seen, then all left the bus and stayed away for a while (a launcher
+restarting one of them does not end it). A liveliness subscriber sees a node alive for a moment too,
+which polling `alive_nodes()` could miss.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from pipeline import bus
+
+
+class UntilGone:
+    """Whether the watched nodes were all seen alive and have all been gone for `linger` s.
+    Follows their liveliness tokens with a subscriber, so a node alive for a moment is seen too."""
+
+    def __init__(self, session, names: list[str], linger: float):
+        self.names = set(names)
+        self.linger = linger
+        self.seen: set[str] = set()
+        self.alive: set[str] = set()
+        self.gone_since: float | None = None
+        self._lock = threading.Lock()
+        self._subscriber = None
+        if self.names:
+            self._subscriber = session.liveliness().declare_subscriber(
+                f"{bus.ALIVE_PREFIX}/*", self._on_token, history=True
+            )
+
+    def _on_token(self, sample) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.seen.add(name)
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+
+    def __call__(self) -> bool:
+        if not self.names:
+            return False
+        with self._lock:
+            waiting = self.seen & self.names != self.names or self.alive & self.names
+        now = time.monotonic()
+        if waiting:
+            self.gone_since = None
+            return False
+        if self.gone_since is None:
+            self.gone_since = now
+        return now - self.gone_since >= self.linger
+
+    def close(self) -> None:
+        if self._subscriber is not None:
+            self._subscriber.undeclare()
