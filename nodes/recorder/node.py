@@ -90,9 +90,9 @@ class Recorder(bus.NodeLogic):
             channel = self._channels[(self._next + i) % len(self._channels)]
             try:
                 sample = channel.try_recv()
-            except zenoh.ZError:  # empty and closed: its subscriber was undeclared
+            except zenoh.ZError:  # empty and closed: its subscriber was undeclared; the others may still hold samples
                 self._channels.remove(channel)
-                return None
+                return self.next_sample()
             if sample is not None:
                 self._next = (self._next + i + 1) % len(self._channels)
                 return sample
