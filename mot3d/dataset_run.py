@@ -15,13 +15,21 @@ from nodes.ego_motion.settings import EgoMotionNodeConfig
 from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.recorder.settings import RecorderConfig
 from nodes.tracker.settings import TrackerNodeConfig
+from nodes.viewer.settings import ViewerConfig
 from pipeline import bus, codecs
 from pipeline import config as settings
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
 from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
 
-REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION = "detector_replay", "tracker", "evaluator", "recorder", "ego_motion"
+REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION, VIEWER = (
+    "detector_replay",
+    "tracker",
+    "evaluator",
+    "recorder",
+    "ego_motion",
+    "viewer",
+)
 LIDAR_EGO = "kiss-icp"  # the pose source the ego_motion node computes from DIR/velodyne/ in the run
 LIDAR_END_TIMEOUT = (
     30.0  # s the evaluator waits for the tracker's end after the replay's: the tracker trails the odometry
@@ -47,6 +55,7 @@ class RunOptions:
     evaluator: EvaluatorNodeConfig | None  # None: no evaluator (the benchmark times tracking alone)
     ego_motion: EgoMotionNodeConfig | None = None  # with ego "kiss-icp"
     recorder: RecorderConfig | None = None
+    viewer: ViewerConfig | None = None  # the live Foxglove view
     endpoint: str = "auto"
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
@@ -61,6 +70,8 @@ class RunOptions:
         ego: str = "none",
         evaluate: bool = True,
         record: str | None = None,
+        foxglove: str | None = None,
+        viewer: int | None = None,
         categories: list[str] | None = None,
         detector: str | None = None,
         mode: str | None = None,
@@ -73,7 +84,9 @@ class RunOptions:
         **run,
     ) -> RunOptions:
         """The standard run of `seqs` of `data`; a setting left None keeps its node's default.
-        `ego`: none, a data-set pose source (orbslam3, replayed) or kiss-icp (the ego_motion node)."""
+        `ego`: none, a data-set pose source (orbslam3, replayed) or kiss-icp (the ego_motion node).
+        `record`: the recorder's MCAP file (`foxglove`: its Foxglove-native copy); `viewer`: the
+        port of the viewer node's Foxglove WebSocket."""
         given = lambda **kw: {k: v for k, v in kw.items() if v is not None}  # noqa: E731
         cats = ",".join(categories) if categories is not None else None
         lidar = ego == LIDAR_EGO
@@ -92,8 +105,12 @@ class RunOptions:
                 **given(categories=cats, mode=eval_mode, iou=iou, threshold=threshold, period=metrics_period),
             )
         ego_motion = EgoMotionNodeConfig(name=EGO_MOTION, source=LIDAR_EGO) if lidar else None
-        recorder = RecorderConfig(name=RECORDER, out=str(Path(record).resolve()), linger=0.3) if record else None
-        return cls(replay, tracker, evaluator, ego_motion, recorder, **run)
+        recorder = None
+        if record:
+            copy = str(Path(foxglove).resolve()) if foxglove else ""
+            recorder = RecorderConfig(name=RECORDER, out=str(Path(record).resolve()), linger=0.3, foxglove=copy)
+        viewer_config = ViewerConfig(name=VIEWER, port=viewer, linger=0.5) if viewer is not None else None
+        return cls(replay, tracker, evaluator, ego_motion, recorder, viewer_config, **run)
 
     @property
     def seqs(self) -> list[str]:
@@ -105,19 +122,24 @@ class RunOptions:
 
 
 def launch_config(o: RunOptions) -> LaunchConfig:
-    """The run's nodes with their wiring: the replay waits for every consumer (and the recorder)
-    and lingers until they left; the tracker ends its streams after the replay's end (or the
-    ego_motion node's, whose poses it waits for); the evaluator takes the tracker's tracks. A
-    node's args are the settings that differ from its defaults plus the wiring, written out."""
+    """The run's nodes with their wiring: the replay waits for every consumer (and the recorder
+    and the viewer) and lingers until they left; the tracker ends its streams after the replay's
+    end (or the ego_motion node's, whose poses it waits for); the evaluator takes the tracker's
+    tracks. A node's args are the settings that differ from its defaults plus the wiring, written out."""
     tracker = replace(o.tracker, eos_from=EGO_MOTION if o.ego_motion else REPLAY)
     consumers = [tracker] + [c for c in (o.evaluator, o.ego_motion) if c is not None]
-    replay = replace(o.replay, wait_for=",".join(c.name for c in consumers + ([o.recorder] if o.recorder else [])))
+    servers = [c for c in (o.recorder, o.viewer) if c is not None]  # they serve the run: the replay waits for them
+    replay = replace(o.replay, wait_for=",".join(c.name for c in consumers + servers))
     external = ("detector", "eos_from") if o.external_detector else ()
     if o.external_detector:  # it need not outlast the detector, which may keep running
         tracker = replace(tracker, detector=o.external_detector, eos_from=o.external_detector)
         wait_for = f"{replay.wait_for},{o.external_detector}"
         replay = replace(replay, detector=NO_DETECTOR, linger_for=replay.wait_for, wait_for=wait_for)
     specs = []
+    if o.viewer is not None:  # it joins once the recorder listens, so its messages are recorded from the first
+        wait_for = o.recorder.name if o.recorder is not None else ""
+        viewer = replace(o.viewer, until_gone=",".join(c.name for c in consumers), wait_for=wait_for)
+        specs.append(_spec(viewer, "viewer", 0, "until_gone"))
     if o.recorder is not None:  # it stops once the replay's consumers have left
         recorder = replace(o.recorder, until_gone=",".join(c.name for c in consumers))
         specs.append(_spec(recorder, "recorder", 0, "until_gone"))

@@ -1,6 +1,10 @@
 """`mot3d record --info FILE`: what a recording holds — channels, message counts, duration, and per
 publisher whether its sequence numbers are complete. Reads truncated files (a killed recorder)
-up to their last complete chunk. (The recorder itself is the node `mot3d node recorder`.)"""
+up to their last complete chunk. (The recorder itself is the node `mot3d node recorder`.)
+
+`mot3d record --export-foxglove IN.mcap OUT.mcap`: the recording converted to Foxglove-native
+messages, the channels of the live viewer (pipeline/foxglove_scene.py), each message with its
+original receive time; open OUT.mcap in Foxglove."""
 
 from __future__ import annotations
 
@@ -9,14 +13,31 @@ import sys
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("record", help="inspect an MCAP recording (mot3d record --info FILE)")
-    p.add_argument("--info", required=True, metavar="FILE", help="recording to summarise")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p = sub.add_parser(
+        "record",
+        help="inspect an MCAP recording (--info FILE) or convert it for Foxglove (--export-foxglove IN OUT)",
+    )
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--info", metavar="FILE", help="recording to summarise")
+    what.add_argument(
+        "--export-foxglove",
+        nargs=2,
+        metavar=("IN", "OUT"),
+        help="write the recording IN as a Foxglove-native MCAP file OUT (the live viewer's channels)",
+    )
+    p.add_argument("--json", action="store_true", help="with --info: print the summary as JSON")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from pipeline.mcap_io import summarize
+
+    if args.export_foxglove:
+        if args.json:
+            from pipeline.errors import InputError
+
+            raise InputError("--json goes with --info")
+        return export_foxglove(*args.export_foxglove)
 
     summary = summarize(args.info)
     if args.json:
@@ -71,3 +92,13 @@ def print_summary(summary) -> None:
     console.print(publishers)
     if summary.unreadable_headers:
         console.print(f"[red]{summary.unreadable_headers} message(s) without a readable header[/red]")
+
+
+def export_foxglove(source: str, target: str) -> int:
+    from pipeline.foxglove_scene import export_recording
+
+    export = export_recording(source, target)
+    print(f"mot3d record: {export.describe()}")
+    for topic in export.topics:
+        print(f"  {topic}")
+    return 0

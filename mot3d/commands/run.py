@@ -5,7 +5,10 @@ from __future__ import annotations
 from nodes.detector_replay.settings import DetectorReplayConfig
 from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.tracker.settings import TrackerNodeConfig
+from nodes.viewer.settings import ViewerConfig
 from pipeline import config as settings
+
+VIEWER_PORT = ViewerConfig().port  # `--viewer` without a port
 
 
 def add_parser(sub) -> None:
@@ -55,6 +58,21 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--no-record", action="store_true", help="run without the recorder node")
     p.add_argument(
+        "--foxglove",
+        default=None,
+        metavar="FILE",
+        help="the recorder also writes a Foxglove-native MCAP copy (the live viewer's channels) to FILE",
+    )
+    p.add_argument(
+        "--viewer",
+        nargs="?",
+        type=int,
+        const=VIEWER_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"add the viewer node: a live Foxglove WebSocket on ws://127.0.0.1:PORT (default port {VIEWER_PORT})",
+    )
+    p.add_argument(
         "--quiet", action="store_true", help="do not echo the node logs (they are still written to OUT/logs/)"
     )
     p.set_defaults(func=run)
@@ -81,6 +99,8 @@ def run(args) -> int:
                 f"--ego {LIDAR_EGO} needs LiDAR scans: no {layout.velodyne_dir(missing[0])}/ "
                 f"(sequences without: {', '.join(missing)})"
             )
+    if args.foxglove and args.no_record:
+        raise InputError("--foxglove is written by the recorder: it cannot go with --no-record")
     options = RunOptions.for_dataset(
         data=args.data,
         seqs=seqs,
@@ -98,8 +118,12 @@ def run(args) -> int:
         record=None if args.no_record else args.record or str(Path(args.out) / "recording.mcap"),
         external_detector=args.external_detector,
         wait_timeout=args.wait_timeout,
+        foxglove=args.foxglove,
+        viewer=args.viewer,
     )
     out = Path(args.out)
+    if options.viewer is not None:
+        print(f"mot3d run: live view: {viewer_hint(options.viewer.port)}", flush=True)
     on_start = None
     if args.external_detector:
 
@@ -115,6 +139,16 @@ def run(args) -> int:
     if result.exit_code == 0 and not summary.final_metrics:
         return 1
     return result.exit_code
+
+
+def viewer_hint(port: int) -> str:
+    from pathlib import Path
+
+    layout = Path(__file__).resolve().parents[2] / "launch" / "foxglove_layout.json"
+    return (
+        f"in Foxglove, Open connection -> Foxglove WebSocket -> ws://127.0.0.1:{port}; "
+        f"Layouts -> Import from file: {layout}"
+    )
 
 
 def run_and_write(options, out, echo: bool = True, on_start=None):

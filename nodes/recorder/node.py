@@ -9,6 +9,14 @@ killed recorder leaves a file readable up to its last flush. SIGTERM or SIGINT s
 does --until-gone: once the named nodes were all seen on the bus and then all stayed away for
 --linger seconds (a launcher restarting one of them does not end the recording). Stopping, it
 stops listening, writes what is still in the inbox and finishes the file.
+
+With --foxglove FILE it also writes a Foxglove-native copy (the channels of the live viewer,
+pipeline/foxglove_scene.py): once the recording is finished and the recorder has left the bus, it
+converts the finished file, as `mot3d record --export-foxglove` does. Converting while recording
+would share this process (and the GIL) with the lossless writer, whose pace is the pace of every
+reliable publisher. (A conversion thread beside the writer, tried: the replay flat out with point
+clouds went 46 and 51 frames/s with it, 66 and 46 without, on 2 shared cores: lost in this host's
+noise, but never free.) The run's end waits for the conversion: about 1 s per 60 frames with clouds.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ import time
 from nodes.recorder.mcap_writer import RecordingWriter, WriterConfig
 from nodes.recorder.settings import RecorderConfig
 from pipeline import bus
+from pipeline.foxglove_scene import export_recording
 from pipeline.liveliness import UntilGone
 
 log = logging.getLogger("mot3d.recorder")
@@ -147,6 +156,9 @@ def run(config: RecorderConfig) -> int:
     finally:
         recorder.writer.close()
     log.info("recorded %d messages (%.1f MB) to %s", recorder.writer.messages, recorder.writer.bytes / 1e6, config.out)
+    if config.foxglove:
+        export = export_recording(config.out, config.foxglove)
+        log.info("Foxglove copy: %s", export.describe())
     return 0
 
 

@@ -24,6 +24,12 @@ class RecorderConfig(NodeSettings):
         "", "comma-separated node names: stop once they were all seen and then all left the bus", metavar="NODES"
     )
     linger: float = setting(1.0, "seconds all of --until-gone must stay away before the recorder stops")
+    foxglove: str = setting(
+        "",
+        "also write a Foxglove-native MCAP copy (the live viewer's channels) to this file, converted once the "
+        "recording ends",
+        metavar="FILE",
+    )
 
 
 CONFIG = RecorderConfig
