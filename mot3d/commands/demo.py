@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+from mot3d.commands.run import VIEWER_PORT
 from mot3d.monitor_view import MonitorSnapshot
 
 SYNTH_STAMP = ".mot3d-synth.json"
@@ -42,6 +43,15 @@ def add_parser(sub) -> None:
         choices=["default", "corridor"],
         help="default: the town drive; corridor: one long wall beside empty space, where LiDAR odometry degenerates",
     )
+    p.add_argument(
+        "--viewer",
+        nargs="?",
+        type=int,
+        const=VIEWER_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"also serve a live Foxglove view on ws://127.0.0.1:PORT (default port {VIEWER_PORT}); the address is printed",
+    )
     p.set_defaults(func=run)
 
 
@@ -61,7 +71,7 @@ def synthesise_if_needed(data: Path, seed: int, frames: int, scene: str) -> None
 
 
 def run(args) -> int:
-    from mot3d.commands.run import run_and_write
+    from mot3d.commands.run import run_and_write, viewer_hint
     from mot3d.dataset_run import LIDAR_EGO, RunOptions
     from pipeline.errors import InputError
 
@@ -77,11 +87,14 @@ def run(args) -> int:
         rate=REPLAY_RATE,
         log_dir=str(out / "logs"),
         record=str(out / "recording.mcap"),
+        viewer=args.viewer,
     )
     print(
         f"[demo] mot3d run --data {data} --ego {LIDAR_EGO} --rate {REPLAY_RATE:g} --out {out}: detector_replay (with point clouds) -> ego_motion -> "
         "tracker -> evaluator -> recorder"
     )
+    if args.viewer is not None:
+        print(f"[demo] live view: {viewer_hint(args.viewer)}", flush=True)
     shutil.rmtree(out / "logs", ignore_errors=True)  # the launcher appends: keep only this run's warnings
     view = LiveView(sys.stdout.isatty())
     start = time.monotonic()
@@ -98,7 +111,7 @@ def run(args) -> int:
     print_ego_error(result.collector.poses(), data, result.collector.final_health(), out)
     print(
         f"[demo] outputs in {out}: tracks {out / 'data_0'}, metrics {out / 'metrics.json'}, recording {out / 'recording.mcap'} "
-        f"(`mot3d record --info`, `mot3d replay`), node logs {out / 'logs'}, health {out / 'health.json'}, run summary {out / 'run.json'}, ego trajectory {out / 'ego_trajectory.json'}"
+        f"(`mot3d record --info`, `mot3d replay`, `mot3d record --export-foxglove` for Foxglove), node logs {out / 'logs'}, health {out / 'health.json'}, run summary {out / 'run.json'}, ego trajectory {out / 'ego_trajectory.json'}"
     )
     print(
         "[demo] next: the same on KITTI tracking data (laid out like ../shared/kitti, the velodyne scans in DIR/velodyne/SSSS/; "
