@@ -21,6 +21,10 @@ API (what the online evaluator node calls)::
   evaluation of those frames (track mean scores are means over those frames). It costs one set of
   passes over the accumulated arrays: the per-frame IoU matrices, pair graphs and DontCare tests
   are computed once in add_frame, and assignments are cached across passes and calls.
+* `verdicts(category)` returns, row by row, what the pass behind the reported CLEAR MOT numbers
+  decided: each ground-truth box matched, missed or ignored, with its ID switches and
+  fragmentations, each result box a match, a false positive or ignored (what `mot3d viz` draws;
+  its counts are the metrics' FN, FP, IDS and FRAG).
 * Bad input (duplicate track id in a frame, frames out of order) raises pipeline.errors.InputError.
 
 Per class, an evaluation is a sequence of passes of the same counting with different kept result
@@ -60,9 +64,11 @@ class _ClassBatch:
 
     seq: str
     gt_frame: np.ndarray  # global frame index
+    gt_seq_frame: np.ndarray  # frame index within the sequence
     gt_id: np.ndarray
     gt_ignored: np.ndarray
     res_id: np.ndarray
+    res_seq_frame: np.ndarray  # frame index within the sequence
     res_score: np.ndarray
     res_ignorable: np.ndarray  # neighbouring class, too short, or in a DontCare region
     pair_gt: np.ndarray  # allowed pairs (IoU >= threshold) and their cost 1 - IoU
@@ -76,6 +82,7 @@ class _ClassData:
     def __init__(self):
         self.gt_frame, self.gt_traj, self.gt_ignored = [], [], []
         self.res_track, self.res_ignorable = [], []
+        self.gt_seq_frame, self.res_seq_frame = [], []
         self.graph = PairGraph()
         self.trajectories: dict = {}  # (seq, gt id) -> trajectory index
         self.tracks: dict = {}  # (seq, result id) -> track index
@@ -101,6 +108,8 @@ class _ClassData:
             self.track_scores[t].extend(chunk.tolist())
         self.graph.add(b.pair_gt, b.pair_res, b.pair_cost, self.n_gt, self.n_res)
         self.gt_frame.append(b.gt_frame)
+        self.gt_seq_frame.append(b.gt_seq_frame)
+        self.res_seq_frame.append(b.res_seq_frame)
         self.gt_traj.append(traj)
         self.gt_ignored.append(b.gt_ignored)
         self.res_track.append(tracks)
@@ -201,9 +210,11 @@ class IncrementalEvaluator:
                 _ClassBatch(
                     seq=seq,
                     gt_frame=gt.frame[in_gt] + frame_offset,
+                    gt_seq_frame=gt.frame[in_gt],
                     gt_id=gt.track_id[in_gt],
                     gt_ignored=gt_ignored,
                     res_id=results.track_id[in_res],
+                    res_seq_frame=results.frame[in_res],
                     res_score=results.score[in_res],
                     res_ignorable=res_ignorable,
                     pair_gt=gt_local[iou_gt[keep]],
@@ -219,8 +230,87 @@ class IncrementalEvaluator:
             data = self._data[c]
             if self.config.skip_class_without_results and not data.tracks:
                 continue
-            out.metrics[c], out.curves[c] = _evaluate_class(data, self.config, self.n_frames)
+            out.metrics[c], out.curves[c], _ = _evaluate_class(data, self.config, self.n_frames)
         return out
+
+    def verdicts(self, category: str) -> Verdicts:
+        """Row by row, the pass behind `metrics()`'s CLEAR MOT numbers of `category` (see Verdicts)."""
+        category = category.lower()
+        if category not in self._data:
+            raise InputError(f"category '{category}' is not evaluated (evaluated: {', '.join(self.categories)})")
+        data = self._data[category]
+        summary, _, final = _evaluate_class(data, self.config, self.n_frames)
+        return Verdicts.of_pass(category, summary.get("best_thr"), data, final)
+
+
+@dataclass
+class Verdicts:
+    """What one evaluation pass decided, per box: the pass whose counts are the reported CLEAR MOT
+    numbers (the best-MOTA score threshold, `threshold`; None when no threshold has a positive
+    MOTA and every track was kept). Ground-truth rows are the class's boxes (neighbouring types
+    included, as ignored), result rows the class's tracker boxes, each with its sequence, frame
+    (within the sequence) and id. Their counts are the metrics': `missed` sums to FN,
+    `false_positive` to FP, `id_switch` to IDS, `fragmentation` to FRAG."""
+
+    category: str
+    threshold: float | None
+    gt_seq: np.ndarray
+    gt_frame: np.ndarray
+    gt_id: np.ndarray
+    gt_ignored: np.ndarray  # truncated, occluded or a neighbouring type: never a miss
+    gt_track: np.ndarray  # id of the result track matched to it (-1: none)
+    missed: np.ndarray  # not ignored and not matched: a false negative
+    id_switch: np.ndarray
+    fragmentation: np.ndarray
+    res_seq: np.ndarray
+    res_frame: np.ndarray
+    res_id: np.ndarray
+    res_kept: np.ndarray  # its track's score is not below the threshold
+    res_matched: np.ndarray  # matched to a ground-truth box (an ignored one included)
+    res_ignored: np.ndarray  # kept, unmatched, and ignorable (neighbouring class, too small, in a DontCare region)
+    false_positive: np.ndarray
+
+    @staticmethod
+    def of_pass(category: str, threshold, data: _ClassData, p: _PassCounts) -> Verdicts:
+        a = data.arrays()
+        trajectories, tracks = list(data.trajectories), list(data.tracks)  # index -> (seq, id), in index order
+        gt_traj = concat_chunks(data.gt_traj, np.int64)
+        matched = p.match >= 0
+        res_matched = np.zeros(len(p.kept), dtype=bool)
+        res_matched[p.match[matched]] = True
+        track_of_gt = np.full(len(p.match), -1, dtype=np.int64)
+        track_of_gt[matched] = a.res_track[p.match[matched]]
+        switch, fragment = a.layout.events(track_of_gt)
+        res_id = np.array([tracks[t][1] for t in a.res_track.tolist()], dtype=np.int64)
+        gt_track = np.full(len(p.match), -1, dtype=np.int64)
+        gt_track[matched] = res_id[p.match[matched]]
+        return Verdicts(
+            category=category,
+            threshold=threshold,
+            gt_seq=np.array([trajectories[t][0] for t in gt_traj.tolist()], dtype=object),
+            gt_frame=concat_chunks(data.gt_seq_frame, np.int64),
+            gt_id=np.array([trajectories[t][1] for t in gt_traj.tolist()], dtype=np.int64),
+            gt_ignored=a.gt_ignored,
+            gt_track=gt_track,
+            missed=~matched & ~a.gt_ignored,
+            id_switch=switch,
+            fragmentation=fragment,
+            res_seq=np.array([tracks[t][0] for t in a.res_track.tolist()], dtype=object),
+            res_frame=concat_chunks(data.res_seq_frame, np.int64),
+            res_id=res_id,
+            res_kept=p.kept,
+            res_matched=res_matched,
+            res_ignored=p.ignored_res,
+            false_positive=p.kept & ~res_matched & ~p.ignored_res,
+        )
+
+    def counts(self) -> dict[str, int]:
+        return {
+            "FP": int(self.false_positive.sum()),
+            "FN": int(self.missed.sum()),
+            "IDS": int(self.id_switch.sum()),
+            "FRAG": int(self.fragmentation.sum()),
+        }
 
 
 def _allowed_pairs(gt: Objects, results: Objects, cfg: EvalConfig):
@@ -296,6 +386,9 @@ class _PassCounts:
     traj: TrajectoryCounts
     tp_scores: np.ndarray  # track mean score of each match (ignored included) ...
     tp_scores_counted: np.ndarray  # ... and of not-ignored ground truth only
+    match: np.ndarray  # per ground-truth row, the matched result row (-1: none)
+    kept: np.ndarray  # per result row
+    ignored_res: np.ndarray  # per result row
 
 
 class _Passes:
@@ -347,6 +440,9 @@ class _Passes:
             traj=self.layout.counts(track_of_gt),
             tp_scores=box_mean[match[matched]],
             tp_scores_counted=box_mean[match[counted]],
+            match=match,
+            kept=kept,
+            ignored_res=ignored_res,
         )
 
 
@@ -419,7 +515,8 @@ CURVE_KEYS = (
 )
 
 
-def _evaluate_class(data: _ClassData, config: EvalConfig, n_frames: int) -> tuple[dict, list[dict]]:
+def _evaluate_class(data: _ClassData, config: EvalConfig, n_frames: int) -> tuple[dict, list[dict], _PassCounts]:
+    """The class's summary metrics, its curve (one record per recall threshold), and the final pass."""
     passes = _Passes(data, config, n_frames)
     first = passes.run(NO_THRESHOLD)
     if config.ignored_tp_counted:
@@ -479,7 +576,7 @@ def _evaluate_class(data: _ClassData, config: EvalConfig, n_frames: int) -> tupl
     summary["n_thresholds"] = len(curve)
     if best is not None:
         summary.update(best_thr=float(best[0]), best_thr_recall=best[1], best_sMOTA=best[2])
-    return summary, curve
+    return summary, curve, final
 
 
 def _sum(values) -> float:

@@ -58,18 +58,9 @@ class TrajectoryLayout:
             return TrajectoryCounts(0, 0, 0, 0, 0, 0)
         g = matched[self.order]
         hit = g != -1
-        event = self.first | self.ignored | hit
-        value = np.where(self.first, g, np.where(self.ignored, -1, g))
-        last_event = np.maximum.accumulate(np.where(event, self.positions, 0))
-        last_id = np.empty_like(g)
-        last_id[0] = -1
-        last_id[1:] = value[last_event[:-1]]
-        prev = np.roll(g, 1)
-        nxt = np.roll(g, -1)
-        base = self.active & hit & (last_id != -1)
-        id_switches = int(np.count_nonzero(base & (last_id != g) & (prev != -1)))
-        fragments = int(np.count_nonzero(base & (prev != g) & ~self.last & (nxt != -1)))
-        fragments += int(np.count_nonzero(self.last & ~self.first & hit & ~self.ignored & (prev != g)))
+        switch, fragment = self._events(g)
+        id_switches = int(np.count_nonzero(switch))
+        fragments = int(np.count_nonzero(fragment))
         tracked = np.add.reduceat((hit & (self.first | self.active)).astype(np.int64), self.starts)
         never = np.logical_and.reduceat(~hit, self.starts)
         counted = ~self.all_ignored
@@ -79,3 +70,29 @@ class TrajectoryLayout:
         ml = int(np.count_nonzero(scored & (ratio < 0.2))) + int(np.count_nonzero(counted & never))
         pt = int(np.count_nonzero(scored)) - mt - int(np.count_nonzero(scored & (ratio < 0.2)))
         return TrajectoryCounts(id_switches, fragments, mt, pt, ml, int(np.count_nonzero(counted)))
+
+    def events(self, matched: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per ground-truth row (input order): is it an ID switch, is it a fragmentation (the rows
+        `counts` counts)."""
+        switch = np.zeros(len(self.order), dtype=bool)
+        fragment = np.zeros(len(self.order), dtype=bool)
+        if len(self.order):
+            switch[self.order], fragment[self.order] = self._events(matched[self.order])
+        return switch, fragment
+
+    def _events(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ID switch and fragmentation flags of the rows in trajectory order (see the module docstring)."""
+        hit = g != -1
+        event = self.first | self.ignored | hit
+        value = np.where(self.first, g, np.where(self.ignored, -1, g))
+        last_event = np.maximum.accumulate(np.where(event, self.positions, 0))
+        last_id = np.empty_like(g)
+        last_id[0] = -1
+        last_id[1:] = value[last_event[:-1]]
+        prev = np.roll(g, 1)
+        nxt = np.roll(g, -1)
+        base = self.active & hit & (last_id != -1)
+        switch = base & (last_id != g) & (prev != -1)
+        fragment = base & (prev != g) & ~self.last & (nxt != -1)
+        fragment |= self.last & ~self.first & hit & ~self.ignored & (prev != g)
+        return switch, fragment
