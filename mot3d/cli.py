@@ -7,11 +7,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mot3d.commands import bench, conformance, demo, launch, monitor, node, record, replay, run, synth, track
+from mot3d.commands import bench, conformance, demo, launch, monitor, node, record, replay, run, synth, track, viz
 from mot3d.commands import eval as eval_command
 from pipeline.errors import InputError
 
-COMMANDS = (synth, track, eval_command, bench, demo, record, replay, monitor, launch, run, conformance, node)
+COMMANDS = (synth, track, eval_command, viz, bench, demo, record, replay, monitor, launch, run, conformance, node)
 
 
 def build_parser() -> argparse.ArgumentParser:

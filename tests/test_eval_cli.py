@@ -55,7 +55,11 @@ def test_json_and_plots_written(tmp_path, capsys):
     assert car["MOTA"] == 1.0 and car["MOTP"] == pytest.approx((1 + 1.3 / 2.3) / 2)
     assert metrics["pedestrian"]["FP"] == 1 and metrics["pedestrian"]["MOTA"] is None  # no pedestrian ground truth
     assert "sAMOTA" in stdout and "car" in stdout and "overall" in stdout
-    assert len(list(plots.glob("*.png"))) == 12  # 6 curves x 2 classes
+    assert len(list(plots.glob("*_recall_curve_*.png"))) == 12  # 6 curves x 2 classes
+    assert sorted(p.name for p in plots.glob("summary_*.png")) == [
+        "summary_car_3d_0.25.png",
+        "summary_pedestrian_3d_0.25.png",
+    ]
 
 
 def test_reference_mode_json_matches_the_reference_file(kitti_root, tmp_path, capsys):

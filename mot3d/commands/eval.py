@@ -42,7 +42,7 @@ def add_parser(sub) -> None:
         "--plots",
         default=None,
         metavar="DIR",
-        help="write PNG curves of MOTA, sMOTA, MOTP, precision, FP, FN against recall",
+        help="write PNG curves of MOTA, sMOTA, MOTP, precision, FP, FN against recall, and one summary figure per class",
     )
     p.set_defaults(func=run)
 

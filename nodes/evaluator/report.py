@@ -58,7 +58,8 @@ def write_json(evaluation: Evaluation, path) -> None:
 
 
 def write_plots(evaluation: Evaluation, folder, suffix: str) -> list[Path]:
-    """One PNG per class and metric: the metric at each recall threshold against the recall reached."""
+    """One PNG per class and metric: the metric at each recall threshold against the recall reached;
+    and per class one summary figure with all of its curves (`summary_<class>_<suffix>.png`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -84,4 +85,31 @@ def write_plots(evaluation: Evaluation, folder, suffix: str) -> list[Path]:
             fig.savefig(path, dpi=100)
             plt.close(fig)
             written.append(path)
+        written.append(write_summary_plot(cls, curve, evaluation.metrics.get(cls, {}), folder, suffix))
     return written
+
+
+def write_summary_plot(cls: str, curve: list[dict], metrics: dict, folder: Path, suffix: str) -> Path:
+    """All recall curves of one class in one figure, with its integral and best-threshold numbers."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(10.5, 6.0))
+    recall = [r["recall"] for r in curve]
+    for ax, (key, label) in zip(axes.ravel(), CURVE_METRICS):
+        values = [r[key] for r in curve]
+        ax.plot(recall, values, marker="o", markersize=2.5, lw=1.2)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlim(0.0, 1.0)
+        if key not in ("FP", "FN"):
+            ax.set_ylim(min([0.0, *[v for v in values if v is not None]]), 1.0)
+        ax.grid(True, alpha=0.3)
+        ax.tick_params(labelsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("Recall", fontsize=9)
+    numbers = "  ".join(f"{k} {format_value(k, metrics.get(k))}" for k in TABLE_FRACTIONS + ("IDS", "FRAG"))
+    fig.suptitle(f"{cls} ({suffix}): {numbers}", fontsize=10)
+    fig.tight_layout()
+    path = Path(folder) / f"summary_{cls}_{suffix}.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
