@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from nodes.detector_replay.settings import NO_DETECTOR, DetectorReplayConfig
@@ -202,7 +202,8 @@ def write_outputs(result: DatasetRun, out: Path, seqs: list[str] | None = None) 
     finished run; `seqs` None: every stream that has tracks."""
     if seqs is None:
         seqs = sorted({t.header.stream for t in result.collector.tracks()})
-    summary = result.collector.write(out, seqs)
+    observers = tuple(n.name for n in result.launcher.config.nodes if n.node == VIEWER)  # best-effort subscribers
+    summary = result.collector.write(out, seqs, observers)
     summary.launcher = LauncherSummary(
         exit_code=result.exit_code,
         events=result.launcher.events,
@@ -274,8 +275,10 @@ class Collector:
                 out[h.node].append(h)
         return dict(out)
 
-    def write(self, out: Path, seqs: list[str]) -> RunSummary:
-        """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns the run's summary."""
+    def write(self, out: Path, seqs: list[str], observers: tuple[str, ...] = ()) -> RunSummary:
+        """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns the run's summary.
+        `observers`: nodes with best-effort subscriptions (the viewer), whose missed messages
+        (dropped when behind, or published before they joined) are not gaps of the pipeline."""
         tracks = self.tracks()
         by_stream: dict[str, dict[int, codecs.Tracks]] = defaultdict(dict)
         for t in tracks:
@@ -296,7 +299,8 @@ class Collector:
             final_metrics=final is not None,
             frames_evaluated=final.frames_evaluated if final else None,
             frames_without_tracks=final.frames_without_tracks if final else None,
-            gaps={h.node: h.gaps for h in health if h.gaps},
+            gaps={h.node: h.gaps for h in health if h.gaps and h.node not in observers},
+            observer_gaps={h.node: h.gaps for h in health if h.gaps and h.node in observers},
             rejected={h.node: h.rejected for h in health if h.rejected},
         )
 
@@ -319,6 +323,7 @@ class RunSummary:
     frames_without_tracks: dict[str, int] | None
     gaps: dict[str, dict[str, int]]  # node -> key -> messages missing
     rejected: dict[str, dict[str, int]]  # node -> reason -> payloads rejected
+    observer_gaps: dict[str, dict[str, int]] = field(default_factory=dict)  # the same, of best-effort observers
     launcher: LauncherSummary | None = None
 
     def to_json(self) -> str:

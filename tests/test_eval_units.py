@@ -217,3 +217,28 @@ def test_frame_by_frame_with_objects_of_frame():
     assert (m["TP"], m["FP"], m["FN"], m["MOTA"]) == (2, 0, 0, 1.0)
     assert m["MOTP"] == pytest.approx(0.6)
     assert ev.n_frames == 2
+
+
+def test_verdicts_say_row_by_row_what_the_counts_count():
+    # a car tracked by 10, then 11 (an ID switch and a fragmentation at frame 2), missed at frame 4;
+    # a false positive 20 m away at frame 1; a van (neighbouring class) nobody tracks: ignored
+    gt = [row(f, 1) for f in range(5)] + [row(0, 2, "Van", x=40.0)]
+    res = [row(f, 10 if f < 2 else 11) for f in range(4)] + [row(1, 12, x=30.0)]
+    ev = IncrementalEvaluator(DEFAULT, ("car",))
+    ev.add_sequence("0000", 5, objects(gt), objects(res))
+    m, v = ev.metrics().metrics["car"], ev.verdicts("car")
+    assert (
+        v.counts()
+        == {"FP": m["FP"], "FN": m["FN"], "IDS": m["IDS"], "FRAG": m["FRAG"]}
+        == dict.fromkeys(("FP", "FN", "IDS", "FRAG"), 1)
+    )
+    car = v.gt_id == 1
+    assert v.gt_frame[car].tolist() == [0, 1, 2, 3, 4] and v.gt_track[car].tolist() == [10, 10, 11, 11, -1]
+    assert v.missed[car].tolist() == [False] * 4 + [True]
+    assert v.id_switch[car].tolist() == v.fragmentation[car].tolist() == [False, False, True, False, False]
+    van = v.gt_id == 2
+    assert v.gt_ignored[van].tolist() == [True] and not v.missed[van].any()
+    assert [(int(f), int(t)) for f, t in zip(v.res_frame[v.false_positive], v.res_id[v.false_positive])] == [(1, 12)]
+    assert set(v.gt_seq) == set(v.res_seq) == {"0000"} and v.res_kept.all() and not v.res_ignored.any()
+    with pytest.raises(InputError, match="not evaluated"):
+        ev.verdicts("cyclist")
