@@ -106,8 +106,7 @@ def load_view(args):
     from mot3d.bev_figure import MAX_POINTS, SequenceView, view_limits
     from nodes.evaluator.config import CLASS_SPECS, EvalConfig
     from nodes.evaluator.engine import IncrementalEvaluator
-    from nodes.evaluator.loading import load_ground_truth, load_results
-    from nodes.evaluator.offline import evaluation_sequences
+    from nodes.evaluator.offline import evaluation_sequences, load_sequence
     from pipeline.errors import InputError
     from pipeline.formats import kitti
     from pipeline.formats.dataset import KittiLayout, read_ego_poses
@@ -122,8 +121,7 @@ def load_view(args):
         raise InputError(str(exc)) from None
     layout = KittiLayout(args.data)
     n_frames = evaluation_sequences(layout, [args.seq])[args.seq]
-    gt = load_ground_truth(layout.label_path(args.seq), n_frames)
-    results = load_results(Path(args.results) / f"{args.seq}.txt", n_frames)
+    gt, results = load_sequence(layout, Path(args.results), args.seq, n_frames, config)
     evaluator = IncrementalEvaluator(config, [category])
     evaluator.add_sequence(args.seq, n_frames, gt, results)
     metrics = evaluator.metrics().metrics[category]

@@ -20,6 +20,14 @@ def evaluation_sequences(layout: KittiLayout, seqs: str | list[str] | None) -> d
     return {s: counts.get(s) or layout.count_frames(s) for s in names}
 
 
+def load_sequence(layout: KittiLayout, results_dir: Path, seq: str, n_frames: int, config: EvalConfig):
+    """(ground truth, results) of one sequence, read as the evaluation reads them (result rows
+    without a 2D box get the projection of their 3D box with DATA_DIR/calib/SSSS.txt)."""
+    gt = load_ground_truth(layout.label_path(seq), n_frames)
+    results = load_results(Path(results_dir) / f"{seq}.txt", n_frames, config.iou, layout.calib_path(seq))
+    return gt, results
+
+
 def evaluate_kitti(
     data_dir,
     results_dir,
@@ -42,9 +50,7 @@ def evaluate_kitti(
     config = config or EvalConfig()
     evaluator = IncrementalEvaluator(config, categories)
     for done, (seq, n_frames) in enumerate(frames.items(), start=1):
-        gt = load_ground_truth(layout.label_path(seq), n_frames)
-        results = load_results(results_dir / f"{seq}.txt", n_frames, config.iou, layout.calib_path(seq))
-        evaluator.add_sequence(seq, n_frames, gt, results)
+        evaluator.add_sequence(seq, n_frames, *load_sequence(layout, results_dir, seq, n_frames, config))
         if progress is not None:
             progress(seq, done, len(frames))
     return evaluator.metrics()
