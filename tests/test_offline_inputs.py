@@ -73,7 +73,8 @@ def test_the_tiny_dataset_tracks_and_evaluates(tmp_path, capsys):
     assert len((tmp_path / "out" / "data_0" / "0001.txt").read_text().splitlines()) == FRAMES
     code, err = _eval(capsys, data, results, "--json", tmp_path / "m.json", "--plots", tmp_path / "plots")
     assert code == 0 and "error" not in err
-    assert (tmp_path / "m.json").is_file() and len(list((tmp_path / "plots").glob("*.png"))) == 6
+    assert (tmp_path / "m.json").is_file() and len(list((tmp_path / "plots").glob("*_recall_curve_*.png"))) == 6
+    assert (tmp_path / "plots" / "summary_car_3d_0.25.png").is_file()
 
 
 # -- non-UTF-8 bytes ---------------------------------------------------------------------------
