@@ -9,6 +9,14 @@ killed recorder leaves a file readable up to its last flush. SIGTERM or SIGINT s
 does --until-gone: once the named nodes were all seen on the bus and then all stayed away for
 --linger seconds (a launcher restarting one of them does not end the recording). Stopping, it
 stops listening, writes what is still in the inbox and finishes the file.
+
+With --foxglove FILE it also writes a Foxglove-native copy (the channels of the live viewer,
+pipeline/foxglove_scene.py): once the recording is finished and the recorder has left the bus, it
+converts the finished file, as `mot3d record --export-foxglove` does. Converting while recording
+would share this process (and the GIL) with the lossless writer, whose pace is the pace of every
+reliable publisher. (A conversion thread beside the writer, tried: the replay flat out with point
+clouds went 46 and 51 frames/s with it, 66 and 46 without, on 2 shared cores: lost in this host's
+noise, but never free.) The run's end waits for the conversion: about 1 s per 60 frames with clouds.
 """
 
 from __future__ import annotations
@@ -20,6 +28,8 @@ import time
 from nodes.recorder.mcap_writer import RecordingWriter, WriterConfig
 from nodes.recorder.settings import RecorderConfig
 from pipeline import bus
+from pipeline.foxglove_scene import export_recording
+from pipeline.liveliness import UntilGone
 
 log = logging.getLogger("mot3d.recorder")
 
@@ -89,9 +99,9 @@ class Recorder(bus.NodeLogic):
             channel = self._channels[(self._next + i) % len(self._channels)]
             try:
                 sample = channel.try_recv()
-            except zenoh.ZError:  # empty and closed: its subscriber was undeclared
+            except zenoh.ZError:  # empty and closed: its subscriber was undeclared; the others may still hold samples
                 self._channels.remove(channel)
-                return None
+                return self.next_sample()
             if sample is not None:
                 self._next = (self._next + i + 1) % len(self._channels)
                 return sample
@@ -136,54 +146,6 @@ class Recorder(bus.NodeLogic):
             pass
 
 
-class UntilGone:
-    """Whether the watched nodes were all seen alive and have all been gone for `linger` s.
-    Follows their liveliness tokens with a subscriber, so a node alive for a moment is seen too."""
-
-    def __init__(self, session, names: list[str], linger: float):
-        import threading
-
-        self.names = set(names)
-        self.linger = linger
-        self.seen: set[str] = set()
-        self.alive: set[str] = set()
-        self.gone_since: float | None = None
-        self._lock = threading.Lock()
-        self._subscriber = None
-        if self.names:
-            self._subscriber = session.liveliness().declare_subscriber(
-                f"{bus.ALIVE_PREFIX}/*", self._on_token, history=True
-            )
-
-    def _on_token(self, sample) -> None:
-        import zenoh
-
-        name = str(sample.key_expr).rsplit("/", 1)[1]
-        with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.seen.add(name)
-                self.alive.add(name)
-            else:
-                self.alive.discard(name)
-
-    def __call__(self) -> bool:
-        if not self.names:
-            return False
-        with self._lock:
-            waiting = self.seen & self.names != self.names or self.alive & self.names
-        now = time.monotonic()
-        if waiting:
-            self.gone_since = None
-            return False
-        if self.gone_since is None:
-            self.gone_since = now
-        return now - self.gone_since >= self.linger
-
-    def close(self) -> None:
-        if self._subscriber is not None:
-            self._subscriber.undeclare()
-
-
 def run(config: RecorderConfig) -> int:
     node = bus.BusNode(config.name, config.endpoint, announce=False)
     recorder = Recorder(config, node)
@@ -194,6 +156,9 @@ def run(config: RecorderConfig) -> int:
     finally:
         recorder.writer.close()
     log.info("recorded %d messages (%.1f MB) to %s", recorder.writer.messages, recorder.writer.bytes / 1e6, config.out)
+    if config.foxglove:
+        export = export_recording(config.out, config.foxglove)
+        log.info("Foxglove copy: %s", export.describe())
     return 0
 
 
