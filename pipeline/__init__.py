@@ -1,1 +1,2 @@
-"""mot3d shared runtime: bus, codecs, geometry, formats, launcher and the `mot3d` command line."""
+"""mot3d's runtime, the layer every process uses: bus, codecs, config, control, geometry, formats,
+launcher, MCAP I/O. It imports nothing from `nodes/` or `mot3d/`."""

@@ -430,23 +430,6 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
         return 130
 
 
-def run_node_module(module: str) -> None:
-    """The body of `python -m nodes.<name>`: import the node's module and exit with its `main()`.
-    A Ctrl-C or SIGTERM that arrives while the node is still importing (its compiled kernels take
-    a moment) ends it as cleanly as one that arrives later, with the same log line."""
-    import importlib
-
-    signal.signal(signal.SIGTERM, _stop_requested)
-    try:
-        main = importlib.import_module(module).main
-    except (KeyboardInterrupt, StopRequested) as exc:
-        setup_node_logging()
-        interrupted = isinstance(exc, KeyboardInterrupt)
-        log.info("%s while starting", "interrupted (SIGINT)" if interrupted else "stopped (SIGTERM)")
-        sys.exit(130 if interrupted else 0)
-    sys.exit(main())
-
-
 class StopRequested(Exception):
     """SIGTERM: leave the bus cleanly (the node's `finally` closes its session) and exit 0."""
 

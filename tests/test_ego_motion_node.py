@@ -13,6 +13,7 @@ from nodes.detector_replay.synth.scene import SCENES, build_scene
 from nodes.ego_motion.node import EgoMotionNode
 from nodes.ego_motion.settings import EgoMotionNodeConfig
 from pipeline import bus, codecs
+from pipeline.bus import BusNode
 
 
 class RecordingBus:
@@ -24,13 +25,8 @@ class RecordingBus:
         self.extra: dict = {}
         self.messages: list[tuple[str, codecs.Message]] = []
 
-    def header(self, cls, stream, frame, stamp_ns=None, frame_id=None):
-        return codecs.Header(
-            cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none"
-        )
-
-    def count(self, counter, n=1) -> None:
-        self.extra[counter] = self.extra.get(counter, 0) + n
+    header = BusNode.header  # the real header, stamped with this stand-in's name
+    count = BusNode.count
 
     def publish(self, key, message, reliable=True) -> None:
         codecs.validate_against_schema(codecs.unpack(codecs.encode(message)))

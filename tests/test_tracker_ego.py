@@ -1,6 +1,7 @@
 import numpy as np
 
 from nodes.tracker.ego import EgoPoseChain
+from pipeline.bus import BusNode
 
 
 def pose(x, yaw):
@@ -51,15 +52,8 @@ class StandInBus:
         self.published: dict = {}
         self.messages: list = []
 
-    def header(self, cls, stream, frame, stamp_ns=None, frame_id=None):
-        from pipeline import codecs
-
-        return codecs.Header(
-            cls.SCHEMA, cls.VERSION, stream, frame, stamp_ns or 1, 0, self.name, frame_id or cls.FRAME_ID or "none"
-        )
-
-    def count(self, counter, n=1) -> None:
-        self.extra[counter] = self.extra.get(counter, 0) + n
+    header = BusNode.header  # the real header, stamped with this stand-in's name
+    count = BusNode.count
 
     def publish(self, key, message, reliable=True) -> None:
         self.messages.append((key, message))

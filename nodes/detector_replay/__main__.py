@@ -1,5 +1,5 @@
 """`python -m nodes.detector_replay`: the detector_replay node's process."""
 
-from pipeline.bus import run_node_module
+from pipeline.node_process import run_node_module
 
 run_node_module("nodes.detector_replay.node")

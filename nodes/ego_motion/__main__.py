@@ -1,5 +1,5 @@
 """`python -m nodes.ego_motion`: the ego_motion node's process."""
 
-from pipeline.bus import run_node_module
+from pipeline.node_process import run_node_module
 
 run_node_module("nodes.ego_motion.node")

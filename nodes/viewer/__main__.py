@@ -1,5 +1,5 @@
 """`python -m nodes.viewer`: the viewer node's process."""
 
-from pipeline.bus import run_node_module
+from pipeline.node_process import run_node_module
 
 run_node_module("nodes.viewer.node")

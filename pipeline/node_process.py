@@ -1,0 +1,30 @@
+"""The body of `python -m nodes.<name>`: import the node and run its `main()`, with nothing but the
+standard library imported before the signal handlers are in place. A Ctrl-C or SIGTERM that
+arrives while the node is still importing (numpy, numba, zenoh: a second or more on a loaded
+machine) then ends it as cleanly as one that arrives later, with the same log line, instead of
+a traceback from the middle of an import."""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+
+
+class _Terminated(Exception):
+    pass
+
+
+def _terminated(signum, frame) -> None:
+    raise _Terminated()
+
+
+def run_node_module(module: str) -> None:
+    signal.signal(signal.SIGTERM, _terminated)
+    try:
+        main = importlib.import_module(module).main
+    except (KeyboardInterrupt, _Terminated) as exc:
+        interrupted = isinstance(exc, KeyboardInterrupt)
+        print("interrupted (SIGINT) while starting" if interrupted else "stopped (SIGTERM) while starting", flush=True)
+        sys.exit(130 if interrupted else 0)
+    sys.exit(main())
