@@ -7,25 +7,34 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from nodes.detector_replay.settings import DetectorReplayConfig
+from nodes.detector_replay.settings import NO_DETECTOR, DetectorReplayConfig
 from nodes.ego_motion.settings import EgoMotionNodeConfig
 from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.recorder.settings import RecorderConfig
 from nodes.tracker.settings import TrackerNodeConfig
+from nodes.viewer.settings import ViewerConfig
 from pipeline import bus, codecs
 from pipeline import config as settings
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
 from pipeline.launcher import LaunchConfig, Launcher, NodeSpec, replicate
 
-REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION = "detector_replay", "tracker", "evaluator", "recorder", "ego_motion"
+REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION, VIEWER = (
+    "detector_replay",
+    "tracker",
+    "evaluator",
+    "recorder",
+    "ego_motion",
+    "viewer",
+)
 LIDAR_EGO = "kiss-icp"  # the pose source the ego_motion node computes from DIR/velodyne/ in the run
 LIDAR_END_TIMEOUT = (
     30.0  # s the evaluator waits for the tracker's end after the replay's: the tracker trails the odometry
 )
+EXTERNAL_END_TIMEOUT = 120.0  # the same, behind an external detector, which may trail the replay's ground truth
 
 
 @dataclass(frozen=True)
@@ -34,17 +43,24 @@ class RunOptions:
     (with `ego="kiss-icp"`, detector_replay -> ego_motion -> tracker; with a recorder config, a
     recorder). Composed of the nodes' own settings (their defaults live there, once);
     `launch_config` adds the wiring between them (who waits for whom, whose end of stream
-    counts). Build it with `RunOptions.for_dataset`."""
+    counts). Build it with `RunOptions.for_dataset`.
+
+    With `external_detector=S` a detector outside the launch publishes the detections
+    (schemas/README.md section 9): the replay publishes the ground truth (and poses) but no
+    detections and also waits for S's liveliness token, the tracker tracks S and ends its streams
+    on S's ends of stream, and the evaluator waits longer for the tracker's ends."""
 
     replay: DetectorReplayConfig
     tracker: TrackerNodeConfig
     evaluator: EvaluatorNodeConfig | None  # None: no evaluator (the benchmark times tracking alone)
     ego_motion: EgoMotionNodeConfig | None = None  # with ego "kiss-icp"
     recorder: RecorderConfig | None = None
+    viewer: ViewerConfig | None = None  # the live Foxglove view
     endpoint: str = "auto"
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
     tracker_shards: tuple[str, ...] = ()  # several trackers, replica i tracking the streams tracker_shards[i] selects
+    external_detector: str | None = None  # name S of a detector publishing mot/<s>/detections/S itself
 
     @classmethod
     def for_dataset(
@@ -55,6 +71,8 @@ class RunOptions:
         ego: str = "none",
         evaluate: bool = True,
         record: str | None = None,
+        foxglove: str | None = None,
+        viewer: int | None = None,
         categories: list[str] | None = None,
         detector: str | None = None,
         mode: str | None = None,
@@ -63,10 +81,13 @@ class RunOptions:
         threshold: float | None = None,
         rate: float | None = None,
         metrics_period: float | None = None,
+        wait_timeout: float | None = None,
         **run,
     ) -> RunOptions:
         """The standard run of `seqs` of `data`; a setting left None keeps its node's default.
-        `ego`: none, a data-set pose source (orbslam3, replayed) or kiss-icp (the ego_motion node)."""
+        `ego`: none, a data-set pose source (orbslam3, replayed) or kiss-icp (the ego_motion node).
+        `record`: the recorder's MCAP file (`foxglove`: its Foxglove-native copy); `viewer`: the
+        port of the viewer node's Foxglove WebSocket."""
         given = lambda **kw: {k: v for k, v in kw.items() if v is not None}  # noqa: E731
         cats = ",".join(categories) if categories is not None else None
         lidar = ego == LIDAR_EGO
@@ -75,7 +96,7 @@ class RunOptions:
             data=str(Path(data).resolve()),
             seqs=",".join(seqs),
             poses="none" if lidar else ego,
-            **given(detector=detector, categories=cats, rate=rate),
+            **given(detector=detector, categories=cats, rate=rate, wait_timeout=wait_timeout),
         )
         tracker = TrackerNodeConfig(name=TRACKER, ego=ego, **given(detector=detector, categories=cats, mode=mode))
         evaluator = None
@@ -85,8 +106,12 @@ class RunOptions:
                 **given(categories=cats, mode=eval_mode, iou=iou, threshold=threshold, period=metrics_period),
             )
         ego_motion = EgoMotionNodeConfig(name=EGO_MOTION, source=LIDAR_EGO) if lidar else None
-        recorder = RecorderConfig(name=RECORDER, out=str(Path(record).resolve()), linger=0.3) if record else None
-        return cls(replay, tracker, evaluator, ego_motion, recorder, **run)
+        recorder = None
+        if record:
+            copy = str(Path(foxglove).resolve()) if foxglove else ""
+            recorder = RecorderConfig(name=RECORDER, out=str(Path(record).resolve()), linger=0.3, foxglove=copy)
+        viewer_config = ViewerConfig(name=VIEWER, port=viewer, linger=0.5) if viewer is not None else None
+        return cls(replay, tracker, evaluator, ego_motion, recorder, viewer_config, **run)
 
     @property
     def seqs(self) -> list[str]:
@@ -98,34 +123,47 @@ class RunOptions:
 
 
 def launch_config(o: RunOptions) -> LaunchConfig:
-    """The run's nodes with their wiring: the replay waits for every consumer (and the recorder)
-    and lingers until they left; the tracker ends its streams after the replay's end (or the
-    ego_motion node's, whose poses it waits for); the evaluator takes the tracker's tracks. A
-    node's args are the settings that differ from its defaults plus the wiring, written out."""
+    """The run's nodes with their wiring: the replay waits for every consumer (and the recorder
+    and the viewer) and lingers until they left; the tracker ends its streams after the replay's
+    end (or the ego_motion node's, whose poses it waits for); the evaluator takes the tracker's
+    tracks. A node's args are the settings that differ from its defaults plus the wiring, written out."""
     tracker = replace(o.tracker, eos_from=EGO_MOTION if o.ego_motion else REPLAY)
-    trackers = _spec(tracker, "tracker", o.max_restarts, "ego", "eos_from")
-    trackers = (
-        replicate(trackers, len(o.tracker_shards), list(o.tracker_shards), "tracker")
-        if o.tracker_shards
-        else [trackers]
-    )
-    consumers = [t.name for t in trackers] + [c.name for c in (o.evaluator, o.ego_motion) if c is not None]
-    replay = replace(o.replay, wait_for=",".join(consumers + ([o.recorder.name] if o.recorder else [])))
+    consumers = [tracker] + [c for c in (o.evaluator, o.ego_motion) if c is not None]
+    servers = [c for c in (o.recorder, o.viewer) if c is not None]  # they serve the run: the replay waits for them
+    external = ("detector", "eos_from") if o.external_detector else ()
+    if o.external_detector:  # it need not outlast the detector, which may keep running
+        tracker = replace(tracker, detector=o.external_detector, eos_from=o.external_detector)
+    trackers = [_spec(tracker, "tracker", o.max_restarts, "ego", "eos_from", *external)]
+    if o.tracker_shards:  # replicas tracker_0, tracker_1, ... splitting the streams
+        trackers = replicate(trackers[0], len(o.tracker_shards), list(o.tracker_shards), "tracker")
+    names = [t.name for t in trackers] + [c.name for c in consumers[1:]]  # the consumers' node names
+    replay = replace(o.replay, wait_for=",".join(names + [c.name for c in servers]))
+    if o.external_detector:
+        wait_for = f"{replay.wait_for},{o.external_detector}"
+        replay = replace(replay, detector=NO_DETECTOR, linger_for=replay.wait_for, wait_for=wait_for)
     specs = []
+    if o.viewer is not None:  # it joins once the recorder listens, so its messages are recorded from the first
+        wait_for = o.recorder.name if o.recorder is not None else ""
+        viewer = replace(o.viewer, until_gone=",".join(names), wait_for=wait_for)
+        specs.append(_spec(viewer, "viewer", 0, "until_gone"))
     if o.recorder is not None:  # it stops once the replay's consumers have left
-        recorder = replace(o.recorder, until_gone=",".join(consumers))
+        recorder = replace(o.recorder, until_gone=",".join(names))
         specs.append(_spec(recorder, "recorder", 0, "until_gone"))
     if o.evaluator is not None:
         evaluator = replace(o.evaluator, tracks_from=",".join(t.name for t in trackers), eos_from=replay.name)
         if o.ego_motion is not None:  # the tracker trails the odometry
             evaluator = replace(evaluator, end_timeout=LIDAR_END_TIMEOUT)
+        if o.external_detector:
+            evaluator = replace(evaluator, end_timeout=EXTERNAL_END_TIMEOUT)
         specs.append(_spec(evaluator, "evaluator", o.max_restarts, "tracks_from", "eos_from"))
     specs += trackers
     if (
         o.ego_motion is not None
     ):  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump
         specs.append(_spec(replace(o.ego_motion, eos_from=replay.name), "ego_motion", 0, "source", "eos_from"))
-    specs.append(_spec(replay, "detector_replay", 0, "poses", "wait_for"))
+    specs.append(
+        _spec(replay, "detector_replay", 0, "poses", "wait_for", *(("detector", "linger_for") if external else ()))
+    )
     return LaunchConfig(nodes=specs, endpoint=o.endpoint, log_dir=o.log_dir)
 
 
@@ -146,8 +184,17 @@ def run_dataset(options: RunOptions, echo: bool = True, on_start=None, record_al
     """Launch the pipeline with the hub in this process and a Collector on it; returns when it
     ended. `on_start(launcher, collector)` runs in a thread once the children are started (tests
     use it to kill or disturb nodes)."""
-    launcher = Launcher(launch_config(options), echo=echo)
-    hub = bus.open_hub(launcher.endpoint)
+    return run_launch(launch_config(options), echo, on_start, record_all)
+
+
+def run_launch(
+    config: LaunchConfig, echo: bool = True, on_start=None, record_all: bool = False, host: str | None = None
+) -> DatasetRun:
+    """Any launch configuration, run as `run_dataset` runs the standard one (`mot3d launch`);
+    `host`: with the file's `hosts`, that host's router and nodes (what the collector sees is what
+    reaches that host)."""
+    launcher = Launcher(config, echo=echo, host=host)
+    hub = launcher.open_hub()
     launcher.hub = hub
     collector = Collector(hub, record_all)
     if on_start is not None:
@@ -158,6 +205,36 @@ def run_dataset(options: RunOptions, echo: bool = True, on_start=None, record_al
         collector.stop()
         hub.close()
     return DatasetRun(code, launcher, collector)
+
+
+def write_outputs(result: DatasetRun, out: Path, seqs: list[str] | None = None) -> RunSummary:
+    """OUT/data_0/SSSS.txt, metrics.json, health.json and run.json (the summary, returned) of a
+    finished run; `seqs` None: every stream that has tracks."""
+    if seqs is None:
+        seqs = sorted({t.header.stream for t in result.collector.tracks()})
+    observers = tuple(n.name for n in result.launcher.config.nodes if n.node == VIEWER)  # best-effort subscribers
+    summary = result.collector.write(out, seqs, observers)
+    summary.launcher = LauncherSummary(
+        exit_code=result.exit_code,
+        events=result.launcher.events,
+        restarts={name: c.restarts for name, c in result.launcher.children.items()},
+        hosts_lost=list(result.launcher.host_watch.lost) if result.launcher.host_watch is not None else [],
+    )
+    summary.tracks_latency_ms = result.collector.tracks_latency_ms()
+    summary.tracks_latency_ms_by_stream = {
+        stream: latency_stats(values) for stream, values in result.collector.tracks_latencies().items()
+    }
+    (out / "run.json").write_text(summary.to_json())
+    return summary
+
+
+def summary_line(command: str, summary: RunSummary, streams: int, out: Path) -> str:
+    return (
+        f"{command}: {summary.tracks_messages} tracks messages over {streams} sequence(s) -> {out / 'data_0'}; "
+        f"final metrics: {'yes' if summary.final_metrics else 'NO'} -> {out / 'metrics.json'}; "
+        f"launcher exit code {summary.launcher.exit_code}"
+        + (f"; hosts lost: {', '.join(summary.launcher.hosts_lost)}" if summary.launcher.hosts_lost else "")
+    )
 
 
 class Collector:
@@ -234,8 +311,10 @@ class Collector:
         names = set(final.frames_evaluated) if final else set()
         return sorted(names | {t.header.stream for t in self.tracks()})
 
-    def write(self, out: Path, seqs: list[str], categories: list[str]) -> dict:
-        """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns a summary."""
+    def write(self, out: Path, seqs: list[str], observers: tuple[str, ...] = ()) -> RunSummary:
+        """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns the run's summary.
+        `observers`: nodes with best-effort subscriptions (the viewer), whose missed messages
+        (dropped when behind, or published before they joined) are not gaps of the pipeline."""
         tracks = self.tracks()
         by_stream: dict[str, dict[int, codecs.Tracks]] = defaultdict(dict)
         for t in tracks:
@@ -250,15 +329,44 @@ class Collector:
         (out / "health.json").write_text(
             json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n"
         )
-        return {
-            "tracks_messages": len(tracks),
-            "metrics_messages": len(metrics),
-            "final_metrics": final is not None,
-            "frames_evaluated": final.frames_evaluated if final else None,
-            "frames_without_tracks": final.frames_without_tracks if final else None,
-            "gaps": {h.node: h.gaps for h in health if h.gaps},
-            "rejected": {h.node: h.rejected for h in health if h.rejected},
-        }
+        return RunSummary(
+            tracks_messages=len(tracks),
+            metrics_messages=len(metrics),
+            final_metrics=final is not None,
+            frames_evaluated=final.frames_evaluated if final else None,
+            frames_without_tracks=final.frames_without_tracks if final else None,
+            gaps={h.node: h.gaps for h in health if h.gaps and h.node not in observers},
+            observer_gaps={h.node: h.gaps for h in health if h.gaps and h.node in observers},
+            rejected={h.node: h.rejected for h in health if h.rejected},
+        )
+
+
+@dataclass
+class LauncherSummary:
+    exit_code: int
+    events: list[str]  # what the launcher did, in order
+    restarts: dict[str, int]  # per node
+    hosts_lost: list[str] = field(default_factory=list)  # with hosts: those lost during the run
+
+
+@dataclass
+class RunSummary:
+    """What OUT/run.json holds: counts of what arrived, and the launcher's account."""
+
+    tracks_messages: int
+    metrics_messages: int
+    final_metrics: bool
+    frames_evaluated: dict[str, int] | None  # per stream, from the final metrics
+    frames_without_tracks: dict[str, int] | None
+    gaps: dict[str, dict[str, int]]  # node -> key -> messages missing
+    rejected: dict[str, dict[str, int]]  # node -> reason -> payloads rejected
+    observer_gaps: dict[str, dict[str, int]] = field(default_factory=dict)  # the same, of best-effort observers
+    launcher: LauncherSummary | None = None
+    tracks_latency_ms: dict[str, float] = field(default_factory=dict)  # p50 / p99 / max, tracks received - stamp
+    tracks_latency_ms_by_stream: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2) + "\n"
 
 
 def latency_stats(values: list[float]) -> dict[str, float]:

@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 
 from pipeline import codecs
 from pipeline.config import DEFAULT_ENDPOINT
+from pipeline.logs import RateLimitedLog
 
 ALIVE_PREFIX = "mot/@alive"
 HEALTH_PREFIX = "mot/@health"
@@ -107,8 +108,16 @@ def _config(mode: str, endpoint: str, extra: dict | None = None):
 
 
 def open_hub(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
-    """The router session every node connects to. Listening when this returns."""
-    return _zenoh().open(_config("router", endpoint, extra))
+    """The router session every node connects to. Listening when this returns; an endpoint it
+    cannot listen on (port taken, unknown address) is an InputError naming it."""
+    from pipeline.errors import InputError
+
+    zenoh = _zenoh()
+    try:
+        return zenoh.open(_config("router", endpoint, extra))
+    except zenoh.ZError as exc:
+        reason = str(exc).split(" at /", 1)[0]  # zenoh appends the Rust source location
+        raise InputError(f"the hub cannot listen on {endpoint}: {reason}") from None
 
 
 def open_client(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
@@ -202,6 +211,7 @@ class BusNode:
         self.publisher_resets: dict[str, int] = {}
         self.extra: dict[str, float] = {}
         self._last_seq: dict[str, int] = {}
+        self._rejections = RateLimitedLog(log)  # one line per reason per second, however many arrive
         self._publishers: dict[str, Publisher] = {}
         self._subscribers = []
         self._next_health = 0.0
@@ -222,8 +232,16 @@ class BusNode:
 
     # -- publishing ------------------------------------------------------------------------
     def header(
-        self, cls: type, stream: str, frame: int, stamp_ns: int | None = None, frame_id: str | None = None
+        self,
+        cls: type,
+        stream: str,
+        frame: int,
+        stamp_ns: int | None = None,
+        frame_id: str | None = None,
+        source: str | None = None,
     ) -> codecs.Header:
+        """`source`: header.source when it is not this node's name (schemas/README.md section 5:
+        a detections message carries the source chunk of its key)."""
         return codecs.Header(
             cls.SCHEMA,
             cls.VERSION,
@@ -231,7 +249,7 @@ class BusNode:
             frame,
             time.time_ns() if stamp_ns is None else stamp_ns,
             0,
-            self.name,
+            source or self.name,
             frame_id or cls.FRAME_ID or "none",
         )
 
@@ -268,7 +286,8 @@ class BusNode:
 
     def receive(self, timeout: float) -> Received | None:
         """Next valid message, or None after `timeout` seconds without one. Malformed payloads
-        are logged (one line), counted in health and skipped. Publishes health when due."""
+        are counted in health, logged (one line per reason per second) and skipped. Publishes
+        health when due."""
         deadline = time.monotonic() + timeout
         while True:
             self.maybe_publish_health()
@@ -282,7 +301,7 @@ class BusNode:
                 message = codecs.decode(cls, payload)
             except codecs.MessageError as exc:
                 self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-                log.warning("rejected a message on %s: %s", key, exc)
+                self._rejections.warning(exc.reason, "rejected a message on %s: %s", key, exc)
                 continue
             self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
             self._check_sequence(key, message.header.seq)
@@ -360,6 +379,7 @@ class BusNode:
     def close(self) -> None:
         """Publish the final health message, flush, and leave the bus."""
         self._health.put(self.health_message("stopping"))
+        self._rejections.flush()
         self.flush()
         if self._token is not None:
             self._token.undeclare()
@@ -440,23 +460,6 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
     except KeyboardInterrupt:
         log.info("interrupted (SIGINT)")
         return 130
-
-
-def run_node_module(module: str) -> None:
-    """The body of `python -m nodes.<name>`: import the node's module and exit with its `main()`.
-    A Ctrl-C or SIGTERM that arrives while the node is still importing (its compiled kernels take
-    a moment) ends it as cleanly as one that arrives later, with the same log line."""
-    import importlib
-
-    signal.signal(signal.SIGTERM, _stop_requested)
-    try:
-        main = importlib.import_module(module).main
-    except (KeyboardInterrupt, StopRequested) as exc:
-        setup_node_logging()
-        interrupted = isinstance(exc, KeyboardInterrupt)
-        log.info("%s while starting", "interrupted (SIGINT)" if interrupted else "stopped (SIGTERM)")
-        sys.exit(130 if interrupted else 0)
-    sys.exit(main())
 
 
 class StopRequested(Exception):

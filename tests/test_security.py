@@ -27,7 +27,7 @@ def allowed(rules: list[dict], message: str, flow: str) -> set[str]:
 
 
 def test_each_router_allows_its_clients_only_their_keys(tmp_path):
-    config = load_launch_file(REPO / "launch" / "three_hosts.yaml", settings_of)
+    config = load_launch_file(REPO / "launch" / "three_hosts.yaml", settings_of, {"data": "d", "run": str(tmp_path)})
     make_certificates(tmp_path, config.hosts.hosts, [n.name for n in config.nodes] + [MONITOR])
     hosts = HostsConfig(config.hosts.hosts, config.hosts.port, config.hosts.lease_s, str(tmp_path))
     clients = {n.name: Access.from_mapping(n.access, n.name) for n in config.nodes_of("perception")}

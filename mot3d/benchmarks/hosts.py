@@ -69,15 +69,13 @@ def launch_file(workdir: Path, data: str, seqs: list[str], rate: float, lease: f
     import yaml
 
     raw = yaml.safe_load(LAUNCH_FILE.read_text())
-    raw.update(security={"certs": str(workdir / "certs")}, log_dir=str(workdir / "logs"), lease_s=lease)
+    raw.update(params={"data": str(Path(data).resolve()), "run": str(workdir)}, lease_s=lease)
     for node in raw["nodes"]:
         if node["node"] == "detector_replay":
-            node["args"].update(data=str(Path(data).resolve()), seqs=",".join(seqs), rate=rate)
-        if node["node"] == "recorder":
-            node["args"]["out"] = str(workdir / "recording.mcap")
+            node["args"].update(seqs=",".join(seqs), rate=rate)
     if liveness:
         raw["nodes"] = [n for n in raw["nodes"] if n["node"] in ("tracker", "evaluator")]
-        raw["log_dir"] = str(workdir / "logs-liveness")
+        raw["log_dir"] = "${run}/logs-liveness"
     path = workdir / ("liveness.yaml" if liveness else "launch.yaml")
     path.write_text(yaml.safe_dump(raw, sort_keys=False))
     return path

@@ -15,6 +15,13 @@ def add_parser(sub) -> None:
     p.add_argument("--launch", required=True, help="launch file with 'hosts' (and 'security')")
     p.add_argument("--out", required=True, help="certificates folder (the launch file's security.certs)")
     p.add_argument("--names", default="", help="comma-separated extra client names to certify")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a parameter of the launch file (its `params`)",
+    )
     p.set_defaults(func=run)
 
 
@@ -22,12 +29,13 @@ def run(args) -> int:
     from pathlib import Path
 
     from mot3d.certs import make_certificates
+    from mot3d.commands.launch import parse_params
     from mot3d.node_settings import settings_of
     from pipeline.errors import InputError
     from pipeline.launcher import load_launch_file
     from pipeline.roles import MONITOR, names
 
-    config = load_launch_file(args.launch, settings_of)
+    config = load_launch_file(args.launch, settings_of, parse_params(args.param))
     if not config.hosts.hosts:
         raise InputError("the launch file names no hosts ('hosts: {name: address}')", args.launch)
     clients = [n.name for n in config.nodes] + [MONITOR] + names(args.names)

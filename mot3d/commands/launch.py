@@ -1,5 +1,6 @@
-"""`mot3d launch CONFIG.yaml [--host NAME] [--out OUT]`: run the hub and the nodes of a launch file
-(see pipeline/launcher.py; several hosts: pipeline/hosts.py)."""
+"""`mot3d launch CONFIG.yaml [--host NAME]`: run the hub and the nodes of a launch file (see
+pipeline/launcher.py; several hosts: pipeline/hosts.py), and, when the file (or --out) names an
+output folder, write the run's outputs as `mot3d run` does."""
 
 from __future__ import annotations
 
@@ -9,54 +10,57 @@ def add_parser(sub) -> None:
         "launch",
         help="run the hub and the nodes of a launch file",
         description="Start the Zenoh hub and every node of the YAML launch file as child processes, prefix their logs, "
-        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or when all nodes finished. A launch file with "
-        "'hosts' runs one host per command: --host NAME starts that host's router (listening on its address, "
+        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or when all nodes finished. With an output "
+        "folder (the file's `out`, or --out), write OUT/data_0/SSSS.txt (the tracks of every stream), "
+        "OUT/metrics.json (the final metrics), OUT/health.json and OUT/run.json, as `mot3d run` does. A launch file "
+        "with 'hosts' runs one host per command: --host NAME starts that host's router (listening on its address, "
         "connected to the other hosts' routers; with 'security', mutual TLS and the generated access control) and "
-        "that host's nodes.",
+        "that host's nodes; its outputs are what reaches that host.",
     )
     p.add_argument("config", help="launch file (YAML), e.g. launch/kitti_train.yaml")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="value of a parameter of the launch file (its `params`), e.g. --param data=../shared/kitti",
+    )
+    p.add_argument("--out", default=None, help="output folder (default: the launch file's `out`, else none)")
     p.add_argument("--endpoint", default=None, help="override the launch file's hub endpoint ('auto' = a free port)")
     p.add_argument("--host", default=None, help="with 'hosts' in the launch file: the host to run")
-    p.add_argument(
-        "--out",
-        default=None,
-        help="also collect, on this hub, the run's tracks, final metrics and health into OUT/ (data_0/SSSS.txt, "
-        "metrics.json, health.json, run.json with the launcher's events and the hosts lost), as `mot3d run` writes",
-    )
     p.set_defaults(func=run)
 
 
+def parse_params(items: list[str]) -> dict[str, str]:
+    """--param NAME=VALUE options as a mapping."""
+    from pipeline.errors import InputError
+
+    params = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise InputError(f"--param takes NAME=VALUE, found {item!r}")
+        params[name] = value
+    return params
+
+
 def run(args) -> int:
-    import json
     from pathlib import Path
 
-    from mot3d.dataset_run import Collector, latency_stats
+    from mot3d.dataset_run import run_launch, summary_line, write_outputs
     from mot3d.node_settings import settings_of
     from pipeline.launcher import Launcher, load_launch_file
 
-    config = load_launch_file(args.config, settings_of)
+    config = load_launch_file(args.config, settings_of, parse_params(args.param))
     if args.endpoint:
         config.endpoint = args.endpoint
-    launcher = Launcher(config, host=args.host)
-    if args.out is None:
-        return launcher.run()
-    launcher.hub = launcher.open_hub()
-    collector = Collector(launcher.hub)
-    try:
-        code = launcher.run()
-    finally:
-        collector.stop()
-        launcher.hub.close()
-    out = Path(args.out)
+    out = args.out or config.out
+    if out is None:
+        return Launcher(config, host=args.host).run()
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = collector.write(out, collector.streams(), [])
-    summary["tracks_latency_ms"] = collector.tracks_latency_ms()
-    summary["tracks_latency_ms_by_stream"] = {s: latency_stats(v) for s, v in collector.tracks_latencies().items()}
-    lost = launcher.host_watch.lost if launcher.host_watch is not None else []
-    summary["launcher"] = {"exit_code": code, "events": launcher.events, "hosts_lost": lost}
-    (out / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(
-        f"mot3d launch: {summary['tracks_messages']} tracks messages -> {out / 'data_0'}; final metrics: "
-        f"{'yes' if summary['final_metrics'] else 'NO'}; hosts lost: {', '.join(lost) or 'none'}"
-    )
-    return code
+    result = run_launch(config, host=args.host)
+    summary = write_outputs(result, out)
+    streams = len(list((out / "data_0").glob("*.txt"))) if (out / "data_0").is_dir() else 0
+    print(summary_line("mot3d launch", summary, streams, out))
+    return result.exit_code

@@ -43,6 +43,9 @@ def add_parser(sub) -> None:
         "as the client 'monitor', with the monitor's certificate)",
     )
     p.add_argument("--host", default=None, help="with --launch: the host whose router to join")
+    p.add_argument(
+        "--param", action="append", default=[], metavar="NAME=VALUE", help="with --launch: a parameter of the file"
+    )
     p.set_defaults(func=run)
 
 
@@ -124,8 +127,9 @@ def connect(endpoint: str, timeout: float, extra: dict | None = None):
             time.sleep(0.2)
 
 
-def launch_host_endpoint(launch_file: str | None, host: str | None) -> tuple[str, dict]:
+def launch_host_endpoint(launch_file: str | None, host: str | None, params: list[str] = ()) -> tuple[str, dict]:
     """(endpoint, client settings) of the monitor on `host` of a launch file with hosts."""
+    from mot3d.commands.launch import parse_params
     from mot3d.node_settings import settings_of
     from pipeline.errors import InputError
     from pipeline.launcher import load_launch_file
@@ -133,7 +137,7 @@ def launch_host_endpoint(launch_file: str | None, host: str | None) -> tuple[str
 
     if not launch_file or not host:
         raise InputError("--launch FILE and --host NAME go together")
-    hosts = load_launch_file(launch_file, settings_of).hosts
+    hosts = load_launch_file(launch_file, settings_of, parse_params(list(params))).hosts
     if host not in hosts.hosts:
         raise InputError(f"no host '{host}' (hosts: {', '.join(hosts.hosts) or 'none'})", launch_file)
     return hosts.endpoint(host), hosts.client_settings(MONITOR)
@@ -148,7 +152,7 @@ def run(args) -> int:
 
     endpoint, extra = args.endpoint or bus.DEFAULT_ENDPOINT, None
     if args.launch or args.host:
-        endpoint, extra = launch_host_endpoint(args.launch, args.host)
+        endpoint, extra = launch_host_endpoint(args.launch, args.host, args.param)
     try:
         session = connect(endpoint, args.timeout if args.once else float("inf"), extra)
     except ConnectionError as exc:
@@ -163,7 +167,7 @@ def run(args) -> int:
                 feed.pump(state, REFRESH_S)
             snapshot = state.snapshot()
             if args.json:
-                print(json.dumps(snapshot, indent=2))
+                print(json.dumps(snapshot.to_dict(), indent=2))
             else:
                 Console(highlight=False, width=None if sys.stdout.isatty() else 160).print(render(snapshot))
             if not state.has_snapshot():
