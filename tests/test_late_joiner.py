@@ -45,6 +45,6 @@ def test_a_monitor_started_mid_run_shows_current_metrics_within_a_second(kitti_r
     assert seen["after_s"] < 1.0, seen
     assert seen["new_metrics_meanwhile"] == 0  # what it shows came from the cache, not a new message
     snap = seen["snapshot"]
-    assert (snap["streams"]["0000"]["frames_evaluated"] or 0) > 0
-    assert {"detector_replay", "tracker", "evaluator"} <= {n for n, s in snap["nodes"].items() if s["alive"]}
-    assert all(s["pid"] for n, s in snap["nodes"].items() if s["alive"])  # health of every live node
+    assert (snap.streams["0000"].frames_evaluated or 0) > 0
+    assert {"detector_replay", "tracker", "evaluator"} <= {n for n, s in snap.nodes.items() if s.alive}
+    assert all(s.pid for s in snap.nodes.values() if s.alive)  # health of every live node
