@@ -131,6 +131,21 @@ def recorder(s) -> Access:
 LATEST_FAMILIES = (f"{bus.METRICS_PREFIX}/**", f"{bus.HEALTH_PREFIX}/*")
 
 
+def viewer(s) -> Access:
+    """The live Foxglove view (nodes/viewer): everything it draws, best effort."""
+    return Access(
+        subscribes=(
+            bus.points_key("*"),
+            bus.detections_key("*", "*"),
+            bus.groundtruth_key("*"),
+            bus.tracks_key("*"),
+            bus.pose_key("*", "*"),
+            f"{bus.METRICS_PREFIX}/**",
+            f"{bus.HEALTH_PREFIX}/*",
+        )
+    )
+
+
 def monitor(name: str = MONITOR) -> Access:
     """`mot3d monitor`: metrics, health and tracks, with the latest values; liveliness."""
     return Access(
@@ -146,6 +161,7 @@ ROLES: dict[str, Callable[[object], Access]] = {
     "evaluator": evaluator,
     "ego_motion": ego_motion,
     "recorder": recorder,
+    "viewer": viewer,
 }
 
 

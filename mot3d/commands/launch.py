@@ -25,7 +25,12 @@ def add_parser(sub) -> None:
         metavar="NAME=VALUE",
         help="value of a parameter of the launch file (its `params`), e.g. --param data=../shared/kitti",
     )
-    p.add_argument("--out", default=None, help="output folder (default: the launch file's `out`, else none)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output folder (default: the launch file's `out`, else none; with --host only this option: the host "
+        "given it collects what reaches it)",
+    )
     p.add_argument("--endpoint", default=None, help="override the launch file's hub endpoint ('auto' = a free port)")
     p.add_argument("--host", default=None, help="with 'hosts' in the launch file: the host to run")
     p.set_defaults(func=run)
@@ -54,7 +59,7 @@ def run(args) -> int:
     config = load_launch_file(args.config, settings_of, parse_params(args.param))
     if args.endpoint:
         config.endpoint = args.endpoint
-    out = args.out or config.out
+    out = args.out or (config.out if args.host is None else None)  # one host collects: the one given --out
     if out is None:
         return Launcher(config, host=args.host).run()
     out = Path(out)

@@ -17,11 +17,11 @@ class ViewerConfig(NodeSettings):
     client_backlog: int = setting(64, "messages queued per WebSocket client before its oldest are dropped")
     trail_frames: int = setting(TRAIL_FRAMES, "frames of a track's trail")
     wait_for: str = setting(
-        "", "comma-separated node names that must be up before the viewer joins the bus", metavar="NODES"
+        "", "comma-separated node names that must be up before the viewer joins the bus", node_list=True
     )
     wait_timeout: float = setting(60.0, "seconds to wait for them")
     until_gone: str = setting(
-        "", "comma-separated node names: stop once they were all seen and then all left the bus", metavar="NODES"
+        "", "comma-separated node names: stop once they were all seen and then all left the bus", node_list=True
     )
     linger: float = setting(2.0, "seconds all of --until-gone must stay away before the viewer stops")
     stop_timeout: float = setting(2.0, "seconds the WebSocket server gets to close its clients when stopping")
