@@ -146,7 +146,7 @@ def viewer(s) -> Access:
     )
 
 
-def monitor(name: str = MONITOR) -> Access:
+def monitor() -> Access:
     """`mot3d monitor`: metrics, health and tracks, with the latest values; liveliness."""
     return Access(
         subscribes=(*LATEST_FAMILIES, bus.tracks_key("*")),
