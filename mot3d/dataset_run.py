@@ -20,7 +20,7 @@ from pipeline import bus, codecs
 from pipeline import config as settings
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
-from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
+from pipeline.launcher import LaunchConfig, Launcher, NodeSpec, replicate
 
 REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION, VIEWER = (
     "detector_replay",
@@ -59,6 +59,7 @@ class RunOptions:
     endpoint: str = "auto"
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
+    tracker_shards: tuple[str, ...] = ()  # several trackers, replica i tracking the streams tracker_shards[i] selects
     external_detector: str | None = None  # name S of a detector publishing mot/<s>/detections/S itself
 
     @classmethod
@@ -129,28 +130,33 @@ def launch_config(o: RunOptions) -> LaunchConfig:
     tracker = replace(o.tracker, eos_from=EGO_MOTION if o.ego_motion else REPLAY)
     consumers = [tracker] + [c for c in (o.evaluator, o.ego_motion) if c is not None]
     servers = [c for c in (o.recorder, o.viewer) if c is not None]  # they serve the run: the replay waits for them
-    replay = replace(o.replay, wait_for=",".join(c.name for c in consumers + servers))
     external = ("detector", "eos_from") if o.external_detector else ()
     if o.external_detector:  # it need not outlast the detector, which may keep running
         tracker = replace(tracker, detector=o.external_detector, eos_from=o.external_detector)
+    trackers = [_spec(tracker, "tracker", o.max_restarts, "ego", "eos_from", *external)]
+    if o.tracker_shards:  # replicas tracker_0, tracker_1, ... splitting the streams
+        trackers = replicate(trackers[0], len(o.tracker_shards), list(o.tracker_shards), "tracker")
+    names = [t.name for t in trackers] + [c.name for c in consumers[1:]]  # the consumers' node names
+    replay = replace(o.replay, wait_for=",".join(names + [c.name for c in servers]))
+    if o.external_detector:
         wait_for = f"{replay.wait_for},{o.external_detector}"
         replay = replace(replay, detector=NO_DETECTOR, linger_for=replay.wait_for, wait_for=wait_for)
     specs = []
     if o.viewer is not None:  # it joins once the recorder listens, so its messages are recorded from the first
         wait_for = o.recorder.name if o.recorder is not None else ""
-        viewer = replace(o.viewer, until_gone=",".join(c.name for c in consumers), wait_for=wait_for)
+        viewer = replace(o.viewer, until_gone=",".join(names), wait_for=wait_for)
         specs.append(_spec(viewer, "viewer", 0, "until_gone"))
     if o.recorder is not None:  # it stops once the replay's consumers have left
-        recorder = replace(o.recorder, until_gone=",".join(c.name for c in consumers))
+        recorder = replace(o.recorder, until_gone=",".join(names))
         specs.append(_spec(recorder, "recorder", 0, "until_gone"))
     if o.evaluator is not None:
-        evaluator = replace(o.evaluator, tracks_from=tracker.name, eos_from=replay.name)
+        evaluator = replace(o.evaluator, tracks_from=",".join(t.name for t in trackers), eos_from=replay.name)
         if o.ego_motion is not None:  # the tracker trails the odometry
             evaluator = replace(evaluator, end_timeout=LIDAR_END_TIMEOUT)
         if o.external_detector:
             evaluator = replace(evaluator, end_timeout=EXTERNAL_END_TIMEOUT)
         specs.append(_spec(evaluator, "evaluator", o.max_restarts, "tracks_from", "eos_from"))
-    specs.append(_spec(tracker, "tracker", o.max_restarts, "ego", "eos_from", *external))
+    specs += trackers
     if (
         o.ego_motion is not None
     ):  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump
@@ -181,10 +187,14 @@ def run_dataset(options: RunOptions, echo: bool = True, on_start=None, record_al
     return run_launch(launch_config(options), echo, on_start, record_all)
 
 
-def run_launch(config: LaunchConfig, echo: bool = True, on_start=None, record_all: bool = False) -> DatasetRun:
-    """Any launch configuration, run as `run_dataset` runs the standard one (`mot3d launch`)."""
-    launcher = Launcher(config, echo=echo)
-    hub = bus.open_hub(launcher.endpoint)
+def run_launch(
+    config: LaunchConfig, echo: bool = True, on_start=None, record_all: bool = False, host: str | None = None
+) -> DatasetRun:
+    """Any launch configuration, run as `run_dataset` runs the standard one (`mot3d launch`);
+    `host`: with the file's `hosts`, that host's router and nodes (what the collector sees is what
+    reaches that host)."""
+    launcher = Launcher(config, echo=echo, host=host)
+    hub = launcher.open_hub()
     launcher.hub = hub
     collector = Collector(hub, record_all)
     if on_start is not None:
@@ -208,7 +218,12 @@ def write_outputs(result: DatasetRun, out: Path, seqs: list[str] | None = None) 
         exit_code=result.exit_code,
         events=result.launcher.events,
         restarts={name: c.restarts for name, c in result.launcher.children.items()},
+        hosts_lost=list(result.launcher.host_watch.lost) if result.launcher.host_watch is not None else [],
     )
+    summary.tracks_latency_ms = result.collector.tracks_latency_ms()
+    summary.tracks_latency_ms_by_stream = {
+        stream: latency_stats(values) for stream, values in result.collector.tracks_latencies().items()
+    }
     (out / "run.json").write_text(summary.to_json())
     return summary
 
@@ -218,6 +233,7 @@ def summary_line(command: str, summary: RunSummary, streams: int, out: Path) -> 
         f"{command}: {summary.tracks_messages} tracks messages over {streams} sequence(s) -> {out / 'data_0'}; "
         f"final metrics: {'yes' if summary.final_metrics else 'NO'} -> {out / 'metrics.json'}; "
         f"launcher exit code {summary.launcher.exit_code}"
+        + (f"; hosts lost: {', '.join(summary.launcher.hosts_lost)}" if summary.launcher.hosts_lost else "")
     )
 
 
@@ -275,6 +291,26 @@ class Collector:
                 out[h.node].append(h)
         return dict(out)
 
+    def tracks_latency_ms(self) -> dict[str, float]:
+        """p50 / p99 / max of tracks receive time (here) minus their stamp (the detections' publish time)."""
+        return latency_stats([v for values in self.tracks_latencies().values() for v in values])
+
+    def tracks_latencies(self) -> dict[str, list[float]]:
+        """Per stream, each tracks message's receive time minus its stamp, in ms."""
+        from pipeline.mcap_io import peek_header
+
+        out: dict[str, list[float]] = defaultdict(list)
+        for t, _, payload in self.received["tracks"]:
+            header = peek_header(payload)
+            out[header["stream"]].append((t - header["stamp_ns"]) / 1e6)
+        return dict(out)
+
+    def streams(self) -> list[str]:
+        """The streams of the run: those the final metrics evaluated, and those with tracks."""
+        final = next((m for m in reversed(self.metrics()) if m.final), None)
+        names = set(final.frames_evaluated) if final else set()
+        return sorted(names | {t.header.stream for t in self.tracks()})
+
     def write(self, out: Path, seqs: list[str], observers: tuple[str, ...] = ()) -> RunSummary:
         """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns the run's summary.
         `observers`: nodes with best-effort subscriptions (the viewer), whose missed messages
@@ -310,6 +346,7 @@ class LauncherSummary:
     exit_code: int
     events: list[str]  # what the launcher did, in order
     restarts: dict[str, int]  # per node
+    hosts_lost: list[str] = field(default_factory=list)  # with hosts: those lost during the run
 
 
 @dataclass
@@ -325,9 +362,20 @@ class RunSummary:
     rejected: dict[str, dict[str, int]]  # node -> reason -> payloads rejected
     observer_gaps: dict[str, dict[str, int]] = field(default_factory=dict)  # the same, of best-effort observers
     launcher: LauncherSummary | None = None
+    tracks_latency_ms: dict[str, float] = field(default_factory=dict)  # p50 / p99 / max, tracks received - stamp
+    tracks_latency_ms_by_stream: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2) + "\n"
+
+
+def latency_stats(values: list[float]) -> dict[str, float]:
+    """p50 / p99 / max of latencies (empty without any)."""
+    import numpy as np
+
+    if not values:
+        return {}
+    return {"p50": float(np.median(values)), "p99": float(np.percentile(values, 99)), "max": float(max(values))}
 
 
 def tracks_text(frames: dict[int, codecs.Tracks]) -> str:

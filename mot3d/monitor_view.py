@@ -53,6 +53,7 @@ class NodeView:
     rejected: int
     gaps: int
     health_age_s: float | None
+    input_missing_s: float | None = None  # its upstream published input that never arrived (pipeline/watch.py)
 
 
 @dataclass
@@ -116,11 +117,16 @@ class MonitorState:
     def on_metrics(self, message: codecs.Metrics, label: str | None = None, now: float | None = None) -> None:
         """`label`: the metrics key after mot/@metrics/ (default: the evaluator's name)."""
         label = label or message.header.source
+        held = self.metrics.get(label)
+        if held is not None and held.header.stamp_ns > message.header.stamp_ns:
+            return  # a cached value answering our history query after a newer message
         self.metrics[label] = message
         self.metrics_at[label] = time.monotonic() if now is None else now
 
     def on_health(self, message: codecs.Health, now: float | None = None) -> None:
         status = self.nodes.setdefault(message.node, NodeStatus())
+        if status.health is not None and status.health.header.stamp_ns > message.header.stamp_ns:
+            return  # an older cached value
         status.health = message
         status.health_at = time.monotonic() if now is None else now
 
@@ -178,6 +184,7 @@ class MonitorState:
                 rejected=sum(h.rejected.values()) if h else 0,
                 gaps=sum(h.gaps.values()) if h else 0,
                 health_age_s=now - status.health_at if h else None,
+                input_missing_s=h.extra.get("input_missing_s") if h else None,
             )
         return out
 
@@ -252,11 +259,14 @@ def render(snapshot: MonitorSnapshot):
     )
     for name, n in snapshot.nodes.items():
         alive = "[green]alive[/green]" if n.alive else "[bold red]DEAD[/bold red]"
-        bad = n.dropped or n.rejected or n.gaps
+        bad = n.dropped or n.rejected or n.gaps or n.input_missing_s
+        state = n.state or "-"
+        if n.input_missing_s:
+            state = f"[bold red]NO INPUT {n.input_missing_s:.0f} s[/bold red]"
         nodes.add_row(
             name,
             alive,
-            n.state or "-",
+            state,
             str(n.pid or "-"),
             _count(n.restarts),
             "-" if n.uptime_s is None else f"{n.uptime_s:.1f}",

@@ -41,6 +41,17 @@ def test_the_example_launch_files_are_valid_and_take_the_data_folder_as_a_parame
             load_launch_file(path)
     other = load_launch_file(REPO / "launch" / "swap.yaml", settings_of, {"data": "d", "out": str(tmp_path)})
     assert other.log_dir == f"{tmp_path}/logs" and other.nodes[0].args["out"] == f"{tmp_path}/recording.mcap"
+    three = load_launch_file(REPO / "launch" / "three_hosts.yaml", settings_of, {"data": "/data/kitti"})
+    assert three.hosts.hosts == {"lidar": "10.231.0.1", "perception": "10.231.0.2", "logging": "10.231.0.3"}
+    assert {n.name: n.host for n in three.nodes} == {
+        "recorder": "logging",
+        "evaluator": "logging",
+        "tracker": "perception",
+        "detector_replay": "lidar",
+    }
+    tracker = next(n for n in three.nodes if n.name == "tracker")
+    assert "mot/*/detections/*" in tracker.access["subscribes"] and "mot/*/tracks" in tracker.access["publishes"]
+    assert not any("detections" in key for key in tracker.access["publishes"])
 
 
 @pytest.mark.parametrize(
