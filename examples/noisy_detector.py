@@ -102,7 +102,7 @@ class NoisyDetector(bus.NodeLogic):
 
 
 def run(config: NoisyDetectorConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, announce=False, trace=config.trace)
     log.info(
         "republishing detections/%s as detections/%s (sigma %.2f m, drop %.0f%%)",
         config.input,

@@ -62,10 +62,12 @@ class RunOptions:
         threshold: float | None = None,
         rate: float | None = None,
         metrics_period: float | None = None,
+        trace: bool = False,
         **run,
     ) -> RunOptions:
         """The standard run of `seqs` of `data`; a setting left None keeps its node's default.
-        `ego`: none, a data-set pose source (orbslam3, replayed) or kiss-icp (the ego_motion node)."""
+        `ego`: none, a data-set pose source (orbslam3, replayed) or kiss-icp (the ego_motion node).
+        `trace`: every node times the hops of its messages (pipeline.bus.HopTrace; final health)."""
         given = lambda **kw: {k: v for k, v in kw.items() if v is not None}  # noqa: E731
         cats = ",".join(categories) if categories is not None else None
         lidar = ego == LIDAR_EGO
@@ -75,15 +77,19 @@ class RunOptions:
             seqs=",".join(seqs),
             poses="none" if lidar else ego,
             **given(detector=detector, categories=cats, rate=rate),
+            trace=trace,
         )
-        tracker = TrackerNodeConfig(name=TRACKER, ego=ego, **given(detector=detector, categories=cats, mode=mode))
+        tracker = TrackerNodeConfig(
+            name=TRACKER, ego=ego, **given(detector=detector, categories=cats, mode=mode), trace=trace
+        )
         evaluator = None
         if evaluate:
             evaluator = EvaluatorNodeConfig(
                 name=EVALUATOR,
                 **given(categories=cats, mode=eval_mode, iou=iou, threshold=threshold, period=metrics_period),
+                trace=trace,
             )
-        ego_motion = EgoMotionNodeConfig(name=EGO_MOTION, source=LIDAR_EGO) if lidar else None
+        ego_motion = EgoMotionNodeConfig(name=EGO_MOTION, source=LIDAR_EGO, trace=trace) if lidar else None
         recorder = RecorderConfig(name=RECORDER, out=str(Path(record).resolve()), linger=0.3) if record else None
         return cls(replay, tracker, evaluator, ego_motion, recorder, **run)
 

@@ -19,6 +19,10 @@ found point clouds in the recording overwritten by later ones (sequence numbers 
 undecodable payloads) in about half the runs. With it off, every run records every message.
 
 Logs. Zenoh's own log goes to stdout only when RUST_LOG is set; node stdout is for node logs.
+
+Tracing (`--trace`, `BusNode(trace=True)`): `HopTrace` times each hop of a message through the
+node — stamp -> zenoh callback, callback -> the loop, decode, the node's work, encode, put — and the
+final health message carries the p50 / p99 of each (`extra` keys `trace.<message>.<hop>.*`).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import queue
 import signal
 import sys
 import time
+from collections import defaultdict
 from dataclasses import dataclass, replace
 
 from pipeline import codecs
@@ -125,17 +130,26 @@ def delivery_options(reliable: bool) -> dict:
 
 
 class Publisher:
-    """Publishes messages of one type on one key; stamps the per-publisher sequence number."""
+    """Publishes messages of one type on one key; stamps the per-publisher sequence number.
+    With a `trace`, times the encoding and the put of each message."""
 
-    def __init__(self, session, key: str, reliable: bool):
+    def __init__(self, session, key: str, reliable: bool, trace: HopTrace | None = None):
         self.key = key
         self.seq = 0
+        self.trace = trace
         self._publisher = session.declare_publisher(key, **delivery_options(reliable))
 
     def put(self, message: codecs.Message) -> bytes:
         message.header = replace(message.header, seq=self.seq)
-        payload = codecs.encode(message)
-        self._publisher.put(payload)
+        if self.trace is None:
+            payload = codecs.encode(message)
+            self._publisher.put(payload)
+        else:
+            start = time.time_ns()
+            payload = codecs.encode(message)
+            encoded = time.time_ns()
+            self._publisher.put(payload)
+            self.trace.published(message.SCHEMA, message.header.stamp_ns, start, encoded, time.time_ns())
         self.seq += 1
         return payload
 
@@ -149,16 +163,89 @@ class Received:
     message: codecs.Message
 
 
+class HopTrace:
+    """Where a node's share of the latency goes, per message type and hop (on with `--trace`).
+
+    Hops of a received message `<kind>` (the schema name without `mot3d.`):
+      <kind>.stamp_to_callback  header.stamp_ns -> our zenoh callback (publisher's encode + put,
+                                the hub, the link; both clocks are this host's wall clock)
+      <kind>.callback_to_loop   callback -> the node's loop took it from the inbox
+      <kind>.decode             msgpack and the codec's structural checks
+      <kind>.work               the loop's work on it (handle and tick) until it asked for the
+                                next message, minus the encode and put of what it published
+    and of a published message:
+      <kind>.encode, <kind>.put codecs.encode, zenoh's put (a BLOCK publisher waits here)
+      <kind>.stamp_to_put       header.stamp_ns -> put returned (for a message that carries its
+                                input's stamp, as tracks do: the whole path up to and through us)
+    Recording costs a few clock reads and list appends per message; `summary()` (the final health
+    message's extra: trace.<hop>.p50_ms / .p99_ms / .max_ms / .n) computes the percentiles."""
+
+    def __init__(self):
+        self.samples: dict[str, list[int]] = defaultdict(list)  # hop -> durations in ns
+        self._handling: tuple[str, int] | None = None  # (kind, decoded at) of the message in hand
+        self._published_ns = 0  # encode + put since it was decoded
+
+    @staticmethod
+    def kind(schema: str) -> str:
+        return schema.split(".", 1)[-1]
+
+    def received(self, schema: str, stamp_ns: int, callback_ns: int, loop_ns: int, decoded_ns: int) -> None:
+        kind = self.kind(schema)
+        self.samples[f"{kind}.stamp_to_callback"].append(callback_ns - stamp_ns)
+        self.samples[f"{kind}.callback_to_loop"].append(loop_ns - callback_ns)
+        self.samples[f"{kind}.decode"].append(decoded_ns - loop_ns)
+        self._handling, self._published_ns = (kind, decoded_ns), 0
+
+    def loop_returned(self, now_ns: int) -> None:
+        """The loop asks for the next message: the one in hand has been worked on."""
+        if self._handling is not None:
+            kind, decoded_ns = self._handling
+            self.samples[f"{kind}.work"].append(now_ns - decoded_ns - self._published_ns)
+            self._handling = None
+
+    def published(self, schema: str, stamp_ns: int, start_ns: int, encoded_ns: int, put_ns: int) -> None:
+        kind = self.kind(schema)
+        self.samples[f"{kind}.encode"].append(encoded_ns - start_ns)
+        self.samples[f"{kind}.put"].append(put_ns - encoded_ns)
+        self.samples[f"{kind}.stamp_to_put"].append(put_ns - stamp_ns)
+        self._published_ns += put_ns - start_ns
+
+    def summary(self) -> dict[str, float]:
+        import numpy as np
+
+        out: dict[str, float] = {}
+        for hop, values in sorted(self.samples.items()):
+            ms = np.asarray(values, dtype=np.float64) / 1e6
+            p50, p99 = np.percentile(ms, [50, 99])
+            out.update(
+                {
+                    f"trace.{hop}.p50_ms": float(p50),
+                    f"trace.{hop}.p99_ms": float(p99),
+                    f"trace.{hop}.max_ms": float(ms.max()),
+                    f"trace.{hop}.n": len(ms),
+                }
+            )
+        return out
+
+
 class BusNode:
     """A node's bus endpoint: one client session, its liveliness token, typed publishers and
     subscriptions, the health counters, and the periodic health message."""
 
     def __init__(
-        self, name: str, endpoint: str = DEFAULT_ENDPOINT, inbox_size: int = 256, session=None, announce: bool = True
+        self,
+        name: str,
+        endpoint: str = DEFAULT_ENDPOINT,
+        inbox_size: int = 256,
+        session=None,
+        announce: bool = True,
+        trace: bool = False,
     ):
         """`announce=False`: the liveliness token is declared only by `announce()`, which a node
-        calls once it subscribed (and warmed up), so that whoever waits for it loses nothing."""
+        calls once it subscribed (and warmed up), so that whoever waits for it loses nothing.
+        `trace`: time every hop (HopTrace), reported in the final health message."""
         self.name = name
+        self.trace = HopTrace() if trace else None
         self.session = session if session is not None else open_client(endpoint)
         self.started = time.monotonic()
         self.restarts = int(os.environ.get(RESTARTS_ENV, "0"))
@@ -206,7 +293,7 @@ class BusNode:
     def publish(self, key: str, message: codecs.Message, reliable: bool = True) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publishers[key] = Publisher(self.session, key, reliable)
+            publisher = self._publishers[key] = Publisher(self.session, key, reliable, self.trace)
         publisher.put(message)
         self.published[message.SCHEMA] = self.published.get(message.SCHEMA, 0) + 1
 
@@ -216,9 +303,10 @@ class BusNode:
         subscription blocks zenoh's delivery while the inbox is full (back-pressure); a
         best-effort one drops what does not fit."""
         inbox = self.inbox
+        traced = self.trace is not None
 
         def on_sample(sample) -> None:
-            item = (str(sample.key_expr), cls, sample.payload.to_bytes())
+            item = (str(sample.key_expr), cls, sample.payload.to_bytes(), time.time_ns() if traced else 0)
             if reliable:
                 inbox.put(item)
                 return
@@ -237,21 +325,29 @@ class BusNode:
     def receive(self, timeout: float) -> Received | None:
         """Next valid message, or None after `timeout` seconds without one. Malformed payloads
         are logged (one line), counted in health and skipped. Publishes health when due."""
+        trace = self.trace
+        if trace is not None:
+            trace.loop_returned(time.time_ns())
         deadline = time.monotonic() + timeout
         while True:
             self.maybe_publish_health()
             try:
-                key, cls, payload = self.inbox.get(timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S)))
+                key, cls, payload, callback_ns = self.inbox.get(
+                    timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S))
+                )
             except queue.Empty:
                 if time.monotonic() >= deadline:
                     return None
                 continue
+            loop_ns = time.time_ns() if trace is not None else 0
             try:
                 message = codecs.decode(cls, payload)
             except codecs.MessageError as exc:
                 self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
                 log.warning("rejected a message on %s: %s", key, exc)
                 continue
+            if trace is not None:
+                trace.received(cls.SCHEMA, message.header.stamp_ns, callback_ns, loop_ns, time.time_ns())
             self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
             self._check_sequence(key, message.header.seq)
             return Received(key, message)
@@ -297,6 +393,10 @@ class BusNode:
 
     # -- health ----------------------------------------------------------------------------
     def health_message(self, state: str = "running") -> codecs.Health:
+        """The health message; the final one ("stopping") also carries the trace summary."""
+        extra = dict(self.extra)
+        if self.trace is not None and state == "stopping":
+            extra.update(self.trace.summary())
         return codecs.Health(
             header=self.header(codecs.Health, RUN_STREAM, -1),
             node=self.name,
@@ -309,7 +409,7 @@ class BusNode:
             rejected=dict(self.rejected),
             gaps=dict(self.gaps),
             publisher_resets=dict(self.publisher_resets),
-            extra=dict(self.extra),
+            extra=extra,
         )
 
     def maybe_publish_health(self) -> None:

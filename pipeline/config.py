@@ -42,10 +42,14 @@ def nested(cls: type):
 
 @dataclass(frozen=True, kw_only=True)
 class NodeSettings:
-    """What every node takes: its name on the bus and the hub endpoint (the launcher sets both)."""
+    """What every node takes: its name on the bus and the hub endpoint (the launcher sets both),
+    and whether its bus endpoint traces the hops of its messages (pipeline.bus.HopTrace)."""
 
     name: str = setting("node", "node name on the bus")
     endpoint: str = setting(DEFAULT_ENDPOINT, "hub endpoint to connect to")
+    trace: bool = setting(
+        False, "time each hop of every message (receive, decode, work, encode, put); p50/p99 in the final health"
+    )
 
 
 LAUNCHER_SET = ("name", "endpoint")  # passed by the launcher itself, never in a launch file's args

@@ -59,6 +59,53 @@ def test_typed_messages_arrive_in_order_with_sequence_numbers(hub):
     consumer.close()
 
 
+def test_traced_nodes_report_every_hop_of_every_message_in_their_final_health(hub):
+    consumer = bus.BusNode("consumer", hub, trace=True)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub, trace=True)
+    producer.wait_for(["consumer"], timeout=10)
+    for f in range(20):
+        producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
+    got = receive_all(consumer, 20)
+    for r in got[:-1]:  # the consumer's answer to each but the last, timed as its work on it
+        consumer.publish(bus.tracks_key("0000"), tracks_of(consumer, r.message))
+    consumer.receive(timeout=0.0)  # back in the loop: the last message's work is done
+    assert len(got) == 20
+    running, final = consumer.health_message().extra, consumer.health_message("stopping").extra
+    assert not any(k.startswith("trace.") for k in running)  # the summary is computed once, at the end
+    hops = {k.removeprefix("trace.").rsplit(".", 1)[0] for k in final if k.startswith("trace.")}
+    received = {f"detections.{h}" for h in ("stamp_to_callback", "callback_to_loop", "decode", "work")}
+    published = {f"tracks.{h}" for h in ("encode", "put", "stamp_to_put")}
+    assert hops == received | published
+    assert all(final[f"trace.{h}.n"] == 20 for h in received)
+    assert all(final[f"trace.{h}.n"] == 19 for h in published)
+    assert all(
+        0 <= final[f"trace.{h}.p50_ms"] <= final[f"trace.{h}.p99_ms"] <= final[f"trace.{h}.max_ms"] for h in hops
+    )
+    # the producer's stamp -> put of detections spans its encode and put
+    p = producer.health_message("stopping").extra
+    assert p["trace.detections.stamp_to_put.max_ms"] >= p["trace.detections.put.max_ms"]
+    untraced = bus.BusNode("untraced", hub, announce=False)
+    assert untraced.health_message("stopping").extra == {}
+    for node in (untraced, producer, consumer):
+        node.close()
+
+
+def tracks_of(node: bus.BusNode, dets: codecs.Detections) -> codecs.Tracks:
+    n = len(dets.classes)
+    h = dets.header
+    return codecs.Tracks(
+        node.header(codecs.Tracks, h.stream, h.frame, h.stamp_ns),
+        ids=np.arange(n),
+        boxes=dets.boxes,
+        velocities=np.zeros((n, 3)),
+        scores=dets.scores,
+        classes=dets.classes,
+        hits=np.ones(n, np.int64),
+        time_since_update=np.zeros(n, np.int64),
+    )
+
+
 def test_gaps_and_publisher_restarts_are_counted(hub, caplog):
     consumer = bus.BusNode("consumer", hub)
     consumer.subscribe("mot/*/detections/*", codecs.Detections)

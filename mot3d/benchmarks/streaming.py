@@ -1,19 +1,54 @@
-"""End-to-end frames/s and detection -> tracks latency of the streaming pipeline.
+"""End-to-end frames/s and detection -> tracks latency of the streaming pipeline, with where the time goes.
 
 Throughput: the shared train split replayed as fast as the reliable subscribers allow, three
 classes tracked; frames/s = frames / (last tracks received - first frame published), so process
 start-up is excluded. Latency: a replay at 10 Hz; per frame, tracks received on the hub minus
-the frame's publish time (the stamp the tracks carry over from the detections). Medians of
---repeats runs; the machine is shared, so expect noise. The latency is printed next to its floor
-on this machine, measured right after it: the same path and rate with no work
-(mot3d/benchmarks/echo.py), and how late a 1 ms sleep wakes up.
+the frame's publish time (the stamp the tracks carry over from the detections). The latency run
+is traced (every node's `--trace`, pipeline.bus.HopTrace), so the same run says per hop where
+the time goes. It is printed next to its floor on this machine, measured in the same command
+right after it: the same path and rate with no work (mot3d/benchmarks/echo.py), and how late a
+1 ms sleep wakes up. The LiDAR path: the synthetic scenario with its point clouds through
+replay -> ego_motion (KISS-ICP) -> tracker at 10 Hz, scan published -> tracks received next to
+the ego_motion node's own median update time. Figures taken while other jobs load the machine
+are not comparable: the load average is printed first, with a warning above 1.
 """
 
 from __future__ import annotations
 
-TARGET_FPS = 1000.0
+import argparse
+import os
+
+TARGET_FPS = 1000.0  # tracking alone (issue 4)
+TARGET_FPS_WITH_EVALUATOR = 2500.0
 TARGET_P99_MS = 5.0
+TARGET_RATIO = 1.5  # pipeline / baseline, at p50 and at p99
+TARGET_LIDAR_OVER_EGO_MS = 10.0  # scan -> tracks p50 minus the ego_motion node's median update
 OVERSHOOT_PROBE_S = 10.0
+QUIET_LOAD = 1.0
+LIDAR_OUT = "out/bench-pipeline"  # the synthetic scenario with LiDAR, cached
+
+# (node, hop as HopTrace names it, what it is), in the order a frame goes through them
+DETECTION_HOPS = (
+    ("detector_replay", "detections.stamp_to_put", "replay: frame stamp -> detections put (its own messages before)"),
+    ("tracker", "detections.stamp_to_callback", "stamp -> tracker's zenoh callback (replay put, hub, link)"),
+    ("tracker", "detections.callback_to_loop", "tracker: callback -> its loop"),
+    ("tracker", "detections.decode", "tracker: decode (msgpack + checks)"),
+    ("tracker", "detections.work", "tracker: tracking (split, core, merge)"),
+    ("tracker", "tracks.encode", "tracker: encode tracks"),
+    ("tracker", "tracks.put", "tracker: put tracks"),
+    ("tracker", "tracks.stamp_to_put", "stamp -> tracks put (everything up to the hub's link)"),
+)
+LIDAR_HOPS = (
+    ("detector_replay", "point_cloud.stamp_to_put", "replay: frame stamp -> scan put"),
+    ("ego_motion", "point_cloud.stamp_to_callback", "stamp -> ego_motion's zenoh callback"),
+    ("ego_motion", "point_cloud.callback_to_loop", "ego_motion: callback -> its loop"),
+    ("ego_motion", "point_cloud.decode", "ego_motion: decode the scan"),
+    ("ego_motion", "point_cloud.work", "ego_motion: KISS-ICP update and pose"),
+    ("ego_motion", "ego_pose.put", "ego_motion: put pose"),
+    ("tracker", "ego_pose.stamp_to_callback", "stamp -> tracker's callback of the pose"),
+    ("tracker", "ego_pose.work", "tracker: tracking the frame the pose completes"),
+    ("tracker", "tracks.stamp_to_put", "stamp -> tracks put"),
+)
 
 
 def add_arguments(parser) -> None:
@@ -29,87 +64,238 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--rate", type=float, default=10.0, help="replay rate of the latency run in Hz (default: 10)")
     parser.add_argument(
-        "--with-evaluator", action="store_true", help="also run the evaluator node in the throughput runs"
+        "--with-evaluator", action="store_true", help="also run the evaluator node (throughput, latency and LiDAR runs)"
+    )
+    parser.add_argument(
+        "--trace",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="trace the latency runs' hops (every node's --trace) and print where the time goes (default: on)",
+    )
+    parser.add_argument(
+        "--lidar-frames",
+        type=int,
+        default=200,
+        help="frames of the synthetic scenario for the LiDAR path, at --rate (default: 200; 0 skips it)",
+    )
+    parser.add_argument(
+        "--lidar-out", default=LIDAR_OUT, help=f"folder for the synthetic scenario, cached (default: {LIDAR_OUT})"
     )
 
 
 def run(args) -> int:
-    import statistics
-    import tempfile
     from pathlib import Path
 
-    import numpy as np
-
     from mot3d.benchmarks import echo
-    from mot3d.dataset_run import RunOptions, run_dataset
-    from pipeline.errors import InputError
     from pipeline.formats.dataset import KittiLayout
 
+    print_load()
     data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "kitti"
     layout = KittiLayout(data)
     seqs = layout.resolve_sequences(args.seqs)
-    counts = layout.frame_counts()
-    frames = sum(counts.get(s) or layout.count_frames(s) for s in seqs)
-
-    def timed(options: RunOptions):
-        result = run_dataset(options, echo=False)
-        if result.exit_code != 0:
-            raise InputError(f"the pipeline failed (exit code {result.exit_code}): {'; '.join(result.launcher.events)}")
-        received = result.collector.received["tracks"]
-        tracks = result.collector.tracks()
-        if len(tracks) != frames_of(options):
-            raise InputError(f"{len(tracks)} tracks messages for {frames_of(options)} frames")
-        recv = np.array([r[0] for r in received], dtype=np.int64)
-        stamps = np.array([t.header.stamp_ns for t in tracks], dtype=np.int64)
-        return recv, stamps
-
-    def frames_of(options: RunOptions) -> int:
-        return sum(counts.get(s) or layout.count_frames(s) for s in options.seqs)
-
-    with tempfile.TemporaryDirectory() as tmp:
-        fps = []
-        for i in range(args.repeats):
-            options = RunOptions.for_dataset(
-                data=str(data), seqs=seqs, rate=0.0, evaluate=args.with_evaluator, log_dir=f"{tmp}/fast{i}"
-            )
-            recv, stamps = timed(options)
-            fps.append(frames / ((recv.max() - stamps.min()) / 1e9))
-            print(f"  run {i + 1}: {fps[-1]:,.0f} frames/s", flush=True)
-
-        latency_seqs, n = [], 0
-        for s in seqs:
-            if n >= args.latency_frames:
-                break
-            latency_seqs.append(s)
-            n += counts.get(s) or layout.count_frames(s)
-        options = RunOptions.for_dataset(
-            data=str(data), seqs=latency_seqs, rate=args.rate, evaluate=False, log_dir=f"{tmp}/paced"
-        )
-        recv, stamps = timed(options)
-        latency_ms = (recv - stamps) / 1e6
-    baseline_ms = echo.echo_latency_ms(args.rate, len(latency_ms))
+    frames = sum(frames_of(layout, s) for s in seqs)
+    latency_seqs = first_sequences(layout, seqs, args.latency_frames)
+    fps = [throughput(layout, seqs, args.with_evaluator, i) for i in range(args.repeats)]
+    paced = paced_run(layout, latency_seqs, args.rate, args.with_evaluator, args.trace)
+    baseline_ms = echo.echo_latency_ms(args.rate, len(paced.latency_ms))
+    lidar = lidar_run(args) if args.lidar_frames > 0 else None
     overshoot_ms = echo.sleep_overshoot_ms(OVERSHOOT_PROBE_S)
 
-    median_fps = statistics.median(fps)
-    p50, p99 = np.percentile(latency_ms, [50, 99])
     with_eval = " + evaluator" if args.with_evaluator else ""
     print(f"pipeline (detector_replay -> tracker{with_eval}, 3 classes), {len(seqs)} sequences, {frames} frames:")
+    print_throughput(fps, args.with_evaluator)
+    print_latency(paced, baseline_ms, args.rate, latency_seqs)
+    if args.trace:
+        print_hops(paced, DETECTION_HOPS)
+    if lidar is not None:
+        print_lidar(lidar, args)
+    print_overshoot(overshoot_ms)
+    print_load("at the end: ")
+    return 0
+
+
+def print_load(when: str = "") -> None:
+    load = os.getloadavg()
+    print(f"{when}load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} ({os.cpu_count()} cores)", flush=True)
+    if load[0] > QUIET_LOAD:
+        print(
+            f"  warning: load average above {QUIET_LOAD:g}: other jobs share the machine, so these latency figures are "
+            "not comparable with a quiet machine's",
+            flush=True,
+        )
+
+
+def frames_of(layout, seq: str) -> int:
+    return layout.frame_counts().get(seq) or layout.count_frames(seq)
+
+
+def first_sequences(layout, seqs: list[str], frames: int) -> list[str]:
+    """The first sequences of `seqs` that hold at least `frames` frames together."""
+    out, n = [], 0
+    for s in seqs:
+        if n >= frames:
+            break
+        out.append(s)
+        n += frames_of(layout, s)
+    return out
+
+
+class TimedRun:
+    """One pipeline run's tracks: receive times on the hub, stamps, and each node's final health."""
+
+    def __init__(self, result, expected_frames: int):
+        import numpy as np
+
+        from pipeline.errors import InputError
+
+        if result.exit_code != 0:
+            raise InputError(f"the pipeline failed (exit code {result.exit_code}): {'; '.join(result.launcher.events)}")
+        tracks = result.collector.tracks()
+        if len(tracks) != expected_frames:
+            raise InputError(f"{len(tracks)} tracks messages for {expected_frames} frames")
+        self.received_ns = np.array([r[0] for r in result.collector.received["tracks"]], dtype=np.int64)
+        self.stamps_ns = np.array([t.header.stamp_ns for t in tracks], dtype=np.int64)
+        self.latency_ms = (self.received_ns - self.stamps_ns) / 1e6
+        self.health = {node: processes[-1] for node, processes in result.collector.final_health().items()}
+        gaps = {node: h.gaps for node, h in self.health.items() if h.gaps}
+        if gaps:
+            raise InputError(f"messages lost on the bus: {gaps}")
+
+
+def pipeline_run(options, expected_frames: int) -> TimedRun:
+    from mot3d.dataset_run import run_dataset
+
+    return TimedRun(run_dataset(options, echo=False), expected_frames)
+
+
+def throughput(layout, seqs: list[str], with_evaluator: bool, i: int) -> float:
+    import tempfile
+
+    from mot3d.dataset_run import RunOptions
+
+    with tempfile.TemporaryDirectory() as tmp:
+        options = RunOptions.for_dataset(
+            data=str(layout.root), seqs=seqs, rate=0.0, evaluate=with_evaluator, log_dir=f"{tmp}/logs"
+        )
+        frames = sum(frames_of(layout, s) for s in seqs)
+        timed = pipeline_run(options, frames)
+    fps = frames / ((timed.received_ns.max() - timed.stamps_ns.min()) / 1e9)
+    print(f"  run {i + 1}: {fps:,.0f} frames/s", flush=True)
+    return fps
+
+
+def paced_run(layout, seqs: list[str], rate: float, with_evaluator: bool, trace: bool) -> TimedRun:
+    import tempfile
+
+    from mot3d.dataset_run import RunOptions
+
+    with tempfile.TemporaryDirectory() as tmp:
+        options = RunOptions.for_dataset(
+            data=str(layout.root), seqs=seqs, rate=rate, evaluate=with_evaluator, trace=trace, log_dir=f"{tmp}/logs"
+        )
+        return pipeline_run(options, sum(frames_of(layout, s) for s in seqs))
+
+
+def lidar_run(args) -> TimedRun:
+    """The synthetic scenario (synthesised with LiDAR once, cached) through replay -> ego_motion -> tracker."""
+    import tempfile
+    from pathlib import Path
+
+    from mot3d.commands.demo import synthesise_if_needed
+    from mot3d.dataset_run import LIDAR_EGO, RunOptions
+
+    data = Path(args.lidar_out) / "data"
+    synthesise_if_needed(data, 0, args.lidar_frames, "default")
+    with tempfile.TemporaryDirectory() as tmp:
+        options = RunOptions.for_dataset(
+            data=str(data),
+            seqs=["0000"],
+            ego=LIDAR_EGO,
+            rate=args.rate,
+            evaluate=args.with_evaluator,
+            trace=args.trace,
+            log_dir=f"{tmp}/logs",
+        )
+        return pipeline_run(options, args.lidar_frames)
+
+
+def print_throughput(fps: list[float], with_evaluator: bool) -> None:
+    import statistics
+
+    median = statistics.median(fps)
+    target = TARGET_FPS_WITH_EVALUATOR if with_evaluator else TARGET_FPS
     print(
-        f"  end to end, as fast as possible: median {median_fps:,.0f} frames/s over {args.repeats} runs "
-        f"(target >= {TARGET_FPS:,.0f}: {median_fps / TARGET_FPS:.2f}x)"
+        f"  end to end, as fast as possible: median {median:,.0f} frames/s over {len(fps)} runs "
+        f"(target >= {target:,.0f}{' with the evaluator' if with_evaluator else ''}: {median / target:.2f}x)"
     )
-    print(
-        f"  detections published -> tracks received at {args.rate:g} Hz ({len(latency_ms)} frames of {','.join(latency_seqs)}): "
-        f"p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {latency_ms.max():.2f} ms (target p99 <= {TARGET_P99_MS:g} ms)"
-    )
+
+
+def print_latency(paced: TimedRun, baseline_ms, rate: float, seqs: list[str]) -> None:
+    import numpy as np
+
+    latency_ms = paced.latency_ms
+    p50, p99 = np.percentile(latency_ms, [50, 99])
     b50, b99 = np.percentile(baseline_ms, [50, 99])
     print(
-        f"  baseline, the same path doing no work (source -> hub -> echo -> hub, {len(baseline_ms)} payloads at {args.rate:g} Hz): "
-        f"p50 {b50:.2f} ms, p99 {b99:.2f} ms, max {baseline_ms.max():.2f} ms; pipeline / baseline: p50 {p50 / b50:.1f}x, p99 {p99 / b99:.1f}x"
+        f"  detections published -> tracks received at {rate:g} Hz ({len(latency_ms)} frames of {','.join(seqs)}): "
+        f"p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {latency_ms.max():.2f} ms (target p99 <= {TARGET_P99_MS:g} ms)"
     )
+    print(
+        f"  baseline, the same path doing no work (source -> hub -> echo -> hub, {len(baseline_ms)} payloads at "
+        f"{rate:g} Hz): p50 {b50:.2f} ms, p99 {b99:.2f} ms, max {baseline_ms.max():.2f} ms"
+    )
+    print(f"  pipeline / baseline: p50 {p50 / b50:.1f}x, p99 {p99 / b99:.1f}x (target <= {TARGET_RATIO:g}x)")
+
+
+def print_hops(run: TimedRun, hops) -> None:
+    """Per hop, the p50 / p99 the nodes' traces report (HopTrace), in the order a frame goes."""
+    print("  where the time goes, per hop (ms, from the nodes' --trace of this run):")
+    print(f"    {'hop':<66} {'p50':>7} {'p99':>7} {'max':>7}")
+    for node, hop, text in hops:
+        extra = run.health[node].extra if node in run.health else {}
+        if f"trace.{hop}.p50_ms" not in extra:
+            continue
+        p50, p99, top = (extra[f"trace.{hop}.{s}_ms"] for s in ("p50", "p99", "max"))
+        print(f"    {text:<66} {p50:7.3f} {p99:7.3f} {top:7.2f}")
+    tracks_put = run.health.get("tracker")
+    if tracks_put is not None and "trace.tracks.stamp_to_put.p50_ms" in tracks_put.extra:
+        import numpy as np
+
+        rest = np.percentile(run.latency_ms, 50) - tracks_put.extra["trace.tracks.stamp_to_put.p50_ms"]
+        print(
+            f"    {'tracks put -> received on the hub (end-to-end p50 minus stamp -> tracks put p50)':<66} {rest:7.3f}"
+        )
+
+
+def print_lidar(lidar: TimedRun, args) -> None:
+    import numpy as np
+
+    p50, p99 = np.percentile(lidar.latency_ms, [50, 99])
+    ego = lidar.health["ego_motion"].extra
+    update = ego.get("median_latency_ms", float("nan"))
+    over = p50 - update
+    print(
+        f"LiDAR path (synthetic scenario, {args.lidar_frames} frames with point clouds at {args.rate:g} Hz, "
+        f"replay -> ego_motion (KISS-ICP) -> tracker{' + evaluator' if args.with_evaluator else ''}):"
+    )
+    print(
+        f"  scan published -> tracks received: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {lidar.latency_ms.max():.2f} ms; "
+        f"the ego_motion node's own update: median {update:.2f} ms"
+    )
+    print(
+        f"  scan -> tracks p50 minus the ego_motion update median: {over:.2f} ms "
+        f"(target <= {TARGET_LIDAR_OVER_EGO_MS:g} ms: {'met' if over <= TARGET_LIDAR_OVER_EGO_MS else 'NOT met'})"
+    )
+    if args.trace:
+        print_hops(lidar, LIDAR_HOPS)
+
+
+def print_overshoot(overshoot_ms) -> None:
+    import numpy as np
+
     late = overshoot_ms > TARGET_P99_MS
     print(
-        f"  this machine: time.sleep(1 ms) returned more than {TARGET_P99_MS:g} ms late {late.sum()} times in {OVERSHOOT_PROBE_S:g} s "
-        f"({late.mean():.2%} of {len(overshoot_ms):,} sleeps; p99.9 {np.percentile(overshoot_ms, 99.9):.1f} ms, max {overshoot_ms.max():.1f} ms)"
+        f"this machine: time.sleep(1 ms) returned more than {TARGET_P99_MS:g} ms late {late.sum()} times in "
+        f"{OVERSHOOT_PROBE_S:g} s ({late.mean():.2%} of {len(overshoot_ms):,} sleeps; "
+        f"p99.9 {np.percentile(overshoot_ms, 99.9):.1f} ms, max {overshoot_ms.max():.1f} ms)"
     )
-    return 0

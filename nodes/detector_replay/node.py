@@ -195,7 +195,7 @@ def run(config: DetectorReplayConfig) -> int:
         load_frames(layout, s, config, counts.get(s) or layout.count_frames(s))
         for s in layout.resolve_sequences(config.seqs)
     ]
-    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, announce=False, trace=config.trace)
     return bus.run_node(node, Replay(config, node, sequences))
 
 

@@ -17,6 +17,7 @@ stream the upstream announced has ended.
 from __future__ import annotations
 
 import logging
+import statistics
 import time
 from dataclasses import dataclass
 
@@ -45,6 +46,7 @@ class EgoMotionNode(bus.NodeLogic):
         self.streams: dict[str, StreamOdometry] = {}
         self.ended: set[str] = set()
         self.expected_streams: set[str] | None = None
+        self.latencies_ms: list[float] = []  # per scan, the core's update (health: last and median)
 
     def subscribe(self) -> None:
         self.node.subscribe("mot/*/points", codecs.PointCloud)
@@ -77,7 +79,9 @@ class EgoMotionNode(bus.NodeLogic):
         times = cloud.time if cloud.time is not None else azimuth_times(cloud.points)
         start = time.perf_counter()
         estimate = state.estimator.update(cloud.points, times)
-        self.node.extra["last_latency_ms"] = 1000.0 * (time.perf_counter() - start)
+        self.latencies_ms.append(1000.0 * (time.perf_counter() - start))
+        self.node.extra["last_latency_ms"] = self.latencies_ms[-1]
+        self.node.extra["median_latency_ms"] = statistics.median(self.latencies_ms)
         if not estimate.reliable:
             state.unreliable += 1
             self.node.count("unreliable_poses")
@@ -128,7 +132,7 @@ def in_ego_frame(sensor_pose: np.ndarray, ego_from_sensor: np.ndarray | None) ->
 
 
 def run(config: EgoMotionNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False, trace=config.trace)
     log.info("estimating ego motion from mot/*/points, publishing mot/<stream>/pose/%s", config.source)
     return bus.run_node(node, EgoMotionNode(config, node))
 

@@ -261,7 +261,7 @@ class EvaluatorNode(bus.NodeLogic):
 
 
 def run(config: EvaluatorNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False, trace=config.trace)
     log.info(
         "evaluating %s (%s IoU %s, %s mode)", config.categories, config.iou, config.threshold or "default", config.mode
     )

@@ -277,7 +277,7 @@ def warm_up(configs: list[TrackerConfig]) -> None:
 
 
 def run(config: TrackerNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, announce=False, trace=config.trace)
     log.info(
         "tracking %s (%s mode, ego %s) from detections/%s", config.categories, config.mode, config.ego, config.detector
     )
