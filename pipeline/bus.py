@@ -33,9 +33,10 @@ import os
 import queue
 import signal
 import sys
+import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from pipeline import codecs
 from pipeline.config import DEFAULT_ENDPOINT
@@ -140,7 +141,7 @@ class Publisher:
         self._publisher = session.declare_publisher(key, **delivery_options(reliable))
 
     def put(self, message: codecs.Message) -> bytes:
-        message.header = replace(message.header, seq=self.seq)
+        message.header = message.header.with_seq(self.seq)
         if self.trace is None:
             payload = codecs.encode(message)
             self._publisher.put(payload)
@@ -259,6 +260,9 @@ class BusNode:
         self._last_seq: dict[str, int] = {}
         self._publishers: dict[str, Publisher] = {}
         self._subscribers = []
+        self.handling = threading.Lock()  # held while a message is handled (and while the loop ticks)
+        self._on_arrival = None  # see handle_on_arrival
+        self._handler_error: BaseException | None = None
         self._next_health = 0.0
         self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True)
         self._token = None
@@ -299,14 +303,17 @@ class BusNode:
 
     # -- subscribing -----------------------------------------------------------------------
     def subscribe(self, key_expr: str, cls: type, reliable: bool = True) -> None:
-        """Deliver messages matching `key_expr` to `receive`, decoded as `cls`. A reliable
-        subscription blocks zenoh's delivery while the inbox is full (back-pressure); a
-        best-effort one drops what does not fit."""
+        """Deliver messages matching `key_expr` to `receive`, decoded as `cls` (or, once
+        `handle_on_arrival` set a handler, to that handler). A reliable subscription blocks
+        zenoh's delivery while the inbox is full (back-pressure); a best-effort one drops what
+        does not fit."""
         inbox = self.inbox
         traced = self.trace is not None
 
         def on_sample(sample) -> None:
             item = (str(sample.key_expr), cls, sample.payload.to_bytes(), time.time_ns() if traced else 0)
+            if self._on_arrival is not None and self._handle_now(item):
+                return
             if reliable:
                 inbox.put(item)
                 return
@@ -316,41 +323,86 @@ class BusNode:
                 self.count("dropped")
 
         # indirect=False runs the callback on zenoh's network thread: samples of all our
-        # subscriptions enter the inbox in arrival order (zenoh-python's default gives each
-        # callback its own thread, which reorders messages across key expressions), and a
-        # full inbox stalls the link, which is the back-pressure a BLOCK publisher waits on.
+        # subscriptions enter the inbox (or the handler) in arrival order (zenoh-python's default
+        # gives each callback its own thread, which reorders messages across key expressions), and
+        # a full inbox (a handler still busy) stalls the link, which is the back-pressure a BLOCK
+        # publisher waits on.
         handler = _zenoh().handlers.Callback(on_sample, indirect=False)
         self._subscribers.append(self.session.declare_subscriber(key_expr, handler))
 
+    def handle_on_arrival(self, handler) -> None:
+        """Hand every valid message to `handler(received)` on zenoh's thread as it arrives,
+        under `self.handling`, instead of queueing it for `receive`: the message goes from the
+        network to the node's work without a thread switch (the wake-up of another thread is a
+        scheduling delay, long on a loaded machine). What `handler` raises is raised by the next
+        `receive` in the node's own thread, and no further message is handed to it. None: queue
+        messages for `receive` again."""
+        with self.handling:
+            self._on_arrival = handler
+
+    def wake(self) -> None:
+        """Make a `receive` waiting in another thread return (None) now."""
+        try:
+            self.inbox.put_nowait(None)
+        except queue.Full:
+            pass  # it has something to return anyway
+
+    def _handle_now(self, item) -> bool:
+        """On zenoh's thread: the handler's turn for `item` (False: there is no handler any more)."""
+        with self.handling:
+            handler = self._on_arrival
+            if handler is None:
+                return False
+            received = self._accept(*item)
+            if received is not None:
+                try:
+                    handler(received)
+                except BaseException as exc:  # re-raised in the node's thread by receive()
+                    self._on_arrival, self._handler_error = None, exc
+                    self.wake()
+                if self.trace is not None:
+                    self.trace.loop_returned(time.time_ns())
+        return True
+
     def receive(self, timeout: float) -> Received | None:
-        """Next valid message, or None after `timeout` seconds without one. Malformed payloads
-        are logged (one line), counted in health and skipped. Publishes health when due."""
-        trace = self.trace
-        if trace is not None:
-            trace.loop_returned(time.time_ns())
+        """Next valid message, or None after `timeout` seconds without one (or when woken).
+        Malformed payloads are logged (one line), counted in health and skipped. Publishes health
+        when due."""
+        if self.trace is not None:
+            self.trace.loop_returned(time.time_ns())
         deadline = time.monotonic() + timeout
         while True:
             self.maybe_publish_health()
             try:
-                key, cls, payload, callback_ns = self.inbox.get(
-                    timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S))
-                )
+                item = self.inbox.get(timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S)))
             except queue.Empty:
                 if time.monotonic() >= deadline:
                     return None
                 continue
-            loop_ns = time.time_ns() if trace is not None else 0
-            try:
-                message = codecs.decode(cls, payload)
-            except codecs.MessageError as exc:
-                self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-                log.warning("rejected a message on %s: %s", key, exc)
-                continue
-            if trace is not None:
-                trace.received(cls.SCHEMA, message.header.stamp_ns, callback_ns, loop_ns, time.time_ns())
-            self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
-            self._check_sequence(key, message.header.seq)
-            return Received(key, message)
+            if item is None:  # wake()
+                if self._handler_error is not None:
+                    error, self._handler_error = self._handler_error, None
+                    raise error
+                return None
+            received = self._accept(*item)
+            if received is not None:
+                return received
+
+    def _accept(self, key: str, cls: type, payload: bytes, callback_ns: int) -> Received | None:
+        """Decode a payload taken in (None if malformed: logged once, counted); count it and
+        check its sequence number."""
+        loop_ns = time.time_ns() if self.trace is not None else 0
+        try:
+            message = codecs.decode(cls, payload)
+        except codecs.MessageError as exc:
+            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            log.warning("rejected a message on %s: %s", key, exc)
+            return None
+        if self.trace is not None:
+            self.trace.received(cls.SCHEMA, message.header.stamp_ns, callback_ns, loop_ns, time.time_ns())
+        self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
+        self._check_sequence(key, message.header.seq)
+        return Received(key, message)
 
     def _check_sequence(self, key: str, seq: int) -> None:
         last = self._last_seq.get(key, -1)
@@ -426,7 +478,8 @@ class BusNode:
             pass
 
     def close(self) -> None:
-        """Publish the final health message, flush, and leave the bus."""
+        """Stop handling messages, publish the final health message, flush, and leave the bus."""
+        self.handle_on_arrival(None)
         self._health.put(self.health_message("stopping"))
         self.flush()
         if self._token is not None:
@@ -450,6 +503,10 @@ class NodeLogic:
     replay) does its work in `tick`."""
 
     receive_timeout: float = 1.0  # s `run_node` waits for a message before ticking
+    # handle (and tick after) each message on zenoh's thread as it arrives (BusNode.handle_on_arrival),
+    # the node's own thread ticking only on time-outs, under the same lock: for a node whose
+    # latency counts and whose handle is short (it holds up the link from the hub meanwhile)
+    handle_on_arrival: bool = False
 
     def subscribe(self) -> None:
         pass
@@ -469,19 +526,32 @@ class NodeLogic:
 
 def run_node(node: BusNode, logic: NodeLogic) -> int:
     """The one loop of every node: subscribe, announce, receive / handle / tick until done,
-    finish, and leave the bus (final health, flush, close) whatever happened."""
+    finish, and leave the bus (final health, flush, close) whatever happened. With
+    `logic.handle_on_arrival`, zenoh's thread handles (and ticks after) each message as it arrives
+    and this loop only ticks on time-outs; `node.handling` keeps the two apart."""
     try:
+        if logic.handle_on_arrival:
+            node.handle_on_arrival(lambda received: _handle_and_tick(node, logic, received))
         logic.subscribe()
         node.announce()
         while not logic.done():
             received = node.receive(timeout=logic.receive_timeout)
-            if received is not None:
-                logic.handle(received)
-            logic.tick()
+            with node.handling:
+                if received is not None:
+                    logic.handle(received)
+                logic.tick()
+        node.handle_on_arrival(None)
         logic.finish()
     finally:
         node.close()
     return 0
+
+
+def _handle_and_tick(node: BusNode, logic: NodeLogic, received: Received) -> None:
+    logic.handle(received)
+    logic.tick()
+    if logic.done():
+        node.wake()
 
 
 def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None) -> int:

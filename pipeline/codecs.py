@@ -65,7 +65,22 @@ class Header:
     frame_id: str
 
     def to_obj(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return {
+            "schema": self.schema,
+            "version": self.version,
+            "stream": self.stream,
+            "frame": self.frame,
+            "stamp_ns": self.stamp_ns,
+            "seq": self.seq,
+            "source": self.source,
+            "frame_id": self.frame_id,
+        }
+
+    def with_seq(self, seq: int) -> Header:
+        """A copy with sequence number `seq` (what a publisher stamps)."""
+        return Header(
+            self.schema, self.version, self.stream, self.frame, self.stamp_ns, seq, self.source, self.frame_id
+        )
 
 
 _HEADER_TYPES = {
@@ -78,6 +93,8 @@ _HEADER_TYPES = {
     "source": str,
     "frame_id": str,
 }
+_HEADER_FIELDS = tuple(_HEADER_TYPES.items())
+_HEADER_KEYS = frozenset(_HEADER_TYPES)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -97,14 +114,12 @@ class Array:
         return {"dtype": self.dtype, "shape": list(arr.shape), "data": arr.tobytes()}
 
     def decode(self, name: str, obj, rows: dict) -> np.ndarray:
-        if not isinstance(obj, dict) or set(obj) != {"dtype", "shape", "data"}:
+        if not isinstance(obj, dict) or obj.keys() != _ARRAY_KEYS:
             raise MessageError("bad_type", f"field '{name}' must be an array map with dtype, shape and data")
         dtype, shape, data = obj["dtype"], obj["shape"], obj["data"]
         if dtype != self.dtype:
             raise MessageError("bad_type", f"field '{name}' must have dtype {self.dtype}, found {dtype!r}")
-        if not isinstance(shape, list) or not all(
-            isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape
-        ):
+        if not isinstance(shape, list) or not all(type(s) is int and s >= 0 for s in shape):
             raise MessageError("bad_type", f"field '{name}' shape must be a list of non-negative integers")
         if not isinstance(data, bytes):
             raise MessageError("bad_type", f"field '{name}' data must be msgpack bin")
@@ -113,25 +128,31 @@ class Array:
                 "bad_shape", f"field '{name}' must have {len(self.shape)} dimensions, found shape {shape}"
             )
         for got, want in zip(shape, self.shape):
-            if isinstance(want, int) and got != want:
-                raise MessageError(
-                    "bad_shape", f"field '{name}' must have shape {_shape_text(self.shape)}, found {shape}"
-                )
             if want == "N":
                 if rows.setdefault("N", (got, name))[0] != got:
                     raise MessageError(
                         "bad_shape", f"field '{name}' has {got} rows but '{rows['N'][1]}' has {rows['N'][0]}"
                     )
-        itemsize = DTYPES[dtype].itemsize
-        if len(data) != math.prod(shape) * itemsize:
+            elif type(want) is int and got != want:
+                raise MessageError(
+                    "bad_shape", f"field '{name}' must have shape {_shape_text(self.shape)}, found {shape}"
+                )
+        np_dtype = DTYPES[dtype]
+        count = math.prod(shape)
+        if len(data) != count * np_dtype.itemsize:
             raise MessageError(
                 "bad_shape",
-                f"field '{name}' holds {len(data)} bytes, shape {shape} needs {math.prod(shape) * itemsize}",
+                f"field '{name}' holds {len(data)} bytes, shape {shape} needs {count * np_dtype.itemsize}",
             )
-        arr = np.frombuffer(data, dtype=DTYPES[dtype]).reshape(shape)
-        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        arr = np.ndarray(shape, np_dtype, data)  # a view of the payload's bytes: no copy
+        # a finite sum means every value is finite (NaN and infinities propagate); only a sum that
+        # overflowed needs the element-wise check
+        if np_dtype.kind == "f" and count and not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
             raise MessageError("non_finite", f"field '{name}' contains NaN or infinite values")
         return arr
+
+
+_ARRAY_KEYS = frozenset(("dtype", "shape", "data"))
 
 
 def _shape_text(shape) -> str:
@@ -215,6 +236,7 @@ def message(cls: type) -> type:
     """A message dataclass; its FIELDS (name -> kind, in order) come from its `wire` fields."""
     cls = dataclass(cls)
     cls.FIELDS = {f.name: f.metadata["wire"] for f in fields(cls) if "wire" in f.metadata}
+    cls.KEYS = frozenset(cls.FIELDS) | {"header"}
     return cls
 
 
@@ -226,6 +248,7 @@ class Message:
     READS_VERSIONS: ClassVar[tuple] = ()  # older versions still decoded (each only lacks optional fields of VERSION)
     FRAME_ID: ClassVar[str | None] = None  # fixed coordinate frame, if the schema fixes one
     FIELDS: ClassVar[dict]
+    KEYS: ClassVar[frozenset]  # the keys a payload's map may have
     header: Header
 
 
@@ -385,14 +408,14 @@ def _decode_header(obj) -> Header:
         raise MessageError(
             "missing_field", "field 'header' is missing" if header is None else "field 'header' must be a map"
         )
-    for name, typ in _HEADER_TYPES.items():
+    for name, typ in _HEADER_FIELDS:
         if name not in header:
             raise MessageError("missing_field", f"header field '{name}' is missing")
         value = header[name]
-        if not isinstance(value, typ) or isinstance(value, bool):
+        if type(value) is not typ and (not isinstance(value, typ) or isinstance(value, bool)):
             raise MessageError("bad_type", f"header field '{name}' must be {typ.__name__}")
-    unknown = set(header) - set(_HEADER_TYPES)
-    if unknown:
+    if len(header) != len(_HEADER_FIELDS):
+        unknown = set(header) - _HEADER_KEYS
         raise MessageError("unknown_field", f"unknown header field(s) {', '.join(sorted(map(str, unknown)))}")
     if header["frame_id"] not in FRAME_IDS:
         raise MessageError(
@@ -427,8 +450,8 @@ def from_obj(cls: type, obj: dict) -> Message:
         )
     if cls.FRAME_ID is not None and header.frame_id != cls.FRAME_ID:
         raise MessageError("bad_type", f"{cls.SCHEMA} must be in frame '{cls.FRAME_ID}', found '{header.frame_id}'")
-    unknown = set(obj) - set(cls.FIELDS) - {"header"}
-    if unknown:
+    if not obj.keys() <= cls.KEYS:
+        unknown = set(obj) - cls.KEYS
         raise MessageError("unknown_field", f"unknown field(s) {', '.join(sorted(map(str, unknown)))} in {cls.SCHEMA}")
     values, rows = {}, {}
     for name, kind in cls.FIELDS.items():

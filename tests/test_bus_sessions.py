@@ -106,6 +106,58 @@ def tracks_of(node: bus.BusNode, dets: codecs.Detections) -> codecs.Tracks:
     )
 
 
+def test_messages_handled_on_arrival_run_on_zenohs_thread_in_order(hub):
+    consumer = bus.BusNode("consumer", hub)
+    handled, threads = [], set()
+
+    def handler(received: bus.Received) -> None:
+        threads.add(threading.current_thread().ident)
+        handled.append(received.message.header.frame)
+        if len(handled) == 30:
+            consumer.wake()
+
+    consumer.handle_on_arrival(handler)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    for f in range(30):
+        producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
+    deadline = time.monotonic() + 10
+    while len(handled) < 30 and time.monotonic() < deadline:
+        assert consumer.receive(timeout=0.5) is None  # nothing is queued for the loop
+    assert handled == list(range(30))
+    assert threading.get_ident() not in threads
+    assert consumer.received == {"mot3d.detections": 30} and consumer.gaps == {}
+    consumer.handle_on_arrival(None)  # back to the inbox
+    producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", 30))
+    assert [r.message.header.frame for r in receive_all(consumer, 1)] == [30]
+    producer.close()
+    consumer.close()
+
+
+def test_an_error_raised_while_handling_on_arrival_is_raised_by_receive(hub):
+    consumer = bus.BusNode("consumer", hub)
+    handled = []
+
+    def handler(received: bus.Received) -> None:
+        handled.append(received.message.header.frame)
+        raise KeyError("broken handler")
+
+    consumer.handle_on_arrival(handler)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    for f in range(3):
+        producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
+    with pytest.raises(KeyError, match="broken handler"):
+        for _ in range(20):
+            consumer.receive(timeout=0.5)
+    assert handled == [0]  # the handler got nothing after it failed: the rest wait in the inbox
+    assert [r.message.header.frame for r in receive_all(consumer, 2)] == [1, 2]
+    producer.close()
+    consumer.close()
+
+
 def test_gaps_and_publisher_restarts_are_counted(hub, caplog):
     consumer = bus.BusNode("consumer", hub)
     consumer.subscribe("mot/*/detections/*", codecs.Detections)

@@ -1,13 +1,14 @@
 """detector_replay: publishes a KITTI-layout dataset frame by frame.
 
-Per frame of each sequence (stream = sequence name), in this order: ground truth
-(mot/<s>/groundtruth), the ego pose when a pose source is set (mot/<s>/pose/<source>), the
-LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point times and the
-calibration's ego <- velodyne extrinsic), and the detections of every
-requested category (mot/<s>/detections/<detector>). After a sequence's last frame it publishes
-its end (mot/<s>/eos/<node name>). Before the first frame it waits for the nodes named in
---wait-for, so nothing is published before they listen. With --rate 0 it goes as fast as the
-slowest reliable subscriber lets it.
+Per frame of each sequence (stream = sequence name), all stamped with the frame's publish time,
+in this order: the ego pose when a pose source is set (mot/<s>/pose/<source>), the LiDAR scan
+when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point times and the calibration's
+ego <- velodyne extrinsic; read before the frame's time), the detections of every requested
+category (mot/<s>/detections/<detector>), and the ground truth (mot/<s>/groundtruth) last, as
+only the evaluator takes it and the tracker's latency is measured from the stamp. After a
+sequence's last frame it publishes its end (mot/<s>/eos/<node name>). Before the first frame it
+waits for the nodes named in --wait-for, so nothing is published before they listen. With
+--rate 0 it goes as fast as the slowest reliable subscriber lets it.
 """
 
 from __future__ import annotations
@@ -137,42 +138,12 @@ class Replay(bus.NodeLogic):
         node, cfg, seq = self.node, self.config, frames.seq
         start = time.monotonic()
         for f in range(frames.n_frames):
+            scan = self.scan_of(frames, f)  # before the frame's time: a scan is complete when it is published
             if cfg.rate > 0:
                 delay = start + f / cfg.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            stamp = time.time_ns()
-            node.publish(
-                bus.groundtruth_key(seq),
-                codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
-            )
-            if frames.poses is not None:
-                pose = codecs.EgoPose(
-                    node.header(codecs.EgoPose, seq, f, stamp),
-                    matrix=frames.poses.matrices[f],
-                    body_from_ego=frames.poses.body_from_ego,
-                )
-                node.publish(bus.pose_key(seq, cfg.poses), pose)
-            if frames.velodyne is not None:
-                path = frames.velodyne / f"{f:06d}.bin"
-                if path.is_file():
-                    points, times = read_scan(path)
-                    cloud = codecs.PointCloud(
-                        node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo
-                    )
-                    node.publish(bus.points_key(seq), cloud)
-            dets = frames.detections[f]
-            node.publish(
-                bus.detections_key(seq, cfg.detector),
-                codecs.Detections(
-                    node.header(codecs.Detections, seq, f, stamp),
-                    dets.boxes,
-                    dets.scores,
-                    dets.classes,
-                    bbox2d=dets.bbox2d,
-                    alpha=dets.alpha,
-                ),
-            )
+            self.publish_frame(frames, f, scan, time.time_ns())
             node.maybe_publish_health()
         node.publish(
             bus.eos_key(seq, node.name),
@@ -185,6 +156,46 @@ class Replay(bus.NodeLogic):
             frames.n_frames,
             seconds,
             frames.n_frames / seconds if seconds > 0 else float("inf"),
+        )
+
+    @staticmethod
+    def scan_of(frames: SequenceFrames, f: int) -> tuple[np.ndarray, np.ndarray] | None:
+        if frames.velodyne is None:
+            return None
+        path = frames.velodyne / f"{f:06d}.bin"
+        return read_scan(path) if path.is_file() else None
+
+    def publish_frame(self, frames: SequenceFrames, f: int, scan, stamp: int) -> None:
+        """Frame f's messages, stamped `stamp`: what the tracker waits for first (pose, scan,
+        detections), the ground truth, which only the evaluator takes, last."""
+        node, cfg, seq = self.node, self.config, frames.seq
+        if frames.poses is not None:
+            pose = codecs.EgoPose(
+                node.header(codecs.EgoPose, seq, f, stamp),
+                matrix=frames.poses.matrices[f],
+                body_from_ego=frames.poses.body_from_ego,
+            )
+            node.publish(bus.pose_key(seq, cfg.poses), pose)
+        if scan is not None:
+            cloud = codecs.PointCloud(
+                node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), *scan, frames.ego_from_velo
+            )
+            node.publish(bus.points_key(seq), cloud)
+        dets = frames.detections[f]
+        node.publish(
+            bus.detections_key(seq, cfg.detector),
+            codecs.Detections(
+                node.header(codecs.Detections, seq, f, stamp),
+                dets.boxes,
+                dets.scores,
+                dets.classes,
+                bbox2d=dets.bbox2d,
+                alpha=dets.alpha,
+            ),
+        )
+        node.publish(
+            bus.groundtruth_key(seq),
+            codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
         )
 
 

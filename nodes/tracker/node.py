@@ -58,6 +58,8 @@ class TrackedStream:
 
 
 class TrackerNode(bus.NodeLogic):
+    handle_on_arrival = True  # a frame is tracked on zenoh's thread as it arrives: no thread switch on its way
+
     def __init__(self, config: TrackerNodeConfig, node: bus.BusNode):
         self.config = config
         self.node = node
