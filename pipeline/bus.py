@@ -340,6 +340,10 @@ class BusNode:
         with self.handling:
             self._on_arrival = handler
 
+    def backlog(self) -> int:
+        """Messages received and waiting for `receive` (about: zenoh's thread may be adding one)."""
+        return self.inbox.qsize()
+
     def wake(self) -> None:
         """Make a `receive` waiting in another thread return (None) now."""
         try:

@@ -95,3 +95,29 @@ def test_frames_of_a_sequence_must_increase(sequences):
     ev.add_frame("0000", 5, gt.select(gt.frame == 5), res.select(res.frame == 5))
     with pytest.raises(InputError, match="frame 4 added after frame 5"):
         ev.add_frame("0000", 4, gt.select(gt.frame == 4), res.select(res.frame == 4))
+
+
+@pytest.mark.parametrize("mode", ["default", "reference"])
+def test_frames_added_in_batches_give_the_same_evaluation_as_one_by_one(sequences, mode):
+    config = EvalConfig.from_mode(mode, "3d", 0.25)
+    one_by_one, batched = IncrementalEvaluator(config), IncrementalEvaluator(config)
+    for seq, (n, gt, res) in sequences.items():
+        for f in range(n):
+            one_by_one.add_frame(seq, f, gt.select(gt.frame == f), res.select(res.frame == f))
+        for first in range(0, n, 37):  # batches of 37 frames (the last one shorter)
+            gt_rows, res_rows = ((o.frame >= first) & (o.frame < first + 37) for o in (gt, res))
+            batched.add_frames(seq, first, min(37, n - first), gt.select(gt_rows), res.select(res_rows))
+    want, got = one_by_one.metrics(), batched.metrics()
+    assert set(got.metrics) == set(want.metrics) and want.metrics["car"]["TP"] > 0
+    for cls in want.metrics:
+        assert got.metrics[cls] == want.metrics[cls]
+        assert got.curves[cls] == want.curves[cls]
+
+
+def test_a_batch_with_rows_outside_its_frames_is_refused(sequences):
+    from pipeline.errors import InputError
+
+    n, gt, res = sequences["0000"]
+    ev = IncrementalEvaluator(EvalConfig(), ("car",))
+    with pytest.raises(InputError, match="frames 0..9: results rows carry other frame numbers"):
+        ev.add_frames("0000", 0, 10, gt.select(gt.frame < 10), res.select(res.frame < 11))

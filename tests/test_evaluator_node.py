@@ -85,3 +85,22 @@ def test_the_newest_frame_waits_for_its_ground_truth_until_the_stream_ends(evalu
     evaluator.handle(bus.Received("", groundtruth(1)))
     evaluator.handle(bus.Received("", end_of_stream(2)))
     assert evaluator.done() and (state.next_frame, state.without_groundtruth) == (2, 0)
+
+
+@pytest.mark.pipeline
+def test_while_messages_wait_the_decided_frames_are_evaluated_in_one_batch(evaluator, monkeypatch):
+    monkeypatch.setattr(evaluator.node, "backlog", lambda: 3)  # behind: more messages wait in the inbox
+    for frame in range(5):
+        evaluator.handle(bus.Received("", groundtruth(frame)))
+        evaluator.handle(bus.Received("", tracks(frame)))
+        evaluator.tick()
+    state = evaluator.streams["0000"]
+    assert state.next_frame == 5 and [f for f, _, _ in state.batch] == [0, 1, 2, 3, 4]
+    assert evaluator.engine.n_frames == 0
+    monkeypatch.setattr(evaluator.node, "backlog", lambda: 0)  # caught up
+    evaluator.tick()
+    assert evaluator.engine.n_frames == 5 and state.batch == []
+    evaluator.handle(bus.Received("", end_of_stream(5)))
+    assert evaluator.done()
+    car = evaluator.engine.metrics().metrics["car"]
+    assert (car["TP"], car["FP"], car["FN"], car["IDS"]) == (5, 0, 0, 0)

@@ -14,7 +14,8 @@ API (what the online evaluator node calls)::
     ev.metrics().metrics["car"]  # {"sAMOTA": ..., "MOTA": ..., "TP": ..., ...} (keys of the reference JSON)
 
 * `add_frame(seq, frame, gt, results)` adds one frame of one sequence (stream); frames of a
-  sequence must come in increasing order; sequences may interleave. `gt` holds all ground-truth
+  sequence must come in increasing order; sequences may interleave. `add_frames(seq, first,
+  count, gt, results)` adds consecutive frames at once, with the same result. `gt` holds all ground-truth
   rows of the frame (DontCare regions included), `results` all tracker rows (every category).
   `add_sequence(seq, n_frames, gt, results)` adds frames 0..n_frames-1 at once (offline).
 * `metrics()` returns the evaluation of exactly the frames added so far, identical to an offline
@@ -137,14 +138,21 @@ class IncrementalEvaluator:
         self.n_frames = 0
 
     def add_frame(self, seq: str, frame: int, gt: Objects, results: Objects) -> None:
-        frame = int(frame)
-        if frame < self._next_frame.get(seq, 0):
-            raise InputError(f"sequence {seq}: frame {frame} added after frame {self._next_frame[seq] - 1}")
+        self.add_frames(seq, frame, 1, gt, results)
+
+    def add_frames(self, seq: str, first: int, count: int, gt: Objects, results: Objects) -> None:
+        """Frames first..first+count-1 of a sequence at once (rows sorted by frame): the same as
+        adding them one by one, at a fraction of the cost per frame (the online evaluator's way
+        of catching up)."""
+        first = int(first)
+        if first < self._next_frame.get(seq, 0):
+            raise InputError(f"sequence {seq}: frame {first} added after frame {self._next_frame[seq] - 1}")
         for name, objs in (("ground truth", gt), ("results", results)):
-            if len(objs) and np.any(objs.frame != frame):
-                raise InputError(f"sequence {seq} frame {frame}: {name} rows carry other frame numbers")
-        self._add(seq, [frame], gt, results)
-        self._next_frame[seq] = frame + 1
+            if len(objs) and (objs.frame.min() < first or objs.frame.max() >= first + count):
+                where = f"frame {first}" if count == 1 else f"frames {first}..{first + count - 1}"
+                raise InputError(f"sequence {seq} {where}: {name} rows carry other frame numbers")
+        self._add(seq, range(first, first + count), gt, results)
+        self._next_frame[seq] = first + count
 
     def add_sequence(self, seq: str, n_frames: int, gt: Objects, results: Objects) -> None:
         """Frames 0..n_frames-1 of a sequence not added before (rows sorted by frame)."""

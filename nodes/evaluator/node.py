@@ -59,6 +59,9 @@ class EvaluatedStream:
     without_tracks: int = 0
     done: bool = False
     sources: list[tuple[int, str]] = field(default_factory=list)  # (from frame, detection source), in frame order
+    batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]] = field(
+        default_factory=list
+    )  # decided consecutive frames not in the engine yet
 
     def source_at(self, frame: int) -> tuple[int, str] | None:
         """(from frame, source) of the segment holding `frame`; None before any announcement."""
@@ -69,33 +72,61 @@ class EvaluatedStream:
         return current
 
 
+BATCH_FRAMES = 256  # decided frames of a stream evaluated in one engine call at most (while behind)
+
+
 def kitti_precision(values: np.ndarray) -> np.ndarray:
     """Values as a KITTI result file stores them ("%f", then parsed back)."""
     values = np.asarray(values, dtype=float)
     return np.char.mod("%f", values).astype(float).reshape(values.shape) if values.size else values
 
 
-def result_objects(frame: int, tracks: codecs.Tracks | None) -> Objects:
-    if tracks is None or not len(tracks.ids):
-        return Objects.of_frame(frame, [], [], np.zeros((0, 4)), np.zeros((0, 7)), score=[])
-    hwl, xyz, ry = kitti.ego_to_kitti_boxes(tracks.boxes)
-    boxes = kitti.kitti_to_ego_boxes(kitti_precision(hwl), kitti_precision(xyz), kitti_precision(ry))
-    return Objects.of_frame(
-        frame, tracks.ids, tracks.classes, kitti_precision(tracks.bbox2d), boxes, score=kitti_precision(tracks.scores)
+def result_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]]) -> Objects:
+    """The tracks of a batch of (frame, ground truth, tracks) as result rows, sorted by frame."""
+    tracked = [(f, t) for f, _, t in batch if t is not None and len(t.ids)]
+    if not tracked:
+        return Objects.of_frame(0, [], [], np.zeros((0, 4)), np.zeros((0, 7)), score=[])
+    hwl, xyz, ry = kitti.ego_to_kitti_boxes(np.concatenate([t.boxes for _, t in tracked]))
+    bbox2d = np.concatenate([t.bbox2d if t.bbox2d is not None else np.zeros((len(t.ids), 4)) for _, t in tracked])
+    scores = np.concatenate([t.scores for _, t in tracked])
+    stored = kitti_precision(np.column_stack([hwl, xyz, ry, bbox2d, scores]))  # one formatting call
+    boxes = kitti.kitti_to_ego_boxes(stored[:, 0:3], stored[:, 3:6], stored[:, 6])
+    objects = Objects.of_frame(
+        0,
+        np.concatenate([t.ids for _, t in tracked]),
+        [c for _, t in tracked for c in t.classes],
+        stored[:, 7:11],
+        boxes,
+        score=stored[:, 11],
     )
+    objects.frame = np.concatenate([np.full(len(t.ids), f, dtype=np.int64) for f, t in tracked])
+    return objects
 
 
-def groundtruth_objects(frame: int, gt: codecs.GroundTruth) -> Objects:
-    n_dontcare = len(gt.dontcare_bbox2d)
-    return Objects.of_frame(
-        frame,
-        np.concatenate([gt.ids, np.full(n_dontcare, -1)]),
-        list(gt.classes) + ["DontCare"] * n_dontcare,
-        np.concatenate([gt.bbox2d, gt.dontcare_bbox2d]),
-        np.concatenate([gt.boxes, np.zeros((n_dontcare, 7))]),
-        truncated=np.concatenate([gt.truncation, np.zeros(n_dontcare)]),
-        occluded=np.concatenate([gt.occlusion, np.zeros(n_dontcare)]),
+def groundtruth_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]]) -> Objects:
+    """The ground truth of a batch of (frame, ground truth, tracks), DontCare regions after each
+    frame's objects, sorted by frame."""
+    ids, classes, bbox2d, boxes, truncated, occluded, frames = [], [], [], [], [], [], []
+    for f, gt, _ in batch:
+        m = len(gt.dontcare_bbox2d)
+        ids += [gt.ids, np.full(m, -1)]
+        classes += list(gt.classes) + ["DontCare"] * m
+        bbox2d += [gt.bbox2d, gt.dontcare_bbox2d]
+        boxes += [gt.boxes, np.zeros((m, 7))]
+        truncated += [gt.truncation, np.zeros(m)]
+        occluded += [gt.occlusion, np.zeros(m)]
+        frames.append(np.full(len(gt.ids) + m, f, dtype=np.int64))
+    objects = Objects.of_frame(
+        0,
+        np.concatenate(ids),
+        classes,
+        np.concatenate(bbox2d),
+        np.concatenate(boxes),
+        truncated=np.concatenate(truncated),
+        occluded=np.concatenate(occluded),
     )
+    objects.frame = np.concatenate(frames)
+    return objects
 
 
 class EvaluatorNode(bus.NodeLogic):
@@ -148,6 +179,8 @@ class EvaluatorNode(bus.NodeLogic):
             elif state.replay_ended_at is None:
                 state.replay_ended_at = time.monotonic()
         self.advance(state)
+        if not self.node.backlog():  # caught up: evaluate what is decided now (while behind: in batches)
+            self.evaluate_batch(state)
 
     def advance(self, state: EvaluatedStream) -> None:
         """Evaluate the frames of `state` that are decided, in order."""
@@ -169,12 +202,42 @@ class EvaluatorNode(bus.NodeLogic):
             if tracks is None:
                 state.without_tracks += 1
             del state.groundtruth[f]
-            gt_objects, track_objects = groundtruth_objects(f, gt), result_objects(f, tracks)
-            self.add_to_source(state, f, gt_objects, track_objects, tracks is None)
-            self.engine.add_frame(state.name, f, gt_objects, track_objects)
+            state.batch.append((f, gt, tracks))
             state.next_frame = f + 1
+            if len(state.batch) >= BATCH_FRAMES:
+                self.evaluate_batch(state)
+
+    def evaluate_batch(self, state: EvaluatedStream) -> None:
+        """Put the stream's decided frames into the engine: in one call, unless a detection
+        source other than the first one is in play (then frame by frame, per source too)."""
+        batch, state.batch = state.batch, []
+        if not batch:
+            return
+        gt, results = groundtruth_objects(batch), result_objects(batch)
+        if not self.per_source(state, batch):
+            for f, _, tracks in batch:
+                self.add_to_source(state, f, gt, results, tracks is None)  # counts only: no source engine
+            self.engine.add_frames(state.name, batch[0][0], len(batch), gt, results)
+            return
+        for f, _, tracks in batch:
+            frame_gt, frame_results = gt.select(gt.frame == f), results.select(results.frame == f)
+            self.add_to_source(state, f, frame_gt, frame_results, tracks is None)
+            self.engine.add_frame(state.name, f, frame_gt, frame_results)
+
+    def evaluate_batches(self) -> None:
+        for state in self.streams.values():
+            self.evaluate_batch(state)
+
+    def per_source(self, state: EvaluatedStream, batch: list) -> bool:
+        """Whether a frame of `batch` needs a per-source evaluation (a second source appeared)."""
+        if self.source_engines:
+            return True
+        sources = {segment[1] for f, _, _ in batch if (segment := state.source_at(f)) is not None}
+        first = self.first_source if self.first_source is not None else next(iter(sources), None)
+        return bool(sources - {first})
 
     def skip_without_groundtruth(self, state: EvaluatedStream, frame: int) -> None:
+        self.evaluate_batch(state)  # a batch is consecutive frames
         state.tracks.pop(frame, None)
         state.without_groundtruth += 1
         state.next_frame = frame + 1
@@ -184,7 +247,8 @@ class EvaluatorNode(bus.NodeLogic):
     def add_to_source(
         self, state: EvaluatedStream, frame: int, gt: Objects, results: Objects, without_tracks: bool
     ) -> None:
-        """Evaluate the frame in its source's evaluation too (before the overall engine has it)."""
+        """Evaluate the frame in its source's evaluation too (before the overall engine has it;
+        `gt` and `results` are only read once there are per-source evaluations)."""
         segment = state.source_at(frame)
         if segment is None:
             return
@@ -221,6 +285,8 @@ class EvaluatorNode(bus.NodeLogic):
         for state in self.streams.values():
             if state.replay_ended_at is not None and not state.done:
                 self.advance(state)
+        if not self.node.backlog():
+            self.evaluate_batches()
         if time.monotonic() >= self._next_metrics:
             self.publish_metrics(final=False)
 
@@ -234,6 +300,7 @@ class EvaluatorNode(bus.NodeLogic):
         )
 
     def publish_metrics(self, final: bool) -> None:
+        self.evaluate_batches()
         evaluation = self.engine.metrics()
         message = codecs.Metrics(
             header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1),
