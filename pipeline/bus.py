@@ -178,19 +178,26 @@ class HopTrace:
       <kind>.encode, <kind>.put codecs.encode, zenoh's put (a BLOCK publisher waits here)
       <kind>.stamp_to_put       header.stamp_ns -> put returned (for a message that carries its
                                 input's stamp, as tracks do: the whole path up to and through us)
+    and `cpu_s`, the process's CPU time from its first message on (start-up left out).
     Recording costs a few clock reads and list appends per message; `summary()` (the final health
-    message's extra: trace.<hop>.p50_ms / .p99_ms / .max_ms / .n) computes the percentiles."""
+    message's extra: trace.<hop>.p50_ms / .p99_ms / .max_ms / .n, trace.cpu_s) computes the percentiles."""
 
     def __init__(self):
         self.samples: dict[str, list[int]] = defaultdict(list)  # hop -> durations in ns
         self._handling: tuple[str, int] | None = None  # (kind, decoded at) of the message in hand
         self._published_ns = 0  # encode + put since it was decoded
+        self._cpu_start: float | None = None  # process CPU time at the first message
+
+    def _started(self) -> None:
+        if self._cpu_start is None:
+            self._cpu_start = time.process_time()
 
     @staticmethod
     def kind(schema: str) -> str:
         return schema.split(".", 1)[-1]
 
     def received(self, schema: str, stamp_ns: int, callback_ns: int, loop_ns: int, decoded_ns: int) -> None:
+        self._started()
         kind = self.kind(schema)
         self.samples[f"{kind}.stamp_to_callback"].append(callback_ns - stamp_ns)
         self.samples[f"{kind}.callback_to_loop"].append(loop_ns - callback_ns)
@@ -205,6 +212,7 @@ class HopTrace:
             self._handling = None
 
     def published(self, schema: str, stamp_ns: int, start_ns: int, encoded_ns: int, put_ns: int) -> None:
+        self._started()
         kind = self.kind(schema)
         self.samples[f"{kind}.encode"].append(encoded_ns - start_ns)
         self.samples[f"{kind}.put"].append(put_ns - encoded_ns)
@@ -215,6 +223,8 @@ class HopTrace:
         import numpy as np
 
         out: dict[str, float] = {}
+        if self._cpu_start is not None:
+            out["trace.cpu_s"] = time.process_time() - self._cpu_start
         for hop, values in sorted(self.samples.items()):
             ms = np.asarray(values, dtype=np.float64) / 1e6
             p50, p99 = np.percentile(ms, [50, 99])
@@ -339,10 +349,6 @@ class BusNode:
         messages for `receive` again."""
         with self.handling:
             self._on_arrival = handler
-
-    def backlog(self) -> int:
-        """Messages received and waiting for `receive` (about: zenoh's thread may be adding one)."""
-        return self.inbox.qsize()
 
     def wake(self) -> None:
         """Make a `receive` waiting in another thread return (None) now."""

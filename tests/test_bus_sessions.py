@@ -73,6 +73,7 @@ def test_traced_nodes_report_every_hop_of_every_message_in_their_final_health(hu
     assert len(got) == 20
     running, final = consumer.health_message().extra, consumer.health_message("stopping").extra
     assert not any(k.startswith("trace.") for k in running)  # the summary is computed once, at the end
+    assert final.pop("trace.cpu_s") > 0  # CPU time since the first message
     hops = {k.removeprefix("trace.").rsplit(".", 1)[0] for k in final if k.startswith("trace.")}
     received = {f"detections.{h}" for h in ("stamp_to_callback", "callback_to_loop", "decode", "work")}
     published = {f"tracks.{h}" for h in ("encode", "put", "stamp_to_put")}

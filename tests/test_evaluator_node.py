@@ -70,6 +70,7 @@ def test_a_frame_whose_ground_truth_was_lost_is_skipped_and_the_stream_still_end
     state = evaluator.streams["0000"]
     assert (state.next_frame, state.without_groundtruth, state.without_tracks) == (5, 1, 0)
     assert evaluator.node.extra["frames_without_groundtruth"] == 1
+    evaluator.finish()  # run_node's last step: the final metrics (every decided frame in the engine)
     car = evaluator.engine.metrics().metrics["car"]
     # four frames evaluated, each with its car matched by the same track; frame 2's track is not a false positive
     assert (car["TP"], car["FP"], car["FN"], car["IDS"]) == (4, 0, 0, 0)
@@ -88,8 +89,7 @@ def test_the_newest_frame_waits_for_its_ground_truth_until_the_stream_ends(evalu
 
 
 @pytest.mark.pipeline
-def test_while_messages_wait_the_decided_frames_are_evaluated_in_one_batch(evaluator, monkeypatch):
-    monkeypatch.setattr(evaluator.node, "backlog", lambda: 3)  # behind: more messages wait in the inbox
+def test_decided_frames_are_evaluated_in_batches_before_each_metrics_message(evaluator):
     for frame in range(5):
         evaluator.handle(bus.Received("", groundtruth(frame)))
         evaluator.handle(bus.Received("", tracks(frame)))
@@ -97,10 +97,26 @@ def test_while_messages_wait_the_decided_frames_are_evaluated_in_one_batch(evalu
     state = evaluator.streams["0000"]
     assert state.next_frame == 5 and [f for f, _, _ in state.batch] == [0, 1, 2, 3, 4]
     assert evaluator.engine.n_frames == 0
-    monkeypatch.setattr(evaluator.node, "backlog", lambda: 0)  # caught up
-    evaluator.tick()
+    evaluator.publish_metrics(final=False)
     assert evaluator.engine.n_frames == 5 and state.batch == []
-    evaluator.handle(bus.Received("", end_of_stream(5)))
-    assert evaluator.done()
     car = evaluator.engine.metrics().metrics["car"]
     assert (car["TP"], car["FP"], car["FN"], car["IDS"]) == (5, 0, 0, 0)
+
+
+def test_kitti_precision_is_the_value_a_result_file_stores_bit_for_bit():
+    from nodes.evaluator.node import kitti_precision
+
+    rng = np.random.default_rng(0)
+    values = np.concatenate(
+        [
+            rng.normal(0, 1, 200_000),
+            rng.normal(0, 100, 200_000),
+            rng.normal(0, 1e-5, 50_000),
+            (rng.integers(-(10**9), 10**9, 200_000) + 0.5) / 1e6,  # next to the half-way points
+            rng.integers(-(10**9), 10**9, 50_000) / 1e6,
+            [0.0078125, -0.0078125, 0.0, -0.0, 1e-9, -1e-9, 123.4565, 1e12, -1e15, 3e300],  # ties, zeros, huge
+        ]
+    )
+    want = np.array([float(f"{v:f}") for v in values.tolist()])
+    got = kitti_precision(values.reshape(-1, 10)).reshape(-1)
+    np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))  # same bits, signed zeros too
