@@ -20,16 +20,24 @@ EXTRA_DIM = 5  # alpha, x1, y1, x2, y2
 
 def split_by_class(dets, categories: list[str]) -> dict[str, FrameDetections]:
     """Per category, the rows of `dets` of that class (in their order). Missing alpha / bbox2d
-    are carried as zeros."""
-    classes = np.asarray(dets.classes, dtype=object)
+    are carried as zeros. The rows are gathered once, grouped by category (a stable sort), and
+    each category gets contiguous slices of them: a few numpy calls per frame, not per category."""
+    classes = dets.classes
     n = len(classes)
-    alpha = dets.alpha if dets.alpha is not None else np.zeros(n)
-    bbox2d = dets.bbox2d if dets.bbox2d is not None else np.zeros((n, 4))
-    extras = np.concatenate([np.reshape(alpha, (n, 1)), np.reshape(bbox2d, (n, 4))], axis=1)
-    out = {}
-    for category in categories:
-        rows = classes == category
-        out[category] = FrameDetections(dets.boxes[rows], dets.scores[rows], extras[rows])
+    index = {c: k for k, c in enumerate(categories)}
+    keys = [index.get(c, len(categories)) for c in classes]  # other classes sort last
+    order = np.argsort(keys, kind="stable")
+    ends = np.cumsum(np.bincount(keys, minlength=len(categories) + 1)).tolist() if n else [0] * len(categories)
+    extras = np.zeros((n, EXTRA_DIM))
+    if dets.alpha is not None:
+        extras[:, 0] = dets.alpha
+    if dets.bbox2d is not None:
+        extras[:, 1:] = dets.bbox2d
+    boxes, scores, extras = dets.boxes[order], dets.scores[order], extras[order]
+    out, start = {}, 0
+    for category, end in zip(categories, ends):
+        out[category] = FrameDetections(boxes[start:end], scores[start:end], extras[start:end])
+        start = end
     return out
 
 

@@ -61,24 +61,52 @@ def predict(x, P, Q):
 @njit(cache=True)
 def update(x, P, rows, z, R):
     """Kalman update of tracks `rows` with measurements `z` (one row each), in place, with
-    AB3DMOT's orientation correction before and the yaw wrapped after."""
-    eye = np.eye(STATE_DIM)
+    AB3DMOT's orientation correction before and the yaw wrapped after. H = [I 0] (the measurement
+    is the state's first MEAS_DIM entries), so H P = P[:MEAS_DIM] and the products are written out
+    over the blocks that are not zero: no temporary matrices, only the inverse of S is a call."""
+    K = np.empty((STATE_DIM, MEAS_DIM))
+    A = np.empty((STATE_DIM, STATE_DIM))
+    KR = np.empty((STATE_DIM, MEAS_DIM))
+    y = np.empty(MEAS_DIM)
     for m in range(rows.shape[0]):
         t = rows[m]
         pre, obs = correct_orientation(x[t, 3], z[m, 3])
         x[t, 3] = pre
-        p = np.ascontiguousarray(P[t])
+        p = P[t]
         S = p[:MEAS_DIM, :MEAS_DIM] + R
-        PHt = np.ascontiguousarray(p[:, :MEAS_DIM])
-        K = PHt @ np.linalg.inv(S)
-        y = np.empty(MEAS_DIM)
+        SI = np.linalg.inv(S)
+        for i in range(STATE_DIM):  # K = P H^T S^-1
+            for j in range(MEAS_DIM):
+                acc = 0.0
+                for k in range(MEAS_DIM):
+                    acc += p[i, k] * SI[k, j]
+                K[i, j] = acc
         for k in range(MEAS_DIM):
             y[k] = z[m, k] - x[t, k]
         y[3] = obs - x[t, 3]
-        x[t] += K @ y
-        I_KH = eye.copy()
-        I_KH[:, :MEAS_DIM] -= K
-        P[t] = I_KH @ p @ I_KH.T + K @ R @ K.T
+        for i in range(STATE_DIM):  # x += K y
+            acc = 0.0
+            for k in range(MEAS_DIM):
+                acc += K[i, k] * y[k]
+            x[t, i] += acc
+        for i in range(STATE_DIM):  # A = (I - K H) P
+            for j in range(STATE_DIM):
+                acc = p[i, j]
+                for k in range(MEAS_DIM):
+                    acc -= K[i, k] * p[k, j]
+                A[i, j] = acc
+        for i in range(STATE_DIM):  # K R
+            for j in range(MEAS_DIM):
+                acc = 0.0
+                for k in range(MEAS_DIM):
+                    acc += K[i, k] * R[k, j]
+                KR[i, j] = acc
+        for i in range(STATE_DIM):  # P = A (I - K H)^T + K R K^T
+            for j in range(STATE_DIM):
+                acc = A[i, j]
+                for k in range(MEAS_DIM):
+                    acc += (KR[i, k] - A[i, k]) * K[j, k]
+                p[i, j] = acc
         x[t, 3] = wrap(x[t, 3])
 
 
