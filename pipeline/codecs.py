@@ -109,9 +109,15 @@ class Array:
     shape: tuple
     optional: bool = False
 
-    def encode(self, value) -> dict:
+    def encode(self, value, view: bool = False) -> dict:
+        """The array map; `view`: its data a memoryview of the array's bytes, no copy (for
+        packing right away: msgpack packs it as the same bin, several times faster for a scan)."""
         arr = np.ascontiguousarray(value, dtype=DTYPES[self.dtype])
-        return {"dtype": self.dtype, "shape": list(arr.shape), "data": arr.tobytes()}
+        return {
+            "dtype": self.dtype,
+            "shape": list(arr.shape),
+            "data": memoryview(arr).cast("B") if view and arr.size else arr.tobytes(),
+        }
 
     def decode(self, name: str, obj, rows: dict) -> np.ndarray:
         if not isinstance(obj, dict) or obj.keys() != _ARRAY_KEYS:
@@ -385,8 +391,9 @@ def schema_file(cls_or_name) -> Path:
 # encode / decode
 
 
-def to_obj(message: Message) -> dict:
-    """The msgpack-ready map of a message (arrays as dtype/shape/bin maps)."""
+def to_obj(message: Message, views: bool = False) -> dict:
+    """The msgpack-ready map of a message (arrays as dtype/shape/bin maps; with `views`, their
+    data memoryviews of the message's arrays instead of copies)."""
     obj = {"header": message.header.to_obj()}
     for name, kind in message.FIELDS.items():
         value = getattr(message, name)
@@ -394,12 +401,12 @@ def to_obj(message: Message) -> dict:
             if not kind.optional:
                 raise ValueError(f"{message.SCHEMA}: field '{name}' is required")
             continue
-        obj[name] = kind.encode(value)
+        obj[name] = kind.encode(value, view=True) if views and isinstance(kind, Array) else kind.encode(value)
     return obj
 
 
 def encode(message: Message) -> bytes:
-    return msgpack.packb(to_obj(message), use_bin_type=True)
+    return msgpack.packb(to_obj(message, views=True), use_bin_type=True)
 
 
 def _decode_header(obj) -> Header:
