@@ -97,6 +97,10 @@ def _config(mode: str, endpoint: str):
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("transport/shared_memory/enabled", "false")  # see the module docstring
+    # a 2.5 MB scan is ~40 batches: room for 16 of them in a link's queue (zenoh's most; default 2)
+    # and reads of up to 4 MB cut its two hops (client -> hub -> client) from 7.1-8.1 to 5.6-6.4 ms
+    config.insert_json5("transport/link/tx/queue/size/data", "16")
+    config.insert_json5("transport/link/rx/buffer_size", str(4 * 1024 * 1024))
     if mode == "router":
         config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     else:
