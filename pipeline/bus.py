@@ -325,7 +325,8 @@ class BusNode:
         traced = self.trace is not None
 
         def on_sample(sample) -> None:
-            item = (str(sample.key_expr), cls, sample.payload.to_bytes(), time.time_ns() if traced else 0)
+            callback_ns = time.time_ns() if traced else 0
+            item = (str(sample.key_expr), cls, sample.payload.to_bytes(), callback_ns)
             if self._on_arrival is not None and self._handle_now(item):
                 return
             if reliable:
