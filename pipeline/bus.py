@@ -174,7 +174,8 @@ class HopTrace:
     Hops of a received message `<kind>` (the schema name without `mot3d.`):
       <kind>.stamp_to_callback  header.stamp_ns -> our zenoh callback (publisher's encode + put,
                                 the hub, the link; both clocks are this host's wall clock)
-      <kind>.callback_to_loop   callback -> the node's loop took it from the inbox
+      <kind>.callback_to_loop   callback -> the node's loop took it: the payload copied out of
+                                zenoh (0.6 ms for a 2.5 MB scan) and the wait for the loop
       <kind>.decode             msgpack and the codec's structural checks
       <kind>.work               the loop's work on it (handle and tick) until it asked for the
                                 next message, minus the encode and put of what it published

@@ -40,6 +40,10 @@ class StreamOdometry:
 
 
 class EgoMotionNode(bus.NodeLogic):
+    # a scan is registered on zenoh's thread as it arrives: no thread switch between the network and
+    # the odometry (at the sensor's rate a scan's update ends before the next scan arrives)
+    handle_on_arrival = True
+
     def __init__(self, config: EgoMotionNodeConfig, node: bus.BusNode):
         self.config = config
         self.node = node
