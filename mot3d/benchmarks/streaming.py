@@ -3,9 +3,9 @@
 Throughput: the shared train split replayed as fast as the reliable subscribers allow, three
 classes tracked; frames/s = frames / (last tracks received - first frame published), so process
 start-up is excluded. Latency: a replay at 10 Hz; per frame, tracks received on the hub minus
-the frame's publish time (the stamp the tracks carry over from the detections). The latency run
-is traced (every node's `--trace`, pipeline.bus.HopTrace), so the same run says per hop where
-the time goes. It is printed next to its floor on this machine, measured in the same command
+the frame's publish time (the stamp the tracks carry over from the detections). Every run is
+traced (each node's `--trace`, pipeline.bus.HopTrace: a few us per message), so the same runs say
+per hop where the time goes and what each node costs in CPU per frame. The latency is printed next to its floor on this machine, measured in the same command
 right after it: the same path and rate with no work (mot3d/benchmarks/echo.py), and how late a
 1 ms sleep wakes up. The LiDAR path: the synthetic scenario with its point clouds through
 replay -> ego_motion (KISS-ICP) -> tracker at 10 Hz, scan published -> tracks received next to
@@ -70,7 +70,8 @@ def add_arguments(parser) -> None:
         "--trace",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="trace the latency runs' hops (every node's --trace) and print where the time goes (default: on)",
+        help="trace every run (each node's --trace, a few us per message): per-hop table of the latency runs, CPU "
+        "per frame of each node (default: on)",
     )
     parser.add_argument(
         "--lidar-frames",
@@ -95,7 +96,7 @@ def run(args) -> int:
     seqs = layout.resolve_sequences(args.seqs)
     frames = sum(frames_of(layout, s) for s in seqs)
     latency_seqs = first_sequences(layout, seqs, args.latency_frames)
-    fps = [throughput(layout, seqs, args.with_evaluator, i) for i in range(args.repeats)]
+    fps = [throughput(layout, seqs, args.with_evaluator, args.trace, i) for i in range(args.repeats)]
     paced = paced_run(layout, latency_seqs, args.rate, args.with_evaluator, args.trace)
     baseline_ms = echo.echo_latency_ms(args.rate, len(paced.latency_ms))
     lidar = lidar_run(args) if args.lidar_frames > 0 else None
@@ -168,20 +169,28 @@ def pipeline_run(options, expected_frames: int) -> TimedRun:
     return TimedRun(run_dataset(options, echo=False), expected_frames)
 
 
-def throughput(layout, seqs: list[str], with_evaluator: bool, i: int) -> float:
+def throughput(layout, seqs: list[str], with_evaluator: bool, trace: bool, i: int) -> float:
+    """One flat-out run's frames/s; traced, it also prints each node's CPU per frame."""
     import tempfile
 
     from mot3d.dataset_run import RunOptions
 
     with tempfile.TemporaryDirectory() as tmp:
         options = RunOptions.for_dataset(
-            data=str(layout.root), seqs=seqs, rate=0.0, evaluate=with_evaluator, log_dir=f"{tmp}/logs"
+            data=str(layout.root), seqs=seqs, rate=0.0, evaluate=with_evaluator, trace=trace, log_dir=f"{tmp}/logs"
         )
         frames = sum(frames_of(layout, s) for s in seqs)
         timed = pipeline_run(options, frames)
     fps = frames / ((timed.received_ns.max() - timed.stamps_ns.min()) / 1e9)
-    print(f"  run {i + 1}: {fps:,.0f} frames/s", flush=True)
+    cpu = cpu_per_frame(timed, frames)
+    print(f"  run {i + 1}: {fps:,.0f} frames/s" + (f"; CPU per frame: {cpu}" if cpu else ""), flush=True)
     return fps
+
+
+def cpu_per_frame(run: TimedRun, frames: int) -> str:
+    """ "tracker N us, ..." from the nodes' traces (their CPU time since their first message), or ""."""
+    cpu = {node: h.extra["trace.cpu_s"] for node, h in run.health.items() if "trace.cpu_s" in h.extra}
+    return ", ".join(f"{node} {seconds / frames * 1e6:,.0f} us" for node, seconds in sorted(cpu.items()))
 
 
 def paced_run(layout, seqs: list[str], rate: float, with_evaluator: bool, trace: bool) -> TimedRun:
@@ -257,14 +266,12 @@ def print_hops(run: TimedRun, hops) -> None:
             continue
         p50, p99, top = (extra[f"trace.{hop}.{s}_ms"] for s in ("p50", "p99", "max"))
         print(f"    {text:<66} {p50:7.3f} {p99:7.3f} {top:7.2f}")
-    tracks_put = run.health.get("tracker")
-    if tracks_put is not None and "trace.tracks.stamp_to_put.p50_ms" in tracks_put.extra:
-        import numpy as np
+    import numpy as np
 
-        rest = np.percentile(run.latency_ms, 50) - tracks_put.extra["trace.tracks.stamp_to_put.p50_ms"]
-        print(
-            f"    {'tracks put -> received on the hub (end-to-end p50 minus stamp -> tracks put p50)':<66} {rest:7.3f}"
-        )
+    p50, p99 = np.percentile(run.latency_ms, [50, 99])
+    text = "stamp -> tracks received on the hub (end to end, this run)"
+    print(f"    {text:<66} {p50:7.3f} {p99:7.3f} {run.latency_ms.max():7.2f}")
+    print(f"    CPU per frame, each node since its first message: {cpu_per_frame(run, len(run.latency_ms))}")
 
 
 def print_lidar(lidar: TimedRun, args) -> None:
