@@ -19,6 +19,10 @@ found point clouds in the recording overwritten by later ones (sequence numbers 
 undecodable payloads) in about half the runs. With it off, every run records every message.
 
 Logs. Zenoh's own log goes to stdout only when RUST_LOG is set; node stdout is for node logs.
+
+Tracing (`--trace`, `BusNode(trace=True)`): `HopTrace` times each hop of a message through the
+node — stamp -> zenoh callback, callback -> the loop, decode, the node's work, encode, put — and the
+final health message carries the p50 / p99 of each (`extra` keys `trace.<message>.<hop>.*`).
 """
 
 from __future__ import annotations
@@ -29,8 +33,10 @@ import os
 import queue
 import signal
 import sys
+import threading
 import time
-from dataclasses import dataclass, replace
+from collections import defaultdict
+from dataclasses import dataclass
 
 from pipeline import codecs
 from pipeline.config import DEFAULT_ENDPOINT
@@ -98,6 +104,10 @@ def _config(mode: str, endpoint: str, extra: dict | None = None):
     config.insert_json5("transport/shared_memory/enabled", "false")  # see the module docstring
     # timestamps order the latest-value caches (zenoh.ext's AdvancedPublisher needs them)
     config.insert_json5("timestamping/enabled", json.dumps({"router": True, "peer": True, "client": True}))
+    # a 2.5 MB scan is ~40 batches: room for 16 of them in a link's queue (zenoh's most; default 2)
+    # and reads of up to 4 MB cut its two hops (client -> hub -> client) from 7.1-8.1 to 5.6-6.4 ms
+    config.insert_json5("transport/link/tx/queue/size/data", "16")
+    config.insert_json5("transport/link/rx/buffer_size", str(4 * 1024 * 1024))
     if mode == "router":
         config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     else:
@@ -160,11 +170,13 @@ def delivery_options(reliable: bool) -> dict:
 class Publisher:
     """Publishes messages of one type on one key; stamps the per-publisher sequence number.
     `latest=True` keeps the last message in a cache (zenoh.ext's AdvancedPublisher) that answers
-    subscribers joining later (`latest_subscriber`): the monitor shows health and metrics at once."""
+    subscribers joining later (`latest_subscriber`): the monitor shows health and metrics at once.
+    With a `trace`, times the encoding and the put of each message."""
 
-    def __init__(self, session, key: str, reliable: bool, latest: bool = False):
+    def __init__(self, session, key: str, reliable: bool, latest: bool = False, trace: HopTrace | None = None):
         self.key = key
         self.seq = 0
+        self.trace = trace
         if latest:
             ext = _zenoh_ext()
             self._publisher = ext.declare_advanced_publisher(
@@ -174,9 +186,16 @@ class Publisher:
             self._publisher = session.declare_publisher(key, **delivery_options(reliable))
 
     def put(self, message: codecs.Message) -> bytes:
-        message.header = replace(message.header, seq=self.seq)
-        payload = codecs.encode(message)
-        self._publisher.put(payload)
+        message.header = message.header.with_seq(self.seq)
+        if self.trace is None:
+            payload = codecs.encode(message)
+            self._publisher.put(payload)
+        else:
+            start = time.time_ns()
+            payload = codecs.encode(message)
+            encoded = time.time_ns()
+            self._publisher.put(payload)
+            self.trace.published(message.SCHEMA, message.header.stamp_ns, start, encoded, time.time_ns())
         self.seq += 1
         return payload
 
@@ -190,16 +209,100 @@ class Received:
     message: codecs.Message
 
 
+class HopTrace:
+    """Where a node's share of the latency goes, per message type and hop (on with `--trace`).
+
+    Hops of a received message `<kind>` (the schema name without `mot3d.`):
+      <kind>.stamp_to_callback  header.stamp_ns -> our zenoh callback (publisher's encode + put,
+                                the hub, the link; both clocks are this host's wall clock)
+      <kind>.callback_to_loop   callback -> the node's loop took it: the payload copied out of
+                                zenoh (0.6 ms for a 2.5 MB scan) and the wait for the loop
+      <kind>.decode             msgpack and the codec's structural checks
+      <kind>.work               the loop's work on it (handle and tick) until it asked for the
+                                next message, minus the encode and put of what it published
+    and of a published message:
+      <kind>.encode, <kind>.put codecs.encode, zenoh's put (a BLOCK publisher waits here)
+      <kind>.stamp_to_put       header.stamp_ns -> put returned (for a message that carries its
+                                input's stamp, as tracks do: the whole path up to and through us)
+    and `cpu_s`, the process's CPU time from its first message on (start-up left out).
+    Recording costs a few clock reads and list appends per message; `summary()` (the final health
+    message's extra: trace.<hop>.p50_ms / .p99_ms / .max_ms / .n, trace.cpu_s) computes the percentiles."""
+
+    def __init__(self):
+        self.samples: dict[str, list[int]] = defaultdict(list)  # hop -> durations in ns
+        self._handling: tuple[str, int] | None = None  # (kind, decoded at) of the message in hand
+        self._published_ns = 0  # encode + put since it was decoded
+        self._cpu_start: float | None = None  # process CPU time at the first message
+
+    def _started(self) -> None:
+        if self._cpu_start is None:
+            self._cpu_start = time.process_time()
+
+    @staticmethod
+    def kind(schema: str) -> str:
+        return schema.split(".", 1)[-1]
+
+    def received(self, schema: str, stamp_ns: int, callback_ns: int, loop_ns: int, decoded_ns: int) -> None:
+        self._started()
+        kind = self.kind(schema)
+        self.samples[f"{kind}.stamp_to_callback"].append(callback_ns - stamp_ns)
+        self.samples[f"{kind}.callback_to_loop"].append(loop_ns - callback_ns)
+        self.samples[f"{kind}.decode"].append(decoded_ns - loop_ns)
+        self._handling, self._published_ns = (kind, decoded_ns), 0
+
+    def loop_returned(self, now_ns: int) -> None:
+        """The loop asks for the next message: the one in hand has been worked on."""
+        if self._handling is not None:
+            kind, decoded_ns = self._handling
+            self.samples[f"{kind}.work"].append(now_ns - decoded_ns - self._published_ns)
+            self._handling = None
+
+    def published(self, schema: str, stamp_ns: int, start_ns: int, encoded_ns: int, put_ns: int) -> None:
+        self._started()
+        kind = self.kind(schema)
+        self.samples[f"{kind}.encode"].append(encoded_ns - start_ns)
+        self.samples[f"{kind}.put"].append(put_ns - encoded_ns)
+        self.samples[f"{kind}.stamp_to_put"].append(put_ns - stamp_ns)
+        self._published_ns += put_ns - start_ns
+
+    def summary(self) -> dict[str, float]:
+        import numpy as np
+
+        out: dict[str, float] = {}
+        if self._cpu_start is not None:
+            out["trace.cpu_s"] = time.process_time() - self._cpu_start
+        for hop, values in sorted(self.samples.items()):
+            ms = np.asarray(values, dtype=np.float64) / 1e6
+            p50, p99 = np.percentile(ms, [50, 99])
+            out.update(
+                {
+                    f"trace.{hop}.p50_ms": float(p50),
+                    f"trace.{hop}.p99_ms": float(p99),
+                    f"trace.{hop}.max_ms": float(ms.max()),
+                    f"trace.{hop}.n": len(ms),
+                }
+            )
+        return out
+
+
 class BusNode:
     """A node's bus endpoint: one client session, its liveliness token, typed publishers and
     subscriptions, the health counters, and the periodic health message."""
 
     def __init__(
-        self, name: str, endpoint: str = DEFAULT_ENDPOINT, inbox_size: int = 256, session=None, announce: bool = True
+        self,
+        name: str,
+        endpoint: str = DEFAULT_ENDPOINT,
+        inbox_size: int = 256,
+        session=None,
+        announce: bool = True,
+        trace: bool = False,
     ):
         """`announce=False`: the liveliness token is declared only by `announce()`, which a node
-        calls once it subscribed (and warmed up), so that whoever waits for it loses nothing."""
+        calls once it subscribed (and warmed up), so that whoever waits for it loses nothing.
+        `trace`: time every hop (HopTrace), reported in the final health message."""
         self.name = name
+        self.trace = HopTrace() if trace else None
         self.session = session if session is not None else open_client(endpoint)
         self.started = time.monotonic()
         self.restarts = int(os.environ.get(RESTARTS_ENV, "0"))
@@ -214,6 +317,9 @@ class BusNode:
         self._rejections = RateLimitedLog(log)  # one line per reason per second, however many arrive
         self._publishers: dict[str, Publisher] = {}
         self._subscribers = []
+        self.handling = threading.Lock()  # held while a message is handled (and while the loop ticks)
+        self._on_arrival = None  # see handle_on_arrival
+        self._handler_error: BaseException | None = None
         self._next_health = 0.0
         self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True, latest=True)
         self._token = None
@@ -256,19 +362,24 @@ class BusNode:
     def publish(self, key: str, message: codecs.Message, reliable: bool = True, latest: bool = False) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest)
+            publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest, self.trace)
         publisher.put(message)
         self.published[message.SCHEMA] = self.published.get(message.SCHEMA, 0) + 1
 
     # -- subscribing -----------------------------------------------------------------------
     def subscribe(self, key_expr: str, cls: type, reliable: bool = True) -> None:
-        """Deliver messages matching `key_expr` to `receive`, decoded as `cls`. A reliable
-        subscription blocks zenoh's delivery while the inbox is full (back-pressure); a
-        best-effort one drops what does not fit."""
+        """Deliver messages matching `key_expr` to `receive`, decoded as `cls` (or, once
+        `handle_on_arrival` set a handler, to that handler). A reliable subscription blocks
+        zenoh's delivery while the inbox is full (back-pressure); a best-effort one drops what
+        does not fit."""
         inbox = self.inbox
+        traced = self.trace is not None
 
         def on_sample(sample) -> None:
-            item = (str(sample.key_expr), cls, sample.payload.to_bytes())
+            callback_ns = time.time_ns() if traced else 0
+            item = (str(sample.key_expr), cls, sample.payload.to_bytes(), callback_ns)
+            if self._on_arrival is not None and self._handle_now(item):
+                return
             if reliable:
                 inbox.put(item)
                 return
@@ -278,34 +389,86 @@ class BusNode:
                 self.count("dropped")
 
         # indirect=False runs the callback on zenoh's network thread: samples of all our
-        # subscriptions enter the inbox in arrival order (zenoh-python's default gives each
-        # callback its own thread, which reorders messages across key expressions), and a
-        # full inbox stalls the link, which is the back-pressure a BLOCK publisher waits on.
+        # subscriptions enter the inbox (or the handler) in arrival order (zenoh-python's default
+        # gives each callback its own thread, which reorders messages across key expressions), and
+        # a full inbox (a handler still busy) stalls the link, which is the back-pressure a BLOCK
+        # publisher waits on.
         handler = _zenoh().handlers.Callback(on_sample, indirect=False)
         self._subscribers.append(self.session.declare_subscriber(key_expr, handler))
 
+    def handle_on_arrival(self, handler) -> None:
+        """Hand every valid message to `handler(received)` on zenoh's thread as it arrives,
+        under `self.handling`, instead of queueing it for `receive`: the message goes from the
+        network to the node's work without a thread switch (the wake-up of another thread is a
+        scheduling delay, long on a loaded machine). What `handler` raises is raised by the next
+        `receive` in the node's own thread, and no further message is handed to it. None: queue
+        messages for `receive` again."""
+        with self.handling:
+            self._on_arrival = handler
+
+    def wake(self) -> None:
+        """Make a `receive` waiting in another thread return (None) now."""
+        try:
+            self.inbox.put_nowait(None)
+        except queue.Full:
+            pass  # it has something to return anyway
+
+    def _handle_now(self, item) -> bool:
+        """On zenoh's thread: the handler's turn for `item` (False: there is no handler any more)."""
+        with self.handling:
+            handler = self._on_arrival
+            if handler is None:
+                return False
+            received = self._accept(*item)
+            if received is not None:
+                try:
+                    handler(received)
+                except BaseException as exc:  # re-raised in the node's thread by receive()
+                    self._on_arrival, self._handler_error = None, exc
+                    self.wake()
+                if self.trace is not None:
+                    self.trace.loop_returned(time.time_ns())
+        return True
+
     def receive(self, timeout: float) -> Received | None:
-        """Next valid message, or None after `timeout` seconds without one. Malformed payloads
-        are counted in health, logged (one line per reason per second) and skipped. Publishes
-        health when due."""
+        """Next valid message, or None after `timeout` seconds without one (or when woken).
+        Malformed payloads are counted in health, logged (one line per reason per second) and
+        skipped. Publishes health when due."""
+        if self.trace is not None:
+            self.trace.loop_returned(time.time_ns())
         deadline = time.monotonic() + timeout
         while True:
             self.maybe_publish_health()
             try:
-                key, cls, payload = self.inbox.get(timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S)))
+                item = self.inbox.get(timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S)))
             except queue.Empty:
                 if time.monotonic() >= deadline:
                     return None
                 continue
-            try:
-                message = codecs.decode(cls, payload)
-            except codecs.MessageError as exc:
-                self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-                self._rejections.warning(exc.reason, "rejected a message on %s: %s", key, exc)
-                continue
-            self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
-            self._check_sequence(key, message.header.seq)
-            return Received(key, message)
+            if item is None:  # wake()
+                if self._handler_error is not None:
+                    error, self._handler_error = self._handler_error, None
+                    raise error
+                return None
+            received = self._accept(*item)
+            if received is not None:
+                return received
+
+    def _accept(self, key: str, cls: type, payload: bytes, callback_ns: int) -> Received | None:
+        """Decode a payload taken in (None if malformed: logged once, counted); count it and
+        check its sequence number."""
+        loop_ns = time.time_ns() if self.trace is not None else 0
+        try:
+            message = codecs.decode(cls, payload)
+        except codecs.MessageError as exc:
+            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            self._rejections.warning(exc.reason, "rejected a message on %s: %s", key, exc)
+            return None
+        if self.trace is not None:
+            self.trace.received(cls.SCHEMA, message.header.stamp_ns, callback_ns, loop_ns, time.time_ns())
+        self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
+        self._check_sequence(key, message.header.seq)
+        return Received(key, message)
 
     def _check_sequence(self, key: str, seq: int) -> None:
         last = self._last_seq.get(key, -1)
@@ -348,6 +511,10 @@ class BusNode:
 
     # -- health ----------------------------------------------------------------------------
     def health_message(self, state: str = "running") -> codecs.Health:
+        """The health message; the final one ("stopping") also carries the trace summary."""
+        extra = dict(self.extra)
+        if self.trace is not None and state == "stopping":
+            extra.update(self.trace.summary())
         return codecs.Health(
             header=self.header(codecs.Health, RUN_STREAM, -1),
             node=self.name,
@@ -360,7 +527,7 @@ class BusNode:
             rejected=dict(self.rejected),
             gaps=dict(self.gaps),
             publisher_resets=dict(self.publisher_resets),
-            extra=dict(self.extra),
+            extra=extra,
         )
 
     def maybe_publish_health(self) -> None:
@@ -377,7 +544,8 @@ class BusNode:
             pass
 
     def close(self) -> None:
-        """Publish the final health message, flush, and leave the bus."""
+        """Stop handling messages, publish the final health message, flush, and leave the bus."""
+        self.handle_on_arrival(None)
         self._health.put(self.health_message("stopping"))
         self._rejections.flush()
         self.flush()
@@ -402,6 +570,10 @@ class NodeLogic:
     replay) does its work in `tick`."""
 
     receive_timeout: float = 1.0  # s `run_node` waits for a message before ticking
+    # handle (and tick after) each message on zenoh's thread as it arrives (BusNode.handle_on_arrival),
+    # the node's own thread ticking only on time-outs, under the same lock: for a node whose
+    # latency counts and whose handle is short (it holds up the link from the hub meanwhile)
+    handle_on_arrival: bool = False
 
     def subscribe(self) -> None:
         pass
@@ -421,19 +593,32 @@ class NodeLogic:
 
 def run_node(node: BusNode, logic: NodeLogic) -> int:
     """The one loop of every node: subscribe, announce, receive / handle / tick until done,
-    finish, and leave the bus (final health, flush, close) whatever happened."""
+    finish, and leave the bus (final health, flush, close) whatever happened. With
+    `logic.handle_on_arrival`, zenoh's thread handles (and ticks after) each message as it arrives
+    and this loop only ticks on time-outs; `node.handling` keeps the two apart."""
     try:
+        if logic.handle_on_arrival:
+            node.handle_on_arrival(lambda received: _handle_and_tick(node, logic, received))
         logic.subscribe()
         node.announce()
         while not logic.done():
             received = node.receive(timeout=logic.receive_timeout)
-            if received is not None:
-                logic.handle(received)
-            logic.tick()
+            with node.handling:
+                if received is not None:
+                    logic.handle(received)
+                logic.tick()
+        node.handle_on_arrival(None)
         logic.finish()
     finally:
         node.close()
     return 0
+
+
+def _handle_and_tick(node: BusNode, logic: NodeLogic, received: Received) -> None:
+    logic.handle(received)
+    logic.tick()
+    if logic.done():
+        node.wake()
 
 
 def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None) -> int:

@@ -1,5 +1,6 @@
 """The benchmark commands' own measurements, at a tiny size (the figures are printed by `mot3d bench ...`)."""
 
+import re
 import subprocess
 import sys
 
@@ -82,3 +83,39 @@ def test_bench_hosts_without_root_skips_with_a_clear_message(monkeypatch, capsys
     monkeypatch.setattr("os.geteuid", lambda: 1000)
     assert mot3d(["bench", "hosts", "--out", "unused"]) == 0
     assert "mot3d bench hosts: skipped: needs root (network namespaces)" in capsys.readouterr().out
+def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(kitti_root, tmp_path):
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mot3d.cli",
+            "bench",
+            "pipeline",
+            "--data",
+            str(kitti_root),
+            "--seqs",
+            "0003",
+            "--repeats",
+            "1",
+            "--latency-frames",
+            "20",
+            "--rate",
+            "50",
+            "--with-evaluator",
+            "--lidar-frames",
+            "12",
+            "--lidar-out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    out = done.stdout
+    assert done.returncode == 0, out + done.stderr
+    assert out.startswith("load average ")
+    assert re.search(r"pipeline / baseline: p50 \d+\.\dx, p99 \d+\.\dx", out), out
+    assert re.search(r"run 1: [\d,]+ frames/s; CPU per frame: detector_replay [\d,]+ us, evaluator", out), out
+    for hop in ("tracker: decode", "tracker: tracking", "tracker: put tracks", "ego_motion: KISS-ICP update"):
+        assert re.search(rf"{hop}.* +\d+\.\d{{3}} +\d+\.\d{{3}} +\d+\.\d{{2}}\n", out), hop
+    assert re.search(r"scan published -> tracks received: p50 [\d.]+ ms.*update: median [\d.]+ ms", out), out

@@ -59,6 +59,106 @@ def test_typed_messages_arrive_in_order_with_sequence_numbers(hub):
     consumer.close()
 
 
+def test_traced_nodes_report_every_hop_of_every_message_in_their_final_health(hub):
+    consumer = bus.BusNode("consumer", hub, trace=True)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub, trace=True)
+    producer.wait_for(["consumer"], timeout=10)
+    for f in range(20):
+        producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
+    got = receive_all(consumer, 20)
+    for r in got[:-1]:  # the consumer's answer to each but the last, timed as its work on it
+        consumer.publish(bus.tracks_key("0000"), tracks_of(consumer, r.message))
+    consumer.receive(timeout=0.0)  # back in the loop: the last message's work is done
+    assert len(got) == 20
+    running, final = consumer.health_message().extra, consumer.health_message("stopping").extra
+    assert not any(k.startswith("trace.") for k in running)  # the summary is computed once, at the end
+    assert final.pop("trace.cpu_s") > 0  # CPU time since the first message
+    hops = {k.removeprefix("trace.").rsplit(".", 1)[0] for k in final if k.startswith("trace.")}
+    received = {f"detections.{h}" for h in ("stamp_to_callback", "callback_to_loop", "decode", "work")}
+    published = {f"tracks.{h}" for h in ("encode", "put", "stamp_to_put")}
+    assert hops == received | published
+    assert all(final[f"trace.{h}.n"] == 20 for h in received)
+    assert all(final[f"trace.{h}.n"] == 19 for h in published)
+    assert all(
+        0 <= final[f"trace.{h}.p50_ms"] <= final[f"trace.{h}.p99_ms"] <= final[f"trace.{h}.max_ms"] for h in hops
+    )
+    # the producer's stamp -> put of detections spans its encode and put
+    p = producer.health_message("stopping").extra
+    assert p["trace.detections.stamp_to_put.max_ms"] >= p["trace.detections.put.max_ms"]
+    untraced = bus.BusNode("untraced", hub, announce=False)
+    assert untraced.health_message("stopping").extra == {}
+    for node in (untraced, producer, consumer):
+        node.close()
+
+
+def tracks_of(node: bus.BusNode, dets: codecs.Detections) -> codecs.Tracks:
+    n = len(dets.classes)
+    h = dets.header
+    return codecs.Tracks(
+        node.header(codecs.Tracks, h.stream, h.frame, h.stamp_ns),
+        ids=np.arange(n),
+        boxes=dets.boxes,
+        velocities=np.zeros((n, 3)),
+        scores=dets.scores,
+        classes=dets.classes,
+        hits=np.ones(n, np.int64),
+        time_since_update=np.zeros(n, np.int64),
+    )
+
+
+def test_messages_handled_on_arrival_run_on_zenohs_thread_in_order(hub):
+    consumer = bus.BusNode("consumer", hub)
+    handled, threads = [], set()
+
+    def handler(received: bus.Received) -> None:
+        threads.add(threading.current_thread().ident)
+        handled.append(received.message.header.frame)
+        if len(handled) == 30:
+            consumer.wake()
+
+    consumer.handle_on_arrival(handler)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    for f in range(30):
+        producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
+    deadline = time.monotonic() + 10
+    while len(handled) < 30 and time.monotonic() < deadline:
+        assert consumer.receive(timeout=0.5) is None  # nothing is queued for the loop
+    assert handled == list(range(30))
+    assert threading.get_ident() not in threads
+    assert consumer.received == {"mot3d.detections": 30} and consumer.gaps == {}
+    consumer.handle_on_arrival(None)  # back to the inbox
+    producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", 30))
+    assert [r.message.header.frame for r in receive_all(consumer, 1)] == [30]
+    producer.close()
+    consumer.close()
+
+
+def test_an_error_raised_while_handling_on_arrival_is_raised_by_receive(hub):
+    consumer = bus.BusNode("consumer", hub)
+    handled = []
+
+    def handler(received: bus.Received) -> None:
+        handled.append(received.message.header.frame)
+        raise KeyError("broken handler")
+
+    consumer.handle_on_arrival(handler)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    for f in range(3):
+        producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
+    with pytest.raises(KeyError, match="broken handler"):
+        for _ in range(20):
+            consumer.receive(timeout=0.5)
+    assert handled == [0]  # the handler got nothing after it failed: the rest wait in the inbox
+    assert [r.message.header.frame for r in receive_all(consumer, 2)] == [1, 2]
+    producer.close()
+    consumer.close()
+
+
 def test_gaps_and_publisher_restarts_are_counted(hub, caplog):
     consumer = bus.BusNode("consumer", hub)
     consumer.subscribe("mot/*/detections/*", codecs.Detections)

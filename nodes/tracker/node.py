@@ -61,6 +61,8 @@ class TrackedStream:
 
 
 class TrackerNode(bus.NodeLogic):
+    handle_on_arrival = True  # a frame is tracked on zenoh's thread as it arrives: no thread switch on its way
+
     def __init__(self, config: TrackerNodeConfig, node: bus.BusNode):
         self.config = config
         self.node = node
@@ -289,7 +291,7 @@ def warm_up(configs: list[TrackerConfig]) -> None:
 
 
 def run(config: TrackerNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, announce=False, trace=config.trace)
     log.info(
         "tracking %s (%s mode, ego %s) from detections/%s", config.categories, config.mode, config.ego, config.detector
     )
