@@ -83,6 +83,8 @@ def test_bench_hosts_without_root_skips_with_a_clear_message(monkeypatch, capsys
     monkeypatch.setattr("os.geteuid", lambda: 1000)
     assert mot3d(["bench", "hosts", "--out", "unused"]) == 0
     assert "mot3d bench hosts: skipped: needs root (network namespaces)" in capsys.readouterr().out
+
+
 def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(kitti_root, tmp_path):
     done = subprocess.run(
         [

@@ -59,7 +59,7 @@ def test_launch_file_args_are_checked_and_converted():
     for args, message in [
         (
             {"data": "d", "rat": 1},
-            "f.yaml: nodes[0]: unknown key 'rat' (allowed: data, rate, limit, mode, depth, fast)",
+            "f.yaml: nodes[0]: unknown key 'rat' (allowed: trace, data, rate, limit, mode, depth, fast)",
         ),
         ({"data": "d", "rate": "fast"}, "f.yaml: nodes[0].rate: must be float, found 'fast'"),
         ({"data": "d", "depth": 2.5}, "f.yaml: nodes[0].depth: must be a whole number, found 2.5"),

@@ -125,7 +125,6 @@ def result_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | No
     return objects if camera is None else objects.with_projected_bbox2d(camera.image_from_ego, camera.image_size)
 
 
-
 def groundtruth_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]]) -> Objects:
     """The ground truth of a batch of (frame, ground truth, tracks), DontCare regions after each
     frame's objects, sorted by frame."""
