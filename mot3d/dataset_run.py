@@ -23,9 +23,6 @@ from pipeline.launcher import LaunchConfig, Launcher, NodeSpec
 
 REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION = "detector_replay", "tracker", "evaluator", "recorder", "ego_motion"
 LIDAR_EGO = "kiss-icp"  # the pose source the ego_motion node computes from DIR/velodyne/ in the run
-LIDAR_END_TIMEOUT = (
-    30.0  # s the evaluator waits for the tracker's end after the replay's: the tracker trails the odometry
-)
 
 
 @dataclass(frozen=True)
@@ -110,8 +107,6 @@ def launch_config(o: RunOptions) -> LaunchConfig:
         specs.append(_spec(recorder, "recorder", 0, "until_gone"))
     if o.evaluator is not None:
         evaluator = replace(o.evaluator, tracks_from=tracker.name, eos_from=replay.name)
-        if o.ego_motion is not None:  # the tracker trails the odometry
-            evaluator = replace(evaluator, end_timeout=LIDAR_END_TIMEOUT)
         specs.append(_spec(evaluator, "evaluator", o.max_restarts, "tracks_from", "eos_from"))
     specs.append(_spec(tracker, "tracker", o.max_restarts, "ego", "eos_from"))
     if (

@@ -10,7 +10,30 @@ slowest one. Reliable subscriptions feed a bounded inbox that blocks when full, 
 makes the back-pressure reach the publisher. `reliable=False` publishers use DROP and
 best-effort subscriptions drop what does not fit their inbox (counted in health as
 `dropped`). Every publisher stamps a sequence number; `BusNode.receive` counts gaps (messages a
-sequence number says were missed) and resets (a publisher that restarted) per key.
+sequence number says were missed) and resets (a publisher that restarted) per publisher session
+(the zenoh source of a sample when it has one, else its key), reported per key.
+
+Edge checks. `receive` refuses a payload over its message type's `MAX_BYTES` before unpacking it,
+decodes it, then applies `pipeline.guards.EdgeGuard` (well-formed but wrong: sizes, keys, frame
+ranges, duplicates, classes, ends of stream); a rejected message is counted by reason, logged at
+most once per reason per second, and is not counted as a gap.
+
+Recovery. Every publisher gives its samples its zenoh id as source (`source_info`: the
+publisher session, with the sequence number). Messages a restarted consumer needs again
+(`CACHED_SCHEMAS`: detections, poses, ground truth, tracks, starts and ends of streams, source
+switches) are also kept, the last CACHE_SAMPLES per publisher, and answered on request
+(pipeline/recovery.py). A node the launcher restarted (MOT3D_RESTARTS > 0) catches up on each
+subscription: it takes the cached messages first, then the live ones, without a gap or a
+duplicate, into an unbounded inbox (the backlog is bounded by the caches).
+(zenoh-ext's advanced publisher and subscriber offer history too, but a live sample that
+overtakes the history of a publisher it detects late makes it drop that history: it lost the
+first 73 frames of a stream in a test here.)
+
+Stalls. A process that is stopped (SIGSTOP, a debugger) neither reads nor answers keep-alives;
+zenoh closes such a session after its lease (10 s by default), and a BLOCK publisher waiting on a
+full queue gives up after 5 s, closing the session too, so a consumer stopped for 15 s lost what
+was published meanwhile. Both are LEASE_S here: a stall shorter than that only pauses the
+pipeline (back-pressure), and nothing is lost.
 
 Shared memory is off. Zenoh's implicit shared-memory transport (on by default since 1.x for
 messages over 3 kB between processes of one host) reuses buffers of a 16 MB pool; with a
@@ -29,10 +52,11 @@ import os
 import queue
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, replace
 
-from pipeline import codecs
+from pipeline import codecs, guards, recovery
 from pipeline.config import DEFAULT_ENDPOINT
 
 ALIVE_PREFIX = "mot/@alive"
@@ -42,6 +66,20 @@ FLUSH_PREFIX = "mot/@flush"  # queried (nobody answers) to know the hub routed a
 RUN_STREAM = "@all"  # header.stream of run-wide messages (health, metrics)
 HEALTH_PERIOD_S = 1.0
 RESTARTS_ENV = "MOT3D_RESTARTS"  # set by the launcher: how many times this node was restarted
+LAUNCHER_PID_ENV = "MOT3D_LAUNCHER_PID"  # set by the launcher: a node whose launcher died stops
+STOP_GRACE_S = 10.0  # after SIGTERM (or its launcher's death), a node still running is ended hard
+CACHED_SCHEMAS = frozenset(
+    cls.SCHEMA
+    for cls in (
+        codecs.Detections,
+        codecs.EgoPose,
+        codecs.GroundTruth,
+        codecs.Tracks,
+        codecs.StreamStart,
+        codecs.EndOfStream,
+        codecs.SourceSwitch,
+    )
+)
 
 log = logging.getLogger("mot3d.bus")
 
@@ -70,10 +108,17 @@ def eos_key(stream: str, source: str) -> str:
     return f"mot/{stream}/eos/{source}"
 
 
+def start_key(stream: str, source: str) -> str:
+    return f"mot/{stream}/start/{source}"
+
+
 # A BLOCK message waits on zenoh's receive thread of the link it arrived on, so a router with
 # as many blocked links as receive threads (2 by default) stops routing at all: the pipeline
 # deadlocks when two consumers fall behind at once. More threads than links avoid it.
 ZENOH_RUNTIME = "(rx: (worker_threads: 8))"
+# How long a peer may be silent (a stopped process: SIGSTOP, a debugger, a swapped-out machine) or a
+# BLOCK message may wait for room before zenoh closes the session (defaults 10 s and 5 s).
+LEASE_S = 60.0
 
 
 def _zenoh():
@@ -91,6 +136,10 @@ def _config(mode: str, endpoint: str):
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("transport/shared_memory/enabled", "false")  # see the module docstring
+    config.insert_json5("transport/link/tx/lease", json.dumps(int(LEASE_S * 1000)))  # see "Stalls" above
+    config.insert_json5(
+        "transport/link/tx/queue/congestion_control/block/wait_before_close", json.dumps(int(LEASE_S * 1e6))
+    )
     if mode == "router":
         config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     else:
@@ -125,17 +174,25 @@ def delivery_options(reliable: bool) -> dict:
 
 
 class Publisher:
-    """Publishes messages of one type on one key; stamps the per-publisher sequence number."""
+    """Publishes messages of one type on one key; stamps the per-publisher sequence number and
+    gives each sample its source (this publisher's zenoh id and the sequence number). With
+    `cache` (a recovery.MessageCache), keeps what it sent for restarted consumers."""
 
-    def __init__(self, session, key: str, reliable: bool):
+    def __init__(self, session, key: str, reliable: bool, cache: bool = False):
         self.key = key
         self.seq = 0
         self._publisher = session.declare_publisher(key, **delivery_options(reliable))
+        self._id = self._publisher.id
+        self._source_info = _zenoh().SourceInfo
+        self.session_id = f"{self._id.zid}/{self._id.eid}"  # what guards.sample_session reads back
+        self.cache = recovery.MessageCache(key, self.session_id) if cache else None
 
     def put(self, message: codecs.Message) -> bytes:
         message.header = replace(message.header, seq=self.seq)
         payload = codecs.encode(message)
-        self._publisher.put(payload)
+        if self.cache is not None:
+            self.cache.add(payload)
+        self._publisher.put(payload, source_info=self._source_info(self._id, self.seq))
         self.seq += 1
         return payload
 
@@ -154,24 +211,39 @@ class BusNode:
     subscriptions, the health counters, and the periodic health message."""
 
     def __init__(
-        self, name: str, endpoint: str = DEFAULT_ENDPOINT, inbox_size: int = 256, session=None, announce: bool = True
+        self,
+        name: str,
+        endpoint: str = DEFAULT_ENDPOINT,
+        inbox_size: int = 256,
+        session=None,
+        announce: bool = True,
+        recover: bool | None = None,
     ):
         """`announce=False`: the liveliness token is declared only by `announce()`, which a node
-        calls once it subscribed (and warmed up), so that whoever waits for it loses nothing."""
+        calls once it subscribed (and warmed up), so that whoever waits for it loses nothing.
+        `recover` (default: when the launcher restarted this node): subscriptions first fetch the
+        publishers' cached history (see the module docstring)."""
         self.name = name
         self.session = session if session is not None else open_client(endpoint)
         self.started = time.monotonic()
         self.restarts = int(os.environ.get(RESTARTS_ENV, "0"))
-        self.inbox: queue.Queue = queue.Queue(maxsize=inbox_size)
+        self.recover = self.restarts > 0 if recover is None else recover
+        self.inbox: queue.Queue = queue.Queue(maxsize=0 if self.recover else inbox_size)
         self.received: dict[str, int] = {}
         self.published: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
         self.gaps: dict[str, int] = {}
         self.publisher_resets: dict[str, int] = {}
         self.extra: dict[str, float] = {}
-        self._last_seq: dict[str, int] = {}
+        self.guard = guards.EdgeGuard()
+        self.warnings = guards.RateLimitedLog(log)
+        self._last_seq: dict[tuple, tuple[int, str]] = {}  # (key, session) -> (seq, header.source)
+        self._rejected_since: dict[tuple, int] = {}  # (key, session) -> rejected since its last accepted
         self._publishers: dict[str, Publisher] = {}
         self._subscribers = []
+        self._closing = False
+        self._cache_queryable: recovery.CacheQueryable | None = None
+        self.keys_seen: set[str] = set()  # every key a sample arrived on (in zenoh's thread, in arrival order)
         self._next_health = 0.0
         self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True)
         self._token = None
@@ -206,21 +278,39 @@ class BusNode:
     def publish(self, key: str, message: codecs.Message, reliable: bool = True) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publishers[key] = Publisher(self.session, key, reliable)
+            publisher = self._publishers[key] = Publisher(self.session, key, reliable, message.SCHEMA in CACHED_SCHEMAS)
+            if publisher.cache is not None:
+                if self._cache_queryable is None:
+                    self._cache_queryable = recovery.CacheQueryable(self.session, self.name)
+                self._cache_queryable.caches.append(publisher.cache)
         publisher.put(message)
         self.published[message.SCHEMA] = self.published.get(message.SCHEMA, 0) + 1
 
     # -- subscribing -----------------------------------------------------------------------
     def subscribe(self, key_expr: str, cls: type, reliable: bool = True) -> None:
         """Deliver messages matching `key_expr` to `receive`, decoded as `cls`. A reliable
-        subscription blocks zenoh's delivery while the inbox is full (back-pressure); a
-        best-effort one drops what does not fit."""
+        subscription blocks zenoh's delivery while the inbox is full (back-pressure; released
+        when the node closes); a best-effort one drops what does not fit. A payload over
+        `cls.MAX_BYTES` is not even copied: `receive` rejects it by its size."""
         inbox = self.inbox
+        limit = cls.MAX_BYTES
+        keys_seen = self.keys_seen
+        catch_up = recovery.CatchUp(inbox.put, _sequence_number) if self.recover else None
 
         def on_sample(sample) -> None:
-            item = (str(sample.key_expr), cls, sample.payload.to_bytes())
+            key, payload = str(sample.key_expr), sample.payload
+            size = len(payload)
+            keys_seen.add(key)
+            item = (key, cls, payload.to_bytes() if size <= limit else size, guards.sample_session(sample))
+            if catch_up is not None and catch_up.hold(item):
+                return
             if reliable:
-                inbox.put(item)
+                while not self._closing:
+                    try:
+                        inbox.put(item, timeout=0.5)
+                        return
+                    except queue.Full:
+                        continue
                 return
             try:
                 inbox.put_nowait(item)
@@ -233,38 +323,67 @@ class BusNode:
         # full inbox stalls the link, which is the back-pressure a BLOCK publisher waits on.
         handler = _zenoh().handlers.Callback(on_sample, indirect=False)
         self._subscribers.append(self.session.declare_subscriber(key_expr, handler))
+        if catch_up is not None:
+            cached, live = catch_up.run(self.session, key_expr, cls)
+            self.count("recovered_messages", cached)
+            log.info("caught up on %s: %d cached message(s), then %d live", key_expr, cached, live)
 
     def receive(self, timeout: float) -> Received | None:
         """Next valid message, or None after `timeout` seconds without one. Malformed payloads
-        are logged (one line), counted in health and skipped. Publishes health when due."""
+        and well-formed but wrong ones (pipeline/guards.py) are counted in health by reason,
+        logged (at most a line per reason per second) and skipped. Publishes health when due."""
         deadline = time.monotonic() + timeout
         while True:
             self.maybe_publish_health()
             try:
-                key, cls, payload = self.inbox.get(timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S)))
+                key, cls, payload, session = self.inbox.get(
+                    timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S))
+                )
             except queue.Empty:
                 if time.monotonic() >= deadline:
                     return None
                 continue
             try:
+                if isinstance(payload, int):
+                    raise codecs.MessageError(
+                        "too_large", f"payload of {payload} bytes, over the {cls.MAX_BYTES} of a {cls.SCHEMA}"
+                    )
                 message = codecs.decode(cls, payload)
+                self.guard.check(key, message, session)
             except codecs.MessageError as exc:
-                self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-                log.warning("rejected a message on %s: %s", key, exc)
+                self.reject(exc.reason, f"rejected a message on {key}: {exc}")
+                self._rejected_since[(key, session)] = self._rejected_since.get((key, session), 0) + 1
                 continue
             self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
-            self._check_sequence(key, message.header.seq)
+            self._check_sequence(key, session, message.header)
             return Received(key, message)
 
-    def _check_sequence(self, key: str, seq: int) -> None:
-        last = self._last_seq.get(key, -1)
-        if seq > last + 1:
-            self.gaps[key] = self.gaps.get(key, 0) + seq - last - 1
-            log.warning("gap on %s: %d message(s) missing before sequence number %d", key, seq - last - 1, seq)
+    def reject(self, reason: str, text: str) -> None:
+        """Count a rejected message (or request) by reason and log it (rate-limited)."""
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.warnings.warning(reason, "%s", text)
+
+    def _check_sequence(self, key: str, session, header: codecs.Header) -> None:
+        """Per publisher session on `key`: a jump is a gap (less the messages of that session we
+        rejected), a step back or a new session of the same producer is a publisher restart."""
+        seq, source = header.seq, header.source
+        last, last_source = self._last_seq.get((key, session), (-1, None))
+        skipped = self._rejected_since.pop((key, session), 0)
+        if last < 0 and session is not None:  # a new session: the producer's earlier one on this key?
+            earlier = [s for (k, other), (_, s) in self._last_seq.items() if k == key and other != session]
+            if source in earlier:
+                self.publisher_resets[key] = self.publisher_resets.get(key, 0) + 1
+                self.warnings.warning("restart", "publisher %s of %s restarted (a new session)", source, key)
+        missing = seq - last - 1 - skipped
+        if missing > 0:
+            self.gaps[key] = self.gaps.get(key, 0) + missing
+            self.warnings.warning(
+                "gap", "gap on %s: %d message(s) missing before sequence number %d", key, missing, seq
+            )
         elif seq <= last:
             self.publisher_resets[key] = self.publisher_resets.get(key, 0) + 1
-            log.warning("publisher of %s restarted (sequence number %d after %d)", key, seq, last)
-        self._last_seq[key] = seq
+            self.warnings.warning("restart", "publisher of %s restarted (sequence number %d after %d)", key, seq, last)
+        self._last_seq[(key, session)] = (seq, source)
 
     # -- liveliness ------------------------------------------------------------------------
     def alive_nodes(self) -> set[str]:
@@ -326,14 +445,27 @@ class BusNode:
             pass
 
     def close(self) -> None:
-        """Publish the final health message, flush, and leave the bus."""
+        """Publish the final health message, flush, and leave the bus (a subscription blocked on
+        the full inbox gives up, so the session's close never waits for a reader that is gone)."""
+        self._closing = True
         self._health.put(self.health_message("stopping"))
+        if self._cache_queryable is not None:
+            self._cache_queryable.close()
         self.flush()
         if self._token is not None:
             self._token.undeclare()
         for sub in self._subscribers:
             sub.undeclare()
         self.session.close()
+
+
+def _sequence_number(payload: bytes) -> int | None:
+    """header.seq of a payload (None if unreadable): how recovery tells cached from live copies."""
+    try:
+        seq = codecs.unpack(payload).get("header", {}).get("seq")
+    except (codecs.MessageError, AttributeError):
+        return None
+    return seq if isinstance(seq, int) else None
 
 
 def setup_node_logging() -> None:
@@ -397,6 +529,7 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
     config = settings.from_namespace(config_cls, parser.parse_args(argv))
     setup_node_logging()
     signal.signal(signal.SIGTERM, _stop_requested)
+    _watch_launcher()
     try:
         return int(run(config) or 0)
     except InputError as exc:
@@ -423,13 +556,58 @@ def run_node_module(module: str) -> None:
         setup_node_logging()
         interrupted = isinstance(exc, KeyboardInterrupt)
         log.info("%s while starting", "interrupted (SIGINT)" if interrupted else "stopped (SIGTERM)")
-        sys.exit(130 if interrupted else 0)
-    sys.exit(main())
+        _exit(130 if interrupted else 0)
+    _exit(main())
+
+
+def _exit(code: int) -> None:
+    """End the process now: the node has left the bus (run_node's `finally`), so nothing is left
+    for the interpreter's finalisation, which could otherwise wait for ever on a zenoh thread
+    blocked in a Python callback (the tracker that outlived a SIGKILLed launcher)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 class StopRequested(Exception):
     """SIGTERM: leave the bus cleanly (the node's `finally` closes its session) and exit 0."""
 
 
+_stop_signalled = threading.Event()
+
+
 def _stop_requested(signum, frame) -> None:
+    """SIGTERM: raise StopRequested in the main thread, once (a second signal must not break the
+    clean-up the first one started), with a hard exit as the backstop."""
+    if _stop_signalled.is_set():
+        return
+    _stop_signalled.set()
+    _exit_after(STOP_GRACE_S, 143)
     raise StopRequested()
+
+
+def _exit_after(seconds: float, code: int) -> None:
+    """A backstop: end the process hard after `seconds`, whatever the main thread is stuck in."""
+    timer = threading.Timer(
+        seconds, lambda: (log.error("still running %.0f s after stopping: exiting", seconds), _exit(code))
+    )
+    timer.daemon = True
+    timer.start()
+
+
+def _watch_launcher() -> None:
+    """Under the launcher (MOT3D_LAUNCHER_PID set): stop when it is gone. The kernel sends SIGTERM
+    when it dies (PR_SET_PDEATHSIG, pipeline/launcher.py); this thread also sees it when that
+    signal was lost (the launcher's thread that started us ended, a PID namespace) by polling
+    the parent pid, and then stops the node the same way."""
+    launcher = os.environ.get(LAUNCHER_PID_ENV)
+    if not launcher or not launcher.isdigit():
+        return
+
+    def watch() -> None:
+        while os.getppid() == int(launcher):
+            time.sleep(0.5)
+        log.warning("launcher (pid %s) gone: stopping", launcher)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="launcher-watch", daemon=True).start()

@@ -31,7 +31,8 @@ DTYPES = {
     "uint8": np.dtype("u1"),
 }
 
-# reasons a payload is rejected (the keys of a health message's `rejected` counters)
+# reasons a payload is rejected (the keys of a health message's `rejected` counters): malformed
+# (the codec's own checks) ...
 REJECT_REASONS = (
     "not_msgpack",
     "wrong_schema",
@@ -41,6 +42,16 @@ REJECT_REASONS = (
     "bad_type",
     "non_finite",
     "bad_shape",
+    # ... or well-formed but wrong (pipeline/guards.py, the checks every node makes at its edge)
+    "too_large",  # over the message type's MAX_BYTES, refused before unpacking
+    "key_mismatch",  # header.stream or header.source disagree with the key
+    "bad_size",  # a box size (l, w, h) not positive or absurd
+    "unknown_class",  # a class that is not a KITTI object type
+    "unknown_stream",  # a stream its producer did not announce
+    "frame_out_of_range",  # beyond the announced frames of the stream, or far beyond those seen
+    "duplicate",  # a (stream, frame) its publisher already sent
+    "end_mismatch",  # an end (or start) of stream that disagrees with the announcement or what was received
+    "unknown_source",  # a control request for a detection source that published nothing
 )
 
 
@@ -225,6 +236,8 @@ class Message:
     VERSION: ClassVar[int] = 1  # written by this codec
     READS_VERSIONS: ClassVar[tuple] = ()  # older versions still decoded (each only lacks optional fields of VERSION)
     FRAME_ID: ClassVar[str | None] = None  # fixed coordinate frame, if the schema fixes one
+    MAX_BYTES: ClassVar[int] = 1 << 20  # larger payloads are refused before unpacking ("too_large")
+    PER_FRAME: ClassVar[bool] = False  # about one frame of a stream (header.frame >= 0)
     FIELDS: ClassVar[dict]
     header: Header
 
@@ -233,6 +246,8 @@ class Message:
 class Detections(Message):
     SCHEMA: ClassVar[str] = "mot3d.detections"
     FRAME_ID: ClassVar[str] = "ego"
+    MAX_BYTES: ClassVar[int] = 8 << 20  # ~80,000 boxes
+    PER_FRAME: ClassVar[bool] = True
     header: Header
     boxes: np.ndarray = wire(Array("float64", ("N", 7)))
     scores: np.ndarray = wire(Array("float64", ("N",)))
@@ -245,6 +260,8 @@ class Detections(Message):
 class Tracks(Message):
     SCHEMA: ClassVar[str] = "mot3d.tracks"
     FRAME_ID: ClassVar[str] = "ego"
+    MAX_BYTES: ClassVar[int] = 8 << 20
+    PER_FRAME: ClassVar[bool] = True
     header: Header
     ids: np.ndarray = wire(Array("int64", ("N",)))
     boxes: np.ndarray = wire(Array("float64", ("N", 7)))
@@ -261,6 +278,8 @@ class Tracks(Message):
 class GroundTruth(Message):
     SCHEMA: ClassVar[str] = "mot3d.groundtruth"
     FRAME_ID: ClassVar[str] = "ego"
+    MAX_BYTES: ClassVar[int] = 8 << 20
+    PER_FRAME: ClassVar[bool] = True
     header: Header
     ids: np.ndarray = wire(Array("int64", ("N",)))
     boxes: np.ndarray = wire(Array("float64", ("N", 7)))
@@ -276,6 +295,8 @@ class GroundTruth(Message):
 class EgoPose(Message):
     SCHEMA: ClassVar[str] = "mot3d.ego_pose"
     FRAME_ID: ClassVar[str] = "world"
+    MAX_BYTES: ClassVar[int] = 64 << 10
+    PER_FRAME: ClassVar[bool] = True
     header: Header
     matrix: np.ndarray = wire(Array("float64", (4, 4)))
     valid: bool = wire(Value((bool,)), default=True)
@@ -288,6 +309,8 @@ class PointCloud(Message):
     SCHEMA: ClassVar[str] = "mot3d.point_cloud"
     VERSION: ClassVar[int] = 2  # v2 added `ego_from_sensor`
     READS_VERSIONS: ClassVar[tuple] = (1,)
+    MAX_BYTES: ClassVar[int] = 64 << 20  # a 128-beam scan is ~5 MB
+    PER_FRAME: ClassVar[bool] = True
     header: Header
     points: np.ndarray = wire(Array("float32", ("N", 4)))
     time: np.ndarray | None = wire(Array("float32", ("N",), optional=True))
@@ -300,6 +323,7 @@ class PointCloud(Message):
 class Metrics(Message):
     SCHEMA: ClassVar[str] = "mot3d.metrics"
     FRAME_ID: ClassVar[str] = "none"
+    MAX_BYTES: ClassVar[int] = 4 << 20
     header: Header
     final: bool = wire(Value((bool,)))
     iou: str = wire(Value((str,)))
@@ -337,6 +361,18 @@ class EndOfStream(Message):
 
 
 @message
+class StreamStart(Message):
+    """Announces a stream before its first frame: how many frames it will have and every stream
+    of the producer's run (the same list its ends of stream will carry)."""
+
+    SCHEMA: ClassVar[str] = "mot3d.stream_start"
+    FRAME_ID: ClassVar[str] = "none"
+    header: Header
+    frames: int = wire(Value((int,)))
+    streams: list = wire(Value((list,)))
+
+
+@message
 class SourceSwitch(Message):
     """From header.frame on, header.stream is tracked with `detector` (before: `previous`)."""
 
@@ -349,7 +385,18 @@ class SourceSwitch(Message):
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.SCHEMA: cls
-    for cls in (Detections, Tracks, GroundTruth, EgoPose, PointCloud, Metrics, Health, EndOfStream, SourceSwitch)
+    for cls in (
+        Detections,
+        Tracks,
+        GroundTruth,
+        EgoPose,
+        PointCloud,
+        Metrics,
+        Health,
+        EndOfStream,
+        StreamStart,
+        SourceSwitch,
+    )
 }
 
 

@@ -5,6 +5,7 @@ Launch file (YAML):
     endpoint: tcp/127.0.0.1:7447   # hub endpoint; "auto" = a free port on 127.0.0.1
     log_dir: runs/logs             # optional: also write each node's output to <log_dir>/<name>.log
     shutdown_timeout_s: 5          # after Ctrl-C / a failure: seconds before children are killed
+    stall_timeout_s: 120           # no node made progress for this long: stop everything, exit code 1
     nodes:
       - name: tracker              # unique; the node's name on the bus (--name)
         node: tracker              # runs `python -m nodes.<node>`; a path ending in .py (relative to the
@@ -13,9 +14,16 @@ Launch file (YAML):
         args: {categories: "Car,Pedestrian,Cyclist", mode: default}   # -> --categories ... --mode ...
 
 The hub (a Zenoh router session) lives in the launcher process; nodes connect to it as clients.
-Each node's output lines are printed prefixed with its name. The launch ends when every node
-has exited by itself (nodes stop at the end of their streams), on Ctrl-C, or when a node failed
-more often than it may be restarted; the exit code is non-zero in the last two cases.
+The launcher also runs the hub's state store (pipeline/state_store.py: the snapshots restarted
+nodes resume from). Each node's output lines are printed prefixed with its name. The launch ends
+when every node has exited by itself (nodes stop at the end of their streams), on Ctrl-C or
+SIGTERM (exit code 130 / 143), when a node failed more often than it may be restarted, or when no
+node made progress (no message received or published, per their health messages) for
+`stall_timeout_s` (exit code 1 in the last two cases, with a report of each node's state).
+
+Children never outlive the launcher: each gets SIGTERM from the kernel when the launcher dies
+(PR_SET_PDEATHSIG, even on SIGKILL), also watches its parent pid (MOT3D_LAUNCHER_PID), and ends
+hard if it has not exited STOP_GRACE_S after being told to stop (pipeline/bus.py).
 """
 
 from __future__ import annotations
@@ -31,7 +39,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from pipeline import bus
+from pipeline import bus, codecs
 from pipeline import config as settings
 from pipeline.errors import InputError
 
@@ -58,6 +66,7 @@ class LaunchConfig:
     endpoint: str = bus.DEFAULT_ENDPOINT
     log_dir: str | None = None
     shutdown_timeout_s: float = 5.0
+    stall_timeout_s: float = 120.0
 
     def to_dict(self) -> dict:
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "nodes"}
@@ -134,6 +143,7 @@ def parse_launch_config(
         endpoint=str(raw.get("endpoint", bus.DEFAULT_ENDPOINT)),
         log_dir=raw.get("log_dir"),
         shutdown_timeout_s=float(raw.get("shutdown_timeout_s", 5.0)),
+        stall_timeout_s=float(raw.get("stall_timeout_s", 120.0)),
     )
 
 
@@ -164,6 +174,77 @@ def _die_with_parent() -> None:
     ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM, raised in the main thread by `handle_stop_signals`."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def handle_stop_signals() -> None:
+    """SIGINT and SIGTERM (what `timeout` and container stops send) both stop a launch the same
+    way: the first raises Interrupted in the main thread; later ones are ignored, so that the
+    shutdown and the report the first one started can finish."""
+    fired = threading.Event()
+
+    def on_signal(signum, frame) -> None:
+        if fired.is_set():
+            return
+        fired.set()
+        raise Interrupted(signum)
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, on_signal)
+
+
+def exit_code_of(interrupt: KeyboardInterrupt) -> int:
+    """130 for Ctrl-C, 128 + the signal number for the others (143 for SIGTERM)."""
+    return 128 + getattr(interrupt, "signum", signal.SIGINT)
+
+
+class ProgressWatch:
+    """Follows the nodes' health messages on the hub: when did any node last make progress (a
+    message received or published; running metrics and health messages do not count)?"""
+
+    def __init__(self, session):
+        import zenoh
+
+        self._lock = threading.Lock()
+        self.last_progress = time.monotonic()
+        self.health: dict[str, tuple[float, Any]] = {}  # node -> (when, its last health message)
+        self._totals: dict[str, int] = {}
+        self._subscriber = session.declare_subscriber(
+            f"{bus.HEALTH_PREFIX}/*", zenoh.handlers.Callback(self._on_health, indirect=False)
+        )
+
+    def progressed(self) -> None:
+        with self._lock:
+            self.last_progress = time.monotonic()
+
+    def _on_health(self, sample) -> None:
+        try:
+            health = codecs.decode(codecs.Health, sample.payload.to_bytes())
+        except codecs.MessageError:
+            return
+        total = sum(health.received.values()) + sum(
+            n for schema, n in health.published.items() if schema != codecs.Metrics.SCHEMA
+        )
+        now = time.monotonic()
+        with self._lock:
+            self.health[health.node] = (now, health)
+            if self._totals.get(health.node) != total:
+                self._totals[health.node] = total
+                self.last_progress = now
+
+    def idle_s(self) -> float:
+        with self._lock:
+            return time.monotonic() - self.last_progress
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+
 @dataclass
 class ChildState:
     spec: NodeSpec
@@ -186,10 +267,18 @@ class Launcher:
         self._print_lock = threading.Lock()
         self._stopping = False
         self.on_start = None  # called in a thread once every child was started
+        self.interrupted: str | None = None  # SIGINT / SIGTERM, when that ended the launch
+        self.stalled: str | None = None  # the report, when no progress ended the launch
+        self.failed: str | None = None  # the node that failed more often than it may be restarted
+        self._progress: ProgressWatch | None = None
 
     # -- children --------------------------------------------------------------------------
     def _start(self, child: ChildState) -> None:
-        env = dict(os.environ, PYTHONUNBUFFERED="1", **{bus.RESTARTS_ENV: str(child.restarts)})
+        env = dict(
+            os.environ,
+            PYTHONUNBUFFERED="1",
+            **{bus.RESTARTS_ENV: str(child.restarts), bus.LAUNCHER_PID_ENV: str(os.getpid())},
+        )
         child.process = subprocess.Popen(
             child.spec.command(self.endpoint),
             stdout=subprocess.PIPE,
@@ -204,6 +293,8 @@ class Launcher:
         pump = threading.Thread(target=self._pump, args=(child.spec.name, child.process.stdout), daemon=True)
         pump.start()
         self._pumps.append(pump)
+        if self._progress is not None:
+            self._progress.progressed()
         self._event(
             f"started {child.spec.name} (pid {child.process.pid}{f', restart {child.restarts}' if child.restarts else ''})"
         )
@@ -231,22 +322,29 @@ class Launcher:
     # -- running ---------------------------------------------------------------------------
     def run(self) -> int:
         """Start everything and supervise until the end; return the exit code."""
+        from pipeline.state_store import StateStore
+
         own_hub = self.hub is None
         if own_hub:
             self.hub = bus.open_hub(self.endpoint)
         self._event(f"hub listening on {self.endpoint}")
+        store = StateStore(self.hub)
+        self._progress = ProgressWatch(self.hub)
         try:
             for child in self.children.values():
                 self._start(child)
             if self.on_start is not None:
                 threading.Thread(target=self.on_start, daemon=True).start()
             return self._supervise()
-        except KeyboardInterrupt:
-            self._event("interrupted: shutting down")
+        except KeyboardInterrupt as exc:
+            self.interrupted = signal.Signals(getattr(exc, "signum", signal.SIGINT)).name
+            self._event(f"interrupted ({self.interrupted}): shutting down")
             self.shutdown()
-            return 130
+            return exit_code_of(exc)
         finally:
             self.shutdown()
+            self._progress.close()
+            store.close()
             if own_hub:
                 self.hub.close()
             for pump in self._pumps:
@@ -276,14 +374,32 @@ class Launcher:
                     running += 1
                 else:
                     child.failed = True
+                    self.failed = child.spec.name
                     self._event(
                         f"{child.spec.name} failed with code {code} (restarted {child.restarts} time(s)): shutting down"
                     )
                     self.shutdown()
                     return 1
+                self._progress.progressed()
             if running == 0:
                 return 0
+            if self._progress.idle_s() > self.config.stall_timeout_s:
+                self.stalled = self.stall_report()
+                self._event(self.stalled + ": shutting down")
+                self.shutdown()
+                return 1
             time.sleep(0.05)
+
+    def stall_report(self) -> str:
+        """What each running node was doing when the launch stalled."""
+        parts = []
+        for name, child in self.children.items():
+            if child.process is None or child.process.poll() is not None:
+                continue
+            seen = self._progress.health.get(name)
+            last = f"last health {time.monotonic() - seen[0]:.0f} s ago" if seen else "no health message yet"
+            parts.append(f"{name} (pid {child.process.pid}, {_process_state(child.process.pid)}, {last})")
+        return f"no node made progress for {self.config.stall_timeout_s:.0f} s: " + "; ".join(parts)
 
     def shutdown(self) -> None:
         """Ctrl-C to every running child (its session closes cleanly), then kill after the timeout."""
@@ -303,6 +419,27 @@ class Launcher:
                 self._event(f"{child.spec.name} did not stop within {self.config.shutdown_timeout_s:.0f} s: killed")
             child.exit_code = child.process.returncode
 
+    def pids(self) -> dict[str, int]:
+        """The pid of every node process started, by node (the last one of a restarted node)."""
+        return {name: c.process.pid for name, c in self.children.items() if c.process is not None}
+
     def pid(self, name: str) -> int | None:
         process = self.children[name].process
         return None if process is None else process.pid
+
+
+def _process_state(pid: int) -> str:
+    """The kernel's state of a process (running, sleeping, stopped, ...), from /proc."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"
+    return {
+        "R": "running",
+        "S": "sleeping",
+        "D": "in uninterruptible I/O",
+        "T": "stopped",
+        "t": "stopped",
+        "Z": "exited",
+    }.get(state, state)

@@ -24,11 +24,10 @@ def hub():
 
 
 def detections(node: bus.BusNode, stream: str, frame: int, n: int = 2) -> codecs.Detections:
+    boxes = np.full((n, 7), float(frame))
+    boxes[:, 3:6] = 1.0  # sizes: the edge checks reject boxes of size 0
     return codecs.Detections(
-        node.header(codecs.Detections, stream, frame),
-        boxes=np.full((n, 7), float(frame)),
-        scores=np.ones(n),
-        classes=["Car"] * n,
+        node.header(codecs.Detections, stream, frame), boxes=boxes, scores=np.ones(n), classes=["Car"] * n
     )
 
 
@@ -53,7 +52,7 @@ def test_typed_messages_arrive_in_order_with_sequence_numbers(hub):
     assert [r.message.header.frame for r in got] == list(range(50))
     assert [r.message.header.seq for r in got] == list(range(50))
     assert {r.key for r in got} == {"mot/0000/detections/pointrcnn"}
-    np.testing.assert_array_equal(got[7].message.boxes, np.full((2, 7), 7.0))
+    np.testing.assert_array_equal(got[7].message.boxes[:, :3], np.full((2, 3), 7.0))
     assert consumer.gaps == {} and consumer.received == {"mot3d.detections": 50}
     producer.close()
     consumer.close()

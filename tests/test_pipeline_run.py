@@ -153,7 +153,10 @@ def test_mid_stream_metrics_equal_offline_evaluation_of_the_frames_seen(kitti_ro
     assert metrics[-1].classes == offline_metrics(kitti_root, results)
 
 
-def test_killed_tracker_is_restarted_and_the_gap_shows(kitti_root, offline_tracks, tmp_path):
+def test_killed_tracker_is_restarted_and_resumes_as_if_it_never_stopped(kitti_root, offline_tracks, tmp_path):
+    """Its snapshot (mot/@state/tracker/<stream>) and the replay's cached detections let the
+    restarted tracker continue: the same tracks, the same metrics as without the kill."""
+
     def kill_tracker_mid_stream(launcher, collector):
         while len(collector.received["tracks"]) < 60:
             time.sleep(0.01)
@@ -167,23 +170,14 @@ def test_killed_tracker_is_restarted_and_the_gap_shows(kitti_root, offline_track
 
     final = result.collector.metrics()[-1]
     assert final.final and final.frames_evaluated == FRAMES
-    missing = sum(final.frames_without_tracks.values())
-    assert missing > 0  # frames published while no tracker was running
-    tracks = result.collector.tracks()
-    assert len(tracks) + missing == sum(FRAMES.values())
-
-    health = result.collector.final_health()
-    (restarted,) = health["tracker"]  # the killed process never said goodbye
-    assert restarted.restarts == 1
-    # it saw the detections' sequence numbers jump, or the end of a stream it had not seen
-    assert sum(restarted.gaps.values()) + restarted.extra.get("frames_missed", 0) > 0, restarted
-    (evaluator,) = health["evaluator"]
-    assert evaluator.extra["frames_without_tracks"] == missing
-
-    # what was streamed is still exactly what the offline evaluation says of the tracks received
+    assert final.frames_without_tracks == {"0000": 0, "0002": 0}
+    (restarted,) = result.collector.final_health()["tracker"]  # the killed process never said goodbye
+    assert restarted.restarts == 1 and restarted.extra["streams_restored"] >= 1
+    assert "frames_missed" not in restarted.extra
     result.collector.write(tmp_path, SEQS)
-    assert final.classes == offline_metrics(kitti_root, tmp_path / "data_0")
-    assert final.classes != offline_metrics(kitti_root, offline_tracks)
+    for seq in SEQS:
+        assert (tmp_path / "data_0" / f"{seq}.txt").read_text() == (offline_tracks / f"{seq}.txt").read_text()
+    assert final.classes == offline_metrics(kitti_root, offline_tracks)
 
 
 # each malformed case, as a change of a valid message's msgpack map (None: not msgpack at all)

@@ -25,6 +25,7 @@ def test_every_message_type_has_a_valid_schema_and_a_golden_example():
         "metrics",
         "point_cloud",
         "source_switch",
+        "stream_start",
         "tracks",
     ]
     for path in codecs.SCHEMA_DIR.glob("*.schema.json"):

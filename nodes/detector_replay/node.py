@@ -6,7 +6,9 @@ LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point tim
 calibration's ego <- velodyne extrinsic), and the detections of every
 requested category (mot/<s>/detections/<detector>). After a sequence's last frame it publishes
 its end (mot/<s>/eos/<node name>). Before the first frame it waits for the nodes named in
---wait-for, so nothing is published before they listen. With --rate 0 it goes as fast as the
+--wait-for, so nothing is published before they listen, and then announces every sequence
+(mot/<s>/start/<node name>: its frame count and the run's list of streams), so consumers reject
+frames beyond a stream's end, streams that are not part of the run, and false ends. With --rate 0 it goes as fast as the
 slowest reliable subscriber lets it.
 """
 
@@ -111,7 +113,16 @@ class Replay(bus.NodeLogic):
             self.node.wait_for(self.wait_for, self.config.wait_timeout)
             log.info("nodes up: %s", ", ".join(self.wait_for))
 
+    def announce_streams(self) -> None:
+        for frames in self.sequences:
+            start = codecs.StreamStart(
+                self.node.header(codecs.StreamStart, frames.seq, -1), frames=frames.n_frames, streams=self.streams
+            )
+            self.node.publish(bus.start_key(frames.seq, self.node.name), start)
+
     def tick(self) -> None:
+        if self.published == 0:
+            self.announce_streams()
         if self.published < len(self.sequences):
             self.publish_sequence(self.sequences[self.published], self.streams)
             self.published += 1

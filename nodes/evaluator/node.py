@@ -2,14 +2,19 @@
 
 Subscribes to mot/*/groundtruth (from the replay), mot/*/tracks and the tracker's end of
 stream (mot/*/eos/<tracks_from>), plus the replay's end of stream (mot/*/eos/<eos_from>) as a
-fallback. Frame f of a stream is evaluated once its ground truth is in and either its tracks
-arrived or the tracker has moved past it (a later frame's tracks or its end of stream arrived):
-frames the tracker never answered are evaluated without tracks and counted in
-`frames_without_tracks`. A frame whose ground truth never arrives (a later frame's did, or the
+fallback, and the streams' announcements (mot/*/start/*: only announced streams are evaluated).
+Frame f of a stream is evaluated once its ground truth is in and either its tracks arrived or
+the tracker has moved past it (a later frame's tracks or its end of stream arrived). After the
+replay's end, the evaluator waits for the tracker as long as it is on the bus (its liveliness
+token: a slow, stopped or restarting tracker still delivers), and gives up on its missing tracks
+only when it has been gone for --end-timeout s or silent for --wait-timeout s; those frames are
+evaluated without tracks, counted in `frames_without_tracks`, and the time-out in the health
+extra `end_timeouts`. A frame whose ground truth never arrives (a later frame's did, or the
 replay ended the stream) cannot be evaluated: it is skipped with a warning and counted in health
-(`frames_without_groundtruth`); `frames_evaluated` stays the prefix of frames passed. Running
-metrics go to mot/@metrics/<name> every --period seconds, the final ones (final=true) once every
-stream has ended; then the node exits.
+(`frames_without_groundtruth`) and it is not in `frames_evaluated` (frames actually evaluated).
+Running metrics go to mot/@metrics/<name> every --period seconds, the final ones (final=true)
+once every stream has ended; then the node exits. Restarted, it evaluates everything again from
+the publishers' caches (pipeline/bus.py, recovery).
 
 Per detection source: the tracker announces the source of each stream's tracks
 (mot/<stream>/source/<tracks_from>, pipeline/control.py). Once a second source appears, the
@@ -38,6 +43,7 @@ from nodes.evaluator.settings import EvaluatorNodeConfig
 from pipeline import bus, codecs, control
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
+from pipeline.liveliness import LivelinessWatch
 
 log = logging.getLogger("mot3d.evaluator")
 
@@ -51,6 +57,7 @@ class EvaluatedStream:
     groundtruth: dict[int, codecs.GroundTruth] = field(default_factory=dict)  # by frame
     groundtruth_up_to: int = -1  # newest frame with ground truth (it arrives in frame order)
     without_groundtruth: int = 0
+    evaluated: int = 0  # frames given to the engine
     tracks: dict[int, codecs.Tracks] = field(default_factory=dict)  # by frame
     tracked_up_to: int = -1  # newest frame with tracks (frames before it without tracks never get any)
     frames: int | None = None  # from an end of stream
@@ -106,6 +113,7 @@ class EvaluatorNode(bus.NodeLogic):
         self.engine = IncrementalEvaluator(self.eval_config, [c.lower() for c in parse_categories(config.categories)])
         self.streams: dict[str, EvaluatedStream] = {}
         self.expected_streams: list[str] | None = None
+        self.announced: list[str] = []  # the announced streams, in order: evaluated one after the other
         self.finished = False
         self._next_metrics = time.monotonic() + config.period
         self.first_source: str | None = None  # while every evaluated frame came from one source
@@ -113,8 +121,13 @@ class EvaluatorNode(bus.NodeLogic):
         self.source_frames: dict[str, dict[str, int]] = {}  # source -> stream -> frames evaluated
         self.source_without_tracks: dict[str, dict[str, int]] = {}
         self.receive_timeout = min(config.period, 0.25)
+        self.tracker: LivelinessWatch | None = None
+        self.tracker_heard = time.monotonic()  # when the tracker's last message arrived
+        self.end_timeouts: dict[str, str] = {}  # stream -> why its missing tracks were given up
 
     def subscribe(self) -> None:
+        self.tracker = LivelinessWatch(self.node.session, [self.config.tracks_from])
+        self.node.subscribe("mot/*/start/*", codecs.StreamStart)
         self.node.subscribe("mot/*/groundtruth", codecs.GroundTruth)
         self.node.subscribe("mot/*/tracks", codecs.Tracks)
         self.node.subscribe(f"mot/*/eos/{self.config.tracks_from}", codecs.EndOfStream)
@@ -128,6 +141,11 @@ class EvaluatorNode(bus.NodeLogic):
 
     def handle(self, received: bus.Received) -> None:
         message = received.message
+        if isinstance(message, codecs.StreamStart):
+            self.expected_streams = self.announced = list(message.streams)
+            return
+        if message.header.source == self.config.tracks_from:
+            self.tracker_heard = time.monotonic()
         state = self.stream(message.header.stream)
         frame = message.header.frame
         if isinstance(message, codecs.GroundTruth):
@@ -147,7 +165,23 @@ class EvaluatorNode(bus.NodeLogic):
                 state.tracker_ended = True
             elif state.replay_ended_at is None:
                 state.replay_ended_at = time.monotonic()
-        self.advance(state)
+        self.advance_all()
+
+    def advance_all(self) -> None:
+        """Evaluate what is decided: announced streams one after the other, in their announced
+        order (the order of the offline evaluation, so that its sums are added up in the same
+        order however the tracks of two streams interleave, e.g. after a tracker restart), then
+        any stream not announced."""
+        for name in self.announced:
+            state = self.streams.get(name)
+            if state is None:
+                break
+            self.advance(state)
+            if not state.done:
+                break
+        for state in self.streams.values():
+            if state.name not in self.announced:
+                self.advance(state)
 
     def advance(self, state: EvaluatedStream) -> None:
         """Evaluate the frames of `state` that are decided, in order."""
@@ -173,6 +207,7 @@ class EvaluatorNode(bus.NodeLogic):
             self.add_to_source(state, f, gt_objects, track_objects, tracks is None)
             self.engine.add_frame(state.name, f, gt_objects, track_objects)
             state.next_frame = f + 1
+            state.evaluated += 1
 
     def skip_without_groundtruth(self, state: EvaluatedStream, frame: int) -> None:
         state.tracks.pop(frame, None)
@@ -207,9 +242,29 @@ class EvaluatorNode(bus.NodeLogic):
         missing[state.name] = missing.get(state.name, 0) + int(without_tracks)
 
     def tracker_is_past(self, state: EvaluatedStream, frame: int) -> bool:
+        """Will the tracker's tracks of `frame` never come? Yes once it moved past the frame or
+        ended the stream; after the replay's end also when it left the bus --end-timeout s ago or
+        said nothing for --wait-timeout s (recorded as the stream's end time-out)."""
         if state.tracked_up_to > frame or state.tracker_ended:
             return True
-        return state.replay_ended_at is not None and time.monotonic() - state.replay_ended_at > self.config.end_timeout
+        if state.replay_ended_at is None:
+            return False
+        now = time.monotonic()
+        gone = self.tracker.gone_for(self.config.tracks_from)
+        silent = now - max(self.tracker_heard, state.replay_ended_at)
+        if gone > self.config.end_timeout:
+            reason = f"tracker {self.config.tracks_from} gone from the bus for {gone:.0f} s"
+        elif silent > self.config.wait_timeout:
+            reason = f"tracker {self.config.tracks_from} silent for {silent:.0f} s"
+        else:
+            return False
+        if state.name not in self.end_timeouts:
+            self.end_timeouts[state.name] = reason
+            self.node.count("end_timeouts")
+            log.warning(
+                "stream %s: %s after the end of the replay; its missing tracks are given up", state.name, reason
+            )
+        return True
 
     def done(self) -> bool:
         return self.expected_streams is not None and all(
@@ -218,13 +273,13 @@ class EvaluatorNode(bus.NodeLogic):
 
     def tick(self) -> None:
         """Periodic work: time-outs of streams whose tracker never ended, and running metrics."""
-        for state in self.streams.values():
-            if state.replay_ended_at is not None and not state.done:
-                self.advance(state)
+        if any(s.replay_ended_at is not None and not s.done for s in self.streams.values()):
+            self.advance_all()
         if time.monotonic() >= self._next_metrics:
             self.publish_metrics(final=False)
 
     def finish(self) -> None:
+        self.tracker.close()
         self.publish_metrics(final=True)
         log.info(
             "final metrics published: %d stream(s), %d frames, %d without tracks",
@@ -240,7 +295,7 @@ class EvaluatorNode(bus.NodeLogic):
             final=final,
             iou=self.eval_config.iou,
             threshold=self.eval_config.min_overlap,
-            frames_evaluated={s.name: s.next_frame for s in self.streams.values()},
+            frames_evaluated={s.name: s.evaluated for s in self.streams.values()},
             frames_without_tracks={s.name: s.without_tracks for s in self.streams.values()},
             classes=json_ready(evaluation),
         )

@@ -17,7 +17,13 @@ class EvaluatorNodeConfig(NodeSettings):
     period: float = setting(1.0, "seconds between running metrics messages")
     tracks_from: str = setting("tracker", "node publishing the tracks and their end of stream")
     eos_from: str = setting("detector_replay", "node publishing the ground truth and its end of stream")
-    end_timeout: float = setting(5.0, "seconds to wait for the tracker's end of stream after the replay's")
+    end_timeout: float = setting(
+        30.0,
+        "after the replay's end of a stream: seconds the tracker may be gone from the bus before its tracks are given up",
+    )
+    wait_timeout: float = setting(
+        120.0, "after the replay's end of a stream: seconds the tracker may stay silent (though alive) before that"
+    )
     inbox: int = setting(4096, "messages buffered before zenoh delivery (and so the publishers) wait for us")
 
 

@@ -180,6 +180,26 @@ class Tracker:
             e["age"],
         )
 
+    # -- state -----------------------------------------------------------------------------
+    def state(self) -> dict:
+        """Everything `update` depends on besides the config and the ids, as plain values and
+        arrays (the tracker node's snapshots, nodes/tracker/snapshot.py)."""
+        return {
+            "frame_count": self.frame_count,
+            "tracks": self.tracks,
+            "P": self.P,
+            "last_pose": self._last_pose,
+            "body_from_ego": self.body_from_ego,
+        }
+
+    def restore(self, state: dict) -> None:
+        """Continue from a `state()`: the next `update` gives what it would have given then."""
+        self.frame_count = int(state["frame_count"])
+        self.tracks = np.asarray(state["tracks"], dtype=self.tracks.dtype).copy()
+        self.P = np.asarray(state["P"], dtype=float).reshape(len(self.tracks), STATE_DIM, STATE_DIM).copy()
+        self._last_pose = None if state["last_pose"] is None else np.asarray(state["last_pose"], float).copy()
+        self.body_from_ego = np.asarray(state["body_from_ego"], float).copy()
+
     # -- per frame -------------------------------------------------------------------------
     def update(self, detections: FrameDetections, ego_pose: np.ndarray | None = None) -> TrackSet:
         """Advance one frame with this frame's detections; return the tracks to output."""
@@ -379,6 +399,20 @@ def _greedy(aff: np.ndarray) -> np.ndarray:
     return np.array(pairs, np.int64).reshape(-1, 2)
 
 
+class IdCounter:
+    """The track ids of a stream, shared by its categories: `next_id` is the next one handed out."""
+
+    def __init__(self, first_id: int = 1):
+        self.next_id = first_id
+
+    def __iter__(self) -> IdCounter:
+        return self
+
+    def __next__(self) -> int:
+        self.next_id += 1
+        return self.next_id - 1
+
+
 class StreamTracker:
     """One `Tracker` per category of one stream, with track ids unique across the categories
     (one shared counter, as in AB3DMOT's result files)."""
@@ -390,8 +424,8 @@ class StreamTracker:
         reference_body_from_ego: np.ndarray | None = None,
         first_id: int = 1,
     ):
-        ids = itertools.count(first_id)
-        self.trackers = {c.category: Tracker(c, ids, extra_dim, reference_body_from_ego) for c in configs}
+        self.ids = IdCounter(first_id)
+        self.trackers = {c.category: Tracker(c, self.ids, extra_dim, reference_body_from_ego) for c in configs}
 
     def update(self, detections: dict[str, FrameDetections], ego_pose: np.ndarray | None = None) -> dict[str, TrackSet]:
         """Advance every category one frame (categories without detections get none)."""

@@ -8,10 +8,20 @@ each frame's tracks of every category on mot/<stream>/tracks (categories in the 
 order, as `mot3d track` writes them). The source can be switched while running, with a query on
 mot/@control/<name> (pipeline/control.py): the switch takes effect at the next frame, announced
 by a mot3d.source_switch message on mot/<stream>/source/<name> (also sent at each stream's first
-frame). The last frames of the other sources are kept so the switch needs no extra frame. When the
-upstream node (--eos-from) ends a stream, it forwards the end on mot/<stream>/eos/<name>; it
-exits once every stream the upstream announced has ended. A restarted tracker (the launcher
-sets MOT3D_RESTARTS) starts its ids at 1 + restarts * 1,000,000 so ids stay unique per stream.
+frame). The last frames of the other sources are kept so the switch needs no extra frame. A
+request for a source that has published nothing is refused (and counted: `unknown_source`).
+When the upstream node (--eos-from) ends a stream, the tracker ends it once it has tracked the
+stream's every frame (or --end-timeout s after the end arrived, counting the frames it never
+got in `frames_missed`), and forwards the end on mot/<stream>/eos/<name>; it exits once every
+stream the upstream announced (mot/*/start/*, or the ends' stream lists) has ended.
+
+Restarts. After each frame it publishes the stream's snapshot (nodes/tracker/snapshot.py) on
+mot/@state/<name>/<stream>, which the launcher's store keeps. A tracker the launcher restarted
+(MOT3D_RESTARTS > 0) restores its streams from them and takes the frames it missed from the
+publishers' caches (pipeline/bus.py, recovery): ids and boxes continue as if it had never
+stopped; a frame it tracked again is published again, identical. A stream it cannot continue
+(no snapshot, and its first frame no longer cached) starts its ids at 1 + restarts * 1,000,000,
+so ids stay unique per stream, and its lost frames are counted.
 """
 
 from __future__ import annotations
@@ -20,16 +30,19 @@ import gc
 import json
 import logging
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from nodes.tracker import snapshot
 from nodes.tracker.core import FrameDetections, StreamTracker, TrackerConfig
 from nodes.tracker.ego import EgoPoseChain
 from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
 from nodes.tracker.settings import TrackerNodeConfig
 from pipeline import bus, codecs, control
 from pipeline.formats.dataset import parse_categories
+from pipeline.state_store import fetch_states, state_key
 
 log = logging.getLogger("mot3d.tracker")
 IDS_PER_RESTART = 1_000_000
@@ -55,6 +68,8 @@ class TrackedStream:
     last_tracked: int = -1
     ego_chain: EgoPoseChain = field(default_factory=EgoPoseChain)  # default mode: trusted ego motion only
     poses_reliable: bool = True  # whether the last pose was valid (to log when that changes)
+    end: codecs.EndOfStream | None = None  # the upstream's end, once it arrived
+    end_arrived: float = 0.0  # when (monotonic)
 
 
 class TrackerNode(bus.NodeLogic):
@@ -69,8 +84,12 @@ class TrackerNode(bus.NodeLogic):
         self.default_source = config.detector
         self._requests: list[control.SwitchRequest] = []
         self._requests_lock = threading.Lock()
+        self._state_publishers: dict = {}  # stream -> zenoh publisher of its snapshots
 
     def subscribe(self) -> None:
+        if self.node.restarts:
+            self.restore()
+        self.node.subscribe("mot/*/start/*", codecs.StreamStart)
         self.node.subscribe("mot/*/detections/*", codecs.Detections)
         self._control = self.node.session.declare_queryable(control.control_key(self.node.name), self.on_control)
         if self.config.ego != "none":
@@ -80,10 +99,39 @@ class TrackerNode(bus.NodeLogic):
         gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
         log.info("ids from %d", self.first_id)
 
+    def restore(self) -> None:
+        """Continue every stream the store has a snapshot of (a restarted tracker)."""
+        for stream, payload in sorted(fetch_states(self.node.session, self.node.name).items()):
+            try:
+                fields = snapshot.decode(payload, self.configs, EXTRA_DIM)
+            except snapshot.SnapshotError as exc:
+                log.warning("stream %s: snapshot not restored: %s", stream, exc)
+                continue
+            self.streams[stream] = TrackedStream(**fields)
+            self.node.count("streams_restored")
+            log.info("stream %s: restored after frame %d", stream, fields["last_tracked"])
+
+    def save(self, state: TrackedStream) -> None:
+        """Publish the stream's snapshot (after its tracks: a snapshot in the store means the
+        tracks before it went out)."""
+        publisher = self._state_publishers.get(state.name)
+        if publisher is None:
+            publisher = self._state_publishers[state.name] = self.node.session.declare_publisher(
+                state_key(self.node.name, state.name), **bus.delivery_options(True)
+            )
+        publisher.put(snapshot.encode(state, self.configs, EXTRA_DIM))
+
     def done(self) -> bool:
         return self.expected_streams is not None and all(
             s in self.streams and self.streams[s].ended for s in self.expected_streams
         )
+
+    def tick(self) -> None:
+        self.apply_requests()
+        now = time.monotonic()
+        for state in list(self.streams.values()):
+            if state.end is not None and not state.ended and now - state.end_arrived > self.config.end_timeout:
+                self.end_stream(state, timed_out=True)
 
     def finish(self) -> None:
         log.info(
@@ -93,11 +141,21 @@ class TrackerNode(bus.NodeLogic):
         )
 
     def on_control(self, query) -> None:
-        """A switch request (zenoh thread): queued for the main loop, answered at once."""
+        """A switch request (zenoh thread): queued for the main loop, answered at once. Refused
+        when the source has published nothing (on the stream asked for)."""
         try:
             request = control.SwitchRequest.parse(query.payload.to_bytes() if query.payload is not None else b"")
         except ValueError as exc:
             query.reply_err(str(exc))
+            return
+        stream = request.stream or "*"
+        suffix = f"/detections/{request.detector}"
+        if not any(k.endswith(suffix) and (stream == "*" or k.split("/")[1] == stream) for k in self.node.keys_seen):
+            reason = f"detection source {request.detector!r} has published nothing" + (
+                f" on stream {request.stream}" if request.stream else ""
+            )
+            self.node.reject("unknown_source", f"refused a switch request: {reason}")
+            query.reply_err(reason)
             return
         with self._requests_lock:
             self._requests.append(request)
@@ -132,6 +190,9 @@ class TrackerNode(bus.NodeLogic):
 
     def handle(self, received: bus.Received) -> None:
         message, key = received.message, received.key
+        if isinstance(message, codecs.StreamStart):
+            self.expected_streams = set(message.streams)
+            return
         stream = message.header.stream
         state = self.streams.get(stream)
         if state is None:
@@ -139,21 +200,28 @@ class TrackerNode(bus.NodeLogic):
         self.apply_requests()
         if state.next_source is not None:
             self.switch_source(state)
+        if state.ended:
+            return  # a stream restored as ended: what the caches replay of it is already done
         if isinstance(message, codecs.Detections):
             source = key.rsplit("/", 1)[1]
             if source != state.source:
                 self.keep_other(state, source, message)
                 return
-            if message.header.frame <= state.last_tracked:  # a switched-to source lagging behind
-                self.node.count("late_detections")
+            if message.header.frame <= state.last_tracked:  # a switched-to source lagging behind, or a replay
+                self.node.count("late_detections" if not self.node.recover else "frames_already_tracked")
                 return
             state.pending[message.header.frame] = message
         elif isinstance(message, codecs.EgoPose):
+            if message.header.frame <= state.last_tracked:
+                return
             state.poses[message.header.frame] = message
         elif isinstance(message, codecs.EndOfStream):
-            self.end_stream(state, message)
-            return
+            state.end, state.end_arrived = message, time.monotonic()
+            self.expected_streams = set(message.streams)
+            self.process_ready(state, flush=True)
         self.process_ready(state)
+        if state.end is not None and state.last_tracked >= state.end.frames - 1:
+            self.end_stream(state)
 
     def process_ready(self, state: TrackedStream, flush: bool = False) -> None:
         """Track the pending frames, in order, whose pose is in (all of them when flushing)."""
@@ -213,8 +281,14 @@ class TrackerNode(bus.NodeLogic):
         matrix = self.ego_matrix(state, pose)
         if state.tracker is None:
             body = pose.body_from_ego if pose is not None else None
+            # a stream from its first frame gets the ids it would have had anyway; one we cannot
+            # continue (its start is lost) gets ids no earlier process of ours handed out
+            first_id = 1 if dets.header.frame == 0 else self.first_id
+            if dets.header.frame > 0 and self.node.restarts:
+                self.node.count("frames_missed", dets.header.frame)
+                log.warning("stream %s: frames 0-%d lost; ids from %d", state.name, dets.header.frame - 1, first_id)
             state.tracker = StreamTracker(
-                self.configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=self.first_id
+                self.configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=first_id
             )
         per_category = split_by_class(dets, self.categories)
         ignored = len(dets.classes) - sum(len(d) for d in per_category.values())
@@ -230,20 +304,29 @@ class TrackerNode(bus.NodeLogic):
             self.node.header(codecs.Tracks, h.stream, h.frame, h.stamp_ns), outputs, self.categories
         )
         self.node.publish(bus.tracks_key(h.stream), tracks)
+        self.save(state)
 
-    def end_stream(self, state: TrackedStream, eos: codecs.EndOfStream) -> None:
-        """The upstream ends its streams in the order of `eos.streams`: this end also ends the
-        streams before it whose own end we missed (e.g. while we were restarted)."""
-        self.process_ready(state, flush=True)
+    def end_stream(self, state: TrackedStream, timed_out: bool = False) -> None:
+        """End a stream whose upstream end arrived: once its every frame was tracked, or after
+        --end-timeout s (the frames never received are counted). The upstream ends its streams in
+        the order of `eos.streams`: this end also ends the streams before it whose own end we
+        missed."""
+        eos = state.end
         state.ended = True
         stream = eos.header.stream
-        if eos.frames > state.frames_tracked:  # frames published while we were not there
-            missed = eos.frames - state.frames_tracked
+        if timed_out:
+            missed = eos.frames - 1 - state.last_tracked
             self.node.count("frames_missed", missed)
-            log.warning("stream %s: %d of its %d frames were never received", stream, missed, eos.frames)
-        self.expected_streams = set(eos.streams)
+            self.node.count("end_timeouts")
+            log.warning(
+                "stream %s: frames %d-%d never arrived within %.0f s of its end; ended without them",
+                stream,
+                state.last_tracked + 1,
+                eos.frames - 1,
+                self.config.end_timeout,
+            )
         for earlier in eos.streams[: eos.streams.index(stream)] if stream in eos.streams else []:
-            if earlier not in self.streams or not self.streams[earlier].ended:
+            if earlier not in self.streams or self.streams[earlier].end is None:
                 log.warning("stream %s: its end of stream never arrived; ended by the end of %s", earlier, stream)
                 self.streams.setdefault(earlier, TrackedStream(earlier)).ended = True
         self.node.publish(
@@ -252,6 +335,7 @@ class TrackerNode(bus.NodeLogic):
                 self.node.header(codecs.EndOfStream, stream, -1), frames=eos.frames, streams=eos.streams
             ),
         )
+        self.save(state)
         log.info(
             "stream %s ended (%d frames upstream, %d tracks messages published so far)",
             stream,

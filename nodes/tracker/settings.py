@@ -15,6 +15,9 @@ class TrackerNodeConfig(NodeSettings):
     mode: str = setting("default", "tracker mode", choices=("default", "reference"))
     ego: str = setting("none", "pose source to compensate ego motion with (mot/*/pose/<source>), or none")
     eos_from: str = setting("detector_replay", "node whose end-of-stream messages end our streams")
+    end_timeout: float = setting(
+        10.0, "seconds to wait, after a stream's end arrived, for frames still missing before ending it without them"
+    )
 
 
 CONFIG = TrackerNodeConfig
