@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from nodes.detector_replay.settings import DetectorReplayConfig
@@ -15,7 +15,7 @@ from nodes.ego_motion.settings import EgoMotionNodeConfig
 from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.recorder.settings import RecorderConfig
 from nodes.tracker.settings import TrackerNodeConfig
-from pipeline import bus, codecs
+from pipeline import bus, codecs, guards
 from pipeline import config as settings
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
@@ -41,6 +41,7 @@ class RunOptions:
     endpoint: str = "auto"
     max_restarts: int = 2  # per tracker / evaluator (the replay is never restarted: it would replay from the start)
     log_dir: str | None = None
+    stall_timeout_s: float = 120.0  # the launcher stops everything when no node made progress for this long
 
     @classmethod
     def for_dataset(
@@ -114,7 +115,7 @@ def launch_config(o: RunOptions) -> LaunchConfig:
     ):  # restarted, it would start a new odometry mid-stream: a tracker would see the world jump
         specs.append(_spec(replace(o.ego_motion, eos_from=replay.name), "ego_motion", 0, "source", "eos_from"))
     specs.append(_spec(replay, "detector_replay", 0, "poses", "wait_for"))
-    return LaunchConfig(nodes=specs, endpoint=o.endpoint, log_dir=o.log_dir)
+    return LaunchConfig(nodes=specs, endpoint=o.endpoint, log_dir=o.log_dir, stall_timeout_s=o.stall_timeout_s)
 
 
 def _spec(config, node_type: str, max_restarts: int, *wiring: str) -> NodeSpec:
@@ -154,6 +155,7 @@ class Collector:
     callbacks cost next to nothing."""
 
     KEYS = {
+        "starts": "mot/*/start/*",
         "tracks": "mot/*/tracks",
         "metrics": f"{bus.METRICS_PREFIX}/*",
         "health": f"{bus.HEALTH_PREFIX}/*",
@@ -165,6 +167,7 @@ class Collector:
 
         keys = dict(self.KEYS, all="mot/**") if record_all else self.KEYS
         self.received: dict[str, list[tuple[int, str, bytes]]] = {kind: [] for kind in keys}
+        self._rejected: dict[str, dict[str, int]] = {}  # kind -> reason -> payloads the collector could not use
         self._subscribers = [
             session.declare_subscriber(key, zenoh.handlers.Callback(self._append(kind), indirect=False))
             for kind, key in keys.items()
@@ -182,17 +185,51 @@ class Collector:
         for sub in self._subscribers:
             sub.undeclare()
 
+    def _decoded(self, kind: str, cls: type) -> list:
+        """The messages of one kind that decode and whose content passes the edge checks
+        (pipeline/guards.py; frames a restarted tracker sent again are kept: the verdict compares
+        them); anything else that arrived on the hub (an intruder's payload) is counted in
+        `rejected`."""
+        out = []
+        guard = guards.EdgeGuard()
+        rejected = self._rejected[kind] = {}
+        for _, key, payload in list(self.received[kind]):
+            try:
+                message = codecs.decode(cls, payload)
+                if isinstance(message, codecs.StreamStart):
+                    guard.check(key, message)
+                else:
+                    guard.check_content(key, message)
+            except codecs.MessageError as exc:
+                rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
+                continue
+            out.append(message)
+        return out
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """reason -> payloads on the collector's keys it could not use (as of the last decoding)."""
+        out: dict[str, int] = {}
+        for counts in self._rejected.values():
+            for reason, n in counts.items():
+                out[reason] = out.get(reason, 0) + n
+        return out
+
     def tracks(self) -> list[codecs.Tracks]:
-        return [codecs.decode(codecs.Tracks, p) for _, _, p in self.received["tracks"]]
+        return self._decoded("tracks", codecs.Tracks)
 
     def metrics(self) -> list[codecs.Metrics]:
-        return [codecs.decode(codecs.Metrics, p) for _, _, p in self.received["metrics"]]
+        return self._decoded("metrics", codecs.Metrics)
 
     def poses(self) -> list[codecs.EgoPose]:
-        return [codecs.decode(codecs.EgoPose, p) for _, _, p in self.received["poses"]]
+        return self._decoded("poses", codecs.EgoPose)
 
     def health(self) -> list[codecs.Health]:
-        return [codecs.decode(codecs.Health, p) for _, _, p in self.received["health"]]
+        return self._decoded("health", codecs.Health)
+
+    def announced(self) -> dict[str, int]:
+        """stream -> frame count, from the streams' announcements (mot3d.stream_start)."""
+        return {s.header.stream: s.frames for s in self._decoded("starts", codecs.StreamStart)}
 
     def final_health(self) -> dict[str, list[codecs.Health]]:
         """Per node, the last health message of each of its processes (in order)."""
@@ -202,22 +239,34 @@ class Collector:
                 out[h.node].append(h)
         return dict(out)
 
-    def write(self, out: Path, seqs: list[str]) -> RunSummary:
-        """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns the run's summary."""
+    def final_metrics(self) -> codecs.Metrics | None:
+        return next((m for m in reversed(self.metrics()) if m.final), None)
+
+    def write(self, out: Path, seqs: list[str], verdict: dict | None = None) -> RunSummary:
+        """OUT/data_0/SSSS.txt, OUT/metrics.json (with `verdict`, when given, under the key
+        "verdict"), OUT/health.json, each written whole or not at all; returns the run's summary.
+        A frame tracked twice is written as first received (the verdict says if they differ)."""
         tracks = self.tracks()
         by_stream: dict[str, dict[int, codecs.Tracks]] = defaultdict(dict)
         for t in tracks:
-            by_stream[t.header.stream][t.header.frame] = t
+            by_stream[t.header.stream].setdefault(t.header.frame, t)
         for seq in seqs:
             kitti.write_text_atomic(out / "data_0" / f"{seq}.txt", tracks_text(by_stream.get(seq, {})))
         metrics = self.metrics()
         final = next((m for m in reversed(metrics) if m.final), None)
         if final is not None:
-            (out / "metrics.json").write_text(json.dumps(final.classes, indent=2) + "\n")
+            document = final.classes if verdict is None else {"verdict": verdict, **final.classes}
+            kitti.write_text_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n")
         health = [h for processes in self.final_health().values() for h in processes]
-        (out / "health.json").write_text(
-            json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n"
+        kitti.write_text_atomic(
+            out / "health.json", json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n"
         )
+        return self.summary()
+
+    def summary(self) -> RunSummary:
+        tracks, metrics = self.tracks(), self.metrics()
+        final = next((m for m in reversed(metrics) if m.final), None)
+        health = [h for processes in self.final_health().values() for h in processes]
         return RunSummary(
             tracks_messages=len(tracks),
             metrics_messages=len(metrics),
@@ -226,6 +275,7 @@ class Collector:
             frames_without_tracks=final.frames_without_tracks if final else None,
             gaps={h.node: h.gaps for h in health if h.gaps},
             rejected={h.node: h.rejected for h in health if h.rejected},
+            collector_rejected=dict(self.rejected),
         )
 
 
@@ -247,7 +297,9 @@ class RunSummary:
     frames_without_tracks: dict[str, int] | None
     gaps: dict[str, dict[str, int]]  # node -> key -> messages missing
     rejected: dict[str, dict[str, int]]  # node -> reason -> payloads rejected
+    collector_rejected: dict[str, int] = field(default_factory=dict)  # what `mot3d run` itself could not use
     launcher: LauncherSummary | None = None
+    verdict: dict | None = None  # mot3d.verdict.Verdict: complete, problems, notes
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2) + "\n"

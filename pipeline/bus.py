@@ -582,11 +582,11 @@ def _stop_requested(signum, frame) -> None:
     if _stop_signalled.is_set():
         return
     _stop_signalled.set()
-    _exit_after(STOP_GRACE_S, 143)
+    exit_after(STOP_GRACE_S, 143)
     raise StopRequested()
 
 
-def _exit_after(seconds: float, code: int) -> None:
+def exit_after(seconds: float, code: int) -> None:
     """A backstop: end the process hard after `seconds`, whatever the main thread is stuck in."""
     timer = threading.Timer(
         seconds, lambda: (log.error("still running %.0f s after stopping: exiting", seconds), _exit(code))

@@ -61,15 +61,19 @@ class EdgeGuard:
 
     def check(self, key: str, message: codecs.Message, session=None) -> None:
         header = message.header
-        self._check_key(key, message)
-        if isinstance(message, _BOXED):
-            _check_boxes(message)
+        self.check_content(key, message)
         if isinstance(message, codecs.StreamStart):
             self._announce(header.stream, message)
         elif isinstance(message, codecs.EndOfStream):
             self._check_end(key, header.stream, message, session)
         elif message.PER_FRAME:
             self._check_frame(key, header.stream, header.frame, session)
+
+    def check_content(self, key: str, message: codecs.Message) -> None:
+        """The checks of one message on its own: key agreement, box sizes, classes."""
+        self._check_key(key, message)
+        if isinstance(message, _BOXED):
+            _check_boxes(message)
 
     # -- the checks ------------------------------------------------------------------------
     def _check_key(self, key: str, message: codecs.Message) -> None:

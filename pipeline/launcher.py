@@ -270,6 +270,7 @@ class Launcher:
         self.interrupted: str | None = None  # SIGINT / SIGTERM, when that ended the launch
         self.stalled: str | None = None  # the report, when no progress ended the launch
         self.failed: str | None = None  # the node that failed more often than it may be restarted
+        self.log_errors: list[tuple[str, OSError]] = []  # log files that could not be written
         self._progress: ProgressWatch | None = None
 
     # -- children --------------------------------------------------------------------------
@@ -304,16 +305,25 @@ class Launcher:
             self._emit(name, line.rstrip("\n"))
 
     def _emit(self, name: str, line: str) -> None:
+        """Echo a node's line and append it to its log file. A log that cannot be written (a full
+        disk) is given up, said once, and remembered in `log_errors`: the pump goes on reading,
+        so the node never blocks on a full pipe."""
         with self._print_lock:
             if self.echo:
                 print(f"[{name}] {line}", flush=True)
             log = self._log_files.get(name)
-            if log is None and self.config.log_dir:
-                Path(self.config.log_dir).mkdir(parents=True, exist_ok=True)
-                log = self._log_files[name] = open(Path(self.config.log_dir) / f"{name}.log", "a")
-            if log is not None:
-                log.write(line + "\n")
-                log.flush()
+            try:
+                if log is None and self.config.log_dir and name not in self._log_files:
+                    Path(self.config.log_dir).mkdir(parents=True, exist_ok=True)
+                    log = self._log_files[name] = open(Path(self.config.log_dir) / f"{name}.log", "a")
+                if log is not None:
+                    log.write(line + "\n")
+                    log.flush()
+            except OSError as exc:
+                self._log_files[name] = None
+                path = str(Path(self.config.log_dir) / f"{name}.log")
+                self.log_errors.append((path, exc))
+                print(f"[launcher] cannot write {path}: {exc.strerror or exc}", file=sys.stderr, flush=True)
 
     def _event(self, text: str) -> None:
         self.events.append(text)
@@ -350,7 +360,11 @@ class Launcher:
             for pump in self._pumps:
                 pump.join(timeout=2.0)
             for log in self._log_files.values():
-                log.close()
+                if log is not None:
+                    try:
+                        log.close()
+                    except OSError:
+                        pass  # its last lines could not be written either: in log_errors
 
     def _supervise(self) -> int:
         while True:

@@ -45,9 +45,9 @@ def has_schema(schema_name) -> bool:
 def peek_header(payload: bytes) -> dict | None:
     """The header map of a msgpack message without decoding its arrays; None when the payload
     is not a msgpack map with a header map."""
-    unpacker = msgpack.Unpacker(raw=False)
-    unpacker.feed(payload)
+    unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(payload), 1))
     try:
+        unpacker.feed(payload)  # a payload over msgpack's default buffer (100 MiB) would raise here
         for _ in range(unpacker.read_map_header()):
             if unpacker.unpack() == "header":
                 header = unpacker.unpack()

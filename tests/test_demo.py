@@ -28,6 +28,7 @@ def test_demo_runs_the_pipeline_end_to_end_and_caches_the_scenario(tmp_path):
     launch = {n["name"]: n for n in yaml.safe_load((out / "launch.yaml").read_text())["nodes"]}
     assert set(launch) == {"detector_replay", "ego_motion", "tracker", "evaluator", "recorder"}
     metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics.pop("verdict") == {"complete": True, "problems": []}
     assert set(metrics) == {"car", "pedestrian", "cyclist"}
     assert metrics["car"]["sAMOTA"] > 0.6 and metrics["car"]["TP"] > 100  # measured: 0.69
     run = json.loads((out / "run.json").read_text())

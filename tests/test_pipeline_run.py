@@ -70,8 +70,11 @@ def test_mot3d_run_equals_offline_track_and_eval(kitti_root, offline_tracks, tmp
         assert streamed == (offline_tracks / f"{seq}.txt").read_text()
         assert len(streamed.splitlines()) > 100
     # the final streamed metrics are exactly the offline evaluation of those tracks
-    assert json.loads((out / "metrics.json").read_text()) == offline_metrics(kitti_root, out / "data_0")
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics.pop("verdict") == {"complete": True, "problems": []}
+    assert metrics == offline_metrics(kitti_root, out / "data_0")
     run = json.loads((out / "run.json").read_text())
+    assert run["verdict"]["complete"] and run["verdict"]["problems"] == []
     assert run["gaps"] == {} and run["rejected"] == {}
     assert run["frames_evaluated"] == FRAMES and run["frames_without_tracks"] == {"0000": 0, "0002": 0}
     # every node (the three of the pipeline, and whatever else `mot3d run` adds) ran once and finished

@@ -65,4 +65,5 @@ def test_mot3d_run_records_every_message(tmp_path, kitti_root):
     (final,) = [
         m for t, m in recorded(recording, "mot/@metrics/evaluator") if t == "mot/@metrics/evaluator" and m.final
     ]
-    assert final.classes == json.loads((out / "metrics.json").read_text())
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics.pop("verdict")["complete"] and final.classes == metrics

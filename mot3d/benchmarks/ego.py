@@ -140,7 +140,9 @@ def run_tracking(frames: int, seed: int, out: str, rate: float) -> int:
                 f"{label}: exit code {result.exit_code}, gaps {summary.gaps}, "
                 f"frames without tracks {summary.frames_without_tracks}"
             )
-        scores[ego] = {c: v["sAMOTA"] for c, v in json.loads((root / ego / "metrics.json").read_text()).items()}
+        scores[ego] = {
+            c: v["sAMOTA"] for c, v in json.loads((root / ego / "metrics.json").read_text()).items() if c != "verdict"
+        }
         print(f"  {label:16s} ({ego}): {time.perf_counter() - start:.1f} s")
     print(
         f"  {'class':12s} {'KISS-ICP':>9s} {'true':>9s} {'none':>9s}   KISS-ICP - true (target > -{100 * TARGET_SAMOTA_GAP:.1f})   KISS-ICP - none (target > 0)"

@@ -197,6 +197,8 @@ def print_metrics(classes: dict) -> None:
     for key in keys:
         table.add_column(key, justify="right")
     for name, values in classes.items():
+        if name == "verdict":  # mot3d run's account of the run, not a class
+            continue
         table.add_row(name, *[format_value(k, values.get(k)) for k in keys])
     console = Console()
     console.width = max(console.width, 100)

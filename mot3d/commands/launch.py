@@ -8,7 +8,8 @@ def add_parser(sub) -> None:
         "launch",
         help="run the hub and the nodes of a launch file",
         description="Start the Zenoh hub and every node of the YAML launch file as child processes, prefix their logs, "
-        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or when all nodes finished.",
+        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or SIGTERM (exit code 130 / 143), when all nodes "
+        "finished, or when no node made progress for the launch file's stall_timeout_s (exit code 1).",
     )
     p.add_argument("config", help="launch file (YAML), e.g. launch/kitti.yaml")
     p.add_argument("--endpoint", default=None, help="override the launch file's hub endpoint ('auto' = a free port)")
@@ -17,8 +18,9 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from mot3d.node_settings import settings_of
-    from pipeline.launcher import Launcher, load_launch_file
+    from pipeline.launcher import Launcher, handle_stop_signals, load_launch_file
 
+    handle_stop_signals()  # SIGTERM stops the launch as Ctrl-C does (exit code 143)
     config = load_launch_file(args.config, settings_of)
     if args.endpoint:
         config.endpoint = args.endpoint

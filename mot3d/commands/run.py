@@ -2,10 +2,26 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+from mot3d.verdict import INCOMPLETE_EXIT_CODE
 from nodes.detector_replay.settings import DetectorReplayConfig
 from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.tracker.settings import TrackerNodeConfig
 from pipeline import config as settings
+
+STAGING = ".partial"  # OUT/.partial/: the outputs while the run is on
+RUN_OUTPUTS = (  # what a run writes into OUT (removed at the start of the next run into it)
+    "data_0",
+    "metrics.json",
+    "health.json",
+    "run.json",
+    "launch.yaml",
+    "logs",
+    "recording.mcap",
+    "ego_trajectory.json",  # mot3d demo's, from the run's poses
+)
 
 
 def add_parser(sub) -> None:
@@ -15,8 +31,11 @@ def add_parser(sub) -> None:
         description="Launch the hub, detector_replay, tracker and evaluator nodes on a KITTI-layout dataset and write "
         "OUT/data_0/SSSS.txt (the tracks received over the bus), OUT/metrics.json (the final streamed "
         "metrics, as `mot3d eval --json`), OUT/health.json (each node process's last health message), "
-        "OUT/run.json (summary and launcher events), OUT/launch.yaml, OUT/logs/<node>.log and, unless "
-        "--no-record, OUT/recording.mcap (every message of the run; `mot3d record --info`, `mot3d replay`).",
+        "OUT/run.json (summary, launcher events and the run's verdict), OUT/launch.yaml, OUT/logs/<node>.log and, "
+        "unless --no-record, OUT/recording.mcap (every message of the run; `mot3d record --info`, `mot3d replay`). "
+        "While it runs they are in OUT/.partial/; the previous run's outputs in OUT are removed at the start. Exit "
+        f"code 0: the run is complete; {INCOMPLETE_EXIT_CODE}: it is not (run.json's verdict says what is missing); "
+        "2: bad input; 130 / 143: interrupted by SIGINT / SIGTERM (the outputs and verdict are written).",
     )
     p.add_argument(
         "--data",
@@ -40,6 +59,12 @@ def add_parser(sub) -> None:
     settings.add_argument_from(p, DetectorReplayConfig, "rate")
     settings.add_argument_from(p, EvaluatorNodeConfig, "period", "--metrics-period")
     p.add_argument("--endpoint", default="auto", help="hub endpoint (default: auto = a free port on 127.0.0.1)")
+    p.add_argument(
+        "--stall-timeout",
+        type=float,
+        default=120.0,
+        help="stop the run (incomplete) when no node made progress for this many seconds (default: 120)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
         "--record", default=None, metavar="FILE", help="MCAP recording of every message (default: OUT/recording.mcap)"
@@ -57,7 +82,9 @@ def run(args) -> int:
     from mot3d.dataset_run import LIDAR_EGO, RunOptions
     from pipeline.errors import InputError
     from pipeline.formats.dataset import KittiLayout, parse_categories
+    from pipeline.launcher import handle_stop_signals
 
+    handle_stop_signals()  # SIGTERM (timeout, a container stop) ends the run as Ctrl-C does
     layout = KittiLayout(args.data)
     seqs = layout.resolve_sequences(args.seqs)
     if args.ego == LIDAR_EGO:
@@ -82,6 +109,7 @@ def run(args) -> int:
         endpoint=args.endpoint,
         log_dir=str(Path(args.out) / "logs"),
         record=None if args.no_record else args.record or str(Path(args.out) / "recording.mcap"),
+        stall_timeout_s=args.stall_timeout,
     )
     out = Path(args.out)
     result, summary = run_and_write(options, out, echo=not args.quiet)
@@ -89,26 +117,139 @@ def run(args) -> int:
         f"mot3d run: {summary.tracks_messages} tracks messages over {len(options.seqs)} sequence(s) -> {out / 'data_0'}; "
         f"final metrics: {'yes' if summary.final_metrics else 'NO'} -> {out / 'metrics.json'}; launcher exit code {result.exit_code}"
     )
-    if result.exit_code == 0 and not summary.final_metrics:
-        return 1
-    return result.exit_code
+    return exit_code(result, summary)
 
 
-def run_and_write(options, out, echo: bool = True, on_start=None):
-    """Run the pipeline and write OUT/launch.yaml, data_0/, metrics.json, health.json and run.json
-    (the summary, returned with the DatasetRun)."""
-    import yaml
+def exit_code(result, summary) -> int:
+    """0 for a complete run, 128 + the signal for an interrupted one, else INCOMPLETE_EXIT_CODE."""
+    from mot3d.verdict import Verdict
+
+    verdict = summary.verdict
+    print(f"mot3d run: {Verdict(**verdict).summary() if verdict else 'no verdict'}", file=sys.stdout)
+    if verdict is not None and verdict["complete"]:
+        return 0
+    if result.launcher.interrupted:
+        return result.exit_code
+    return INCOMPLETE_EXIT_CODE
+
+
+def run_and_write(options, out: Path, echo: bool = True, on_start=None):
+    """Run the pipeline and write OUT/launch.yaml, data_0/, metrics.json, health.json, run.json,
+    logs/ and the recording (returns the DatasetRun and the summary, verdict included).
+
+    The outputs of a previous run into OUT are removed first; everything is written into
+    OUT/.partial/ and moved into place at the end, run.json last. Each result file is written
+    whole or not at all. An output that cannot be written (a full disk) is a problem of the
+    verdict; when run.json itself cannot be written the result files are removed (nothing stands
+    without its verdict) and the verdict is printed."""
+    from dataclasses import replace
 
     from mot3d.dataset_run import LauncherSummary, launch_config, run_dataset
+    from mot3d.verdict import judge
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "launch.yaml").write_text(yaml.safe_dump(launch_config(options).to_dict(), sort_keys=False))
-    result = run_dataset(options, echo=echo, on_start=on_start)
-    summary = result.collector.write(out, options.seqs)
+    record_to = Path(options.recorder.out) if options.recorder is not None else None
+    clear_outputs(out, record_to)
+    staging = out / STAGING
+    staging.mkdir()
+    staged = replace(
+        options,
+        log_dir=str(staging / "logs"),
+        recorder=None if record_to is None else replace(options.recorder, out=str(staging / "recording.mcap")),
+    )
+    write_errors: list[tuple[str, OSError]] = []
+    _write(staging / "launch.yaml", _launch_yaml(launch_config(options)), write_errors)
+    result = run_dataset(staged, echo=echo, on_start=on_start)
+    collector = result.collector
+
+    def verdict():
+        return judge(
+            options.seqs,
+            collector.announced(),
+            collector.tracks(),
+            collector.final_metrics(),
+            collector.final_health(),
+            result.launcher,
+            evaluated=options.evaluator is not None,
+            write_errors=write_errors,
+        )
+
+    judged = verdict()
+    try:
+        summary = collector.write(
+            staging, options.seqs, {"complete": judged.complete, "problems": list(map(str, judged.problems))}
+        )
+    except OSError as exc:
+        write_errors.append((exc.filename or str(staging), exc))
+        _remove(staging, ("data_0", "metrics.json", "health.json"))
+        judged, summary = verdict(), collector.summary()
     summary.launcher = LauncherSummary(
         exit_code=result.exit_code,
         events=result.launcher.events,
         restarts={name: c.restarts for name, c in result.launcher.children.items()},
     )
-    (out / "run.json").write_text(summary.to_json())
+    summary.verdict = judged.to_dict()
+    if not _write(staging / "run.json", summary.to_json(), write_errors):
+        _remove(staging, ("data_0", "metrics.json", "health.json"))
+        judged = verdict()
+        summary.verdict = judged.to_dict()
+        print(f"mot3d run: cannot write {staging / 'run.json'}; the run's verdict: {judged.summary()}", file=sys.stderr)
+    _move_into_place(staging, out, record_to)
     return result, summary
+
+
+def clear_outputs(out: Path, record_to: Path | None) -> None:
+    """Remove what an earlier run wrote into OUT (and its --record file), so none of it can be
+    taken for this run's."""
+    import shutil
+
+    for name in (*RUN_OUTPUTS, STAGING):
+        path = out / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+    if record_to is not None and record_to.is_file():
+        record_to.unlink()
+
+
+def _move_into_place(staging: Path, out: Path, record_to: Path | None) -> None:
+    import os
+    import shutil
+
+    names = sorted(p.name for p in staging.iterdir())
+    for name in [n for n in names if n != "run.json"] + [n for n in names if n == "run.json"]:
+        target = record_to if name == "recording.mcap" and record_to is not None else out / name
+        try:
+            os.replace(staging / name, target)
+        except OSError:  # another file system (--record elsewhere)
+            shutil.move(str(staging / name), str(target))
+    staging.rmdir()
+
+
+def _write(path: Path, text: str, errors: list) -> bool:
+    from pipeline.formats.kitti import write_text_atomic
+
+    try:
+        write_text_atomic(path, text)
+    except OSError as exc:
+        errors.append((str(path), exc))
+        return False
+    return True
+
+
+def _remove(folder: Path, names) -> None:
+    import shutil
+
+    for name in names:
+        path = folder / name
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        elif path.exists():
+            path.unlink()
+
+
+def _launch_yaml(config) -> str:
+    import yaml
+
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)

@@ -81,9 +81,18 @@ class RecordingWriter:
         self._writer.flush()
 
     def close(self) -> None:
-        """Write the summary section and footer, and close the file."""
-        self._writer.finish()
-        self._file.close()
+        """Write the summary section and footer, and close the file. Once only; when the disk is
+        full the footer cannot be written, the file is closed all the same and the OSError raised
+        (the file stays readable up to its last complete chunk)."""
+        if self._file.closed:
+            return
+        try:
+            self._writer.finish()
+        finally:
+            try:
+                self._file.close()
+            except OSError:
+                pass  # the buffered rest cannot be written either: finish() already raised why
 
 
 def _is_uint(value, bits: int) -> bool:

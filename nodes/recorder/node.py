@@ -9,10 +9,16 @@ killed recorder leaves a file readable up to its last flush. SIGTERM or SIGINT s
 does --until-gone: once the named nodes were all seen on the bus and then all stayed away for
 --linger seconds (a launcher restarting one of them does not end the recording). Stopping, it
 stops listening, writes what is still in the inbox and finishes the file.
+
+A write that fails (a full disk: ENOSPC) ends the recording: the recorder logs why, counts it in
+its health extra (`disk_full`, or `write_errors`), stops listening (what is still queued is
+dropped, so no publisher waits on it), closes the file (readable up to its last complete chunk),
+leaves the bus and exits with code 1.
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import signal
 import time
@@ -47,6 +53,16 @@ class Recorder(bus.NodeLogic):
         self._channels = []  # the subscribers' handlers: read here while a thread may undeclare the subscribers
         self._next = 0  # channel to read first (round robin, so no subscription starves the others)
         self._last_seq: dict[str, int] = {}
+        self.failure: str | None = None  # why writing failed, once it did
+
+    def fail(self, exc: OSError) -> None:
+        """Writing failed: stop recording (what arrives from now on is dropped)."""
+        if self.failure is not None:
+            return
+        self.failure = f"{exc.strerror or exc} writing {self.config.out}"
+        self.node.count("disk_full" if exc.errno == errno.ENOSPC else "write_errors")
+        log.error("recording stopped: %s; closing what was written", self.failure)
+        self.stop_requested = True
 
     def subscribe(self) -> None:
         import zenoh
@@ -64,8 +80,11 @@ class Recorder(bus.NodeLogic):
 
     def tick(self) -> None:
         self.write_one(timeout=self.config.flush_interval)
-        if time.monotonic() >= self.next_flush:
-            self.writer.flush()
+        if time.monotonic() >= self.next_flush and self.failure is None:
+            try:
+                self.writer.flush()
+            except OSError as exc:
+                self.fail(exc)
             self.next_flush = time.monotonic() + self.config.flush_interval
         self.node.extra.update(
             recorded_messages=self.writer.messages,
@@ -74,8 +93,17 @@ class Recorder(bus.NodeLogic):
         )
 
     def finish(self) -> None:
+        """Stop listening, write what is queued, finish the file (before the final health message,
+        so that it says whether the file could be finished)."""
         self.all_gone.close()
         self.stop()
+        self.close_file()
+
+    def close_file(self) -> None:
+        try:
+            self.writer.close()
+        except OSError as exc:
+            self.fail(exc)
 
     def unsubscribe(self) -> None:
         for sub in self._subscribers:
@@ -105,8 +133,15 @@ class Recorder(bus.NodeLogic):
             if time.monotonic() >= deadline or not self._channels:
                 return False
             time.sleep(self.POLL_S)
+        if self.failure is not None:
+            self.node.count("dropped_after_failure")
+            return True
         key = str(sample.key_expr)
-        header = self.writer.write(key, sample.payload.to_bytes(), time.time_ns())
+        try:
+            header = self.writer.write(key, sample.payload.to_bytes(), time.time_ns())
+        except OSError as exc:
+            self.fail(exc)
+            return True
         if header is not None:
             schema = header["schema"]
             self.node.received[schema] = self.node.received.get(schema, 0) + 1
@@ -186,13 +221,27 @@ class UntilGone:
 
 def run(config: RecorderConfig) -> int:
     node = bus.BusNode(config.name, config.endpoint, announce=False)
-    recorder = Recorder(config, node)
-    for signum in (signal.SIGTERM, signal.SIGINT):  # stop listening, write what is queued, finish the file
-        signal.signal(signum, lambda *_: setattr(recorder, "stop_requested", True))
+    try:
+        recorder = Recorder(config, node)
+    except OSError as exc:
+        log.error("cannot write the recording %s: %s", config.out, exc.strerror or exc)
+        node.count("disk_full" if exc.errno == errno.ENOSPC else "write_errors")
+        node.close()
+        return 1
+
+    def stop(signum, frame) -> None:  # stop listening, write what is queued, finish the file ...
+        recorder.stop_requested = True
+        bus.exit_after(bus.STOP_GRACE_S, 128 + signum)  # ... or end hard if that does not happen
+
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, stop)
     try:
         bus.run_node(node, recorder)
     finally:
-        recorder.writer.close()
+        recorder.close_file()
+    if recorder.failure is not None:
+        log.error("recording incomplete: %s", recorder.failure)
+        return 1
     log.info("recorded %d messages (%.1f MB) to %s", recorder.writer.messages, recorder.writer.bytes / 1e6, config.out)
     return 0
 
