@@ -77,22 +77,9 @@ class EdgeGuard:
 
     # -- the checks ------------------------------------------------------------------------
     def _check_key(self, key: str, message: codecs.Message) -> None:
-        header = message.header
-        chunks = key.split("/")
-        if len(chunks) < 3 or chunks[0] != "mot":
-            return  # not a mot3d key (a test's private key): nothing to compare
-        if chunks[1].startswith("@"):
-            stream, producer = RUN_STREAM, chunks[2]
-        else:
-            stream, producer = chunks[1], chunks[3] if len(chunks) > 3 and chunks[2] in _NAMED_AFTER_PRODUCER else None
-        if header.stream != stream:
-            raise codecs.MessageError(
-                "key_mismatch", f"header.stream is {header.stream!r} on a key of stream {stream!r}"
-            )
-        if producer is not None and header.source != producer:
-            raise codecs.MessageError(
-                "key_mismatch", f"header.source is {header.source!r} on a key of producer {producer!r}"
-            )
+        problem = key_disagreement(key, message.header.stream, message.header.source)
+        if problem:
+            raise codecs.MessageError("key_mismatch", problem)
 
     def _announce(self, stream: str, message: codecs.StreamStart) -> None:
         announcement = Announcement(message.frames, tuple(message.streams))
@@ -150,6 +137,22 @@ class EdgeGuard:
         if (key, session) in self._once:
             raise codecs.MessageError("duplicate", f"a second end of stream {stream} on {key}")
         self._once.add((key, session))
+
+
+def key_disagreement(key: str, stream, source) -> str | None:
+    """What in a header (its stream and source) disagrees with the key it came on, or None."""
+    chunks = key.split("/")
+    if len(chunks) < 3 or chunks[0] != "mot":
+        return None  # not a mot3d key (a test's private key): nothing to compare
+    if chunks[1].startswith("@"):
+        expected, producer = RUN_STREAM, chunks[2]
+    else:
+        expected, producer = chunks[1], chunks[3] if len(chunks) > 3 and chunks[2] in _NAMED_AFTER_PRODUCER else None
+    if stream != expected:
+        return f"header.stream is {stream!r} on a key of stream {expected!r}"
+    if producer is not None and source != producer:
+        return f"header.source is {source!r} on a key of producer {producer!r}"
+    return None
 
 
 def _check_boxes(message) -> None:

@@ -205,7 +205,10 @@ def exit_code_of(interrupt: KeyboardInterrupt) -> int:
 
 class ProgressWatch:
     """Follows the nodes' health messages on the hub: when did any node last make progress (a
-    message received or published; running metrics and health messages do not count)?"""
+    message received or published; running metrics and health messages, which flow while
+    everything else waits, do not count)?"""
+
+    NOT_PROGRESS = (codecs.Metrics.SCHEMA, codecs.Health.SCHEMA)
 
     def __init__(self, session):
         import zenoh
@@ -227,8 +230,8 @@ class ProgressWatch:
             health = codecs.decode(codecs.Health, sample.payload.to_bytes())
         except codecs.MessageError:
             return
-        total = sum(health.received.values()) + sum(
-            n for schema, n in health.published.items() if schema != codecs.Metrics.SCHEMA
+        total = sum(n for schema, n in health.received.items() if schema not in self.NOT_PROGRESS) + sum(
+            n for schema, n in health.published.items() if schema not in self.NOT_PROGRESS
         )
         now = time.monotonic()
         with self._lock:

@@ -122,10 +122,12 @@ def run(args) -> int:
 
 def exit_code(result, summary) -> int:
     """0 for a complete run, 128 + the signal for an interrupted one, else INCOMPLETE_EXIT_CODE."""
-    from mot3d.verdict import Verdict
+    from mot3d.verdict import Problem, Verdict
 
     verdict = summary.verdict
-    print(f"mot3d run: {Verdict(**verdict).summary() if verdict else 'no verdict'}", file=sys.stdout)
+    if verdict is not None:
+        judged = Verdict(verdict["complete"], [Problem(**p) for p in verdict["problems"]], verdict["notes"])
+        print(f"mot3d run: {judged.summary()}")
     if verdict is not None and verdict["complete"]:
         return 0
     if result.launcher.interrupted:
@@ -189,11 +191,15 @@ def run_and_write(options, out: Path, echo: bool = True, on_start=None):
         restarts={name: c.restarts for name, c in result.launcher.children.items()},
     )
     summary.verdict = judged.to_dict()
-    if not _write(staging / "run.json", summary.to_json(), write_errors):
-        _remove(staging, ("data_0", "metrics.json", "health.json"))
-        judged = verdict()
-        summary.verdict = judged.to_dict()
-        print(f"mot3d run: cannot write {staging / 'run.json'}; the run's verdict: {judged.summary()}", file=sys.stderr)
+    # without room for run.json, make some: first the results (nothing may stand without its
+    # verdict), then a recording that is incomplete anyway
+    for room in ((), ("data_0", "metrics.json", "health.json"), ("recording.mcap",)):
+        _remove(staging, room)
+        if _write(staging / "run.json", summary.to_json(), write_errors):
+            break
+        summary.verdict = verdict().to_dict()
+    else:
+        print(f"mot3d run: cannot write {staging / 'run.json'}; the run's verdict: {verdict().summary()}", file=sys.stderr)
     _move_into_place(staging, out, record_to)
     return result, summary
 

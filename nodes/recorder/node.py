@@ -2,7 +2,8 @@
 
 Subscribes to the key expressions of --keys (default: mot/** plus the health and metrics keys,
 which `**` does not match because their `@` chunks are verbatim) and records the raw payloads
-as received, with their receive time. Delivery is reliable and blocking: while a subscription's
+as received, with their receive time (payloads over --max-payload bytes are counted as rejected,
+not recorded). Delivery is reliable and blocking: while a subscription's
 channel is full, zenoh waits, so a slow disk slows the reliable publishers instead of losing
 messages. The chunk in progress is flushed every --flush-interval seconds, so a
 killed recorder leaves a file readable up to its last flush. SIGTERM or SIGINT stops it, and so
@@ -25,7 +26,7 @@ import time
 
 from nodes.recorder.mcap_writer import RecordingWriter, WriterConfig
 from nodes.recorder.settings import RecorderConfig
-from pipeline import bus
+from pipeline import bus, guards
 
 log = logging.getLogger("mot3d.recorder")
 
@@ -52,7 +53,7 @@ class Recorder(bus.NodeLogic):
         self._subscribers = []
         self._channels = []  # the subscribers' handlers: read here while a thread may undeclare the subscribers
         self._next = 0  # channel to read first (round robin, so no subscription starves the others)
-        self._last_seq: dict[str, int] = {}
+        self._last_seq: dict[tuple, int] = {}  # (key, publisher session) -> last sequence number
         self.failure: str | None = None  # why writing failed, once it did
 
     def fail(self, exc: OSError) -> None:
@@ -137,6 +138,10 @@ class Recorder(bus.NodeLogic):
             self.node.count("dropped_after_failure")
             return True
         key = str(sample.key_expr)
+        size = len(sample.payload)
+        if size > self.config.max_payload:
+            self.node.reject("too_large", f"not recorded: a payload of {size} bytes on {key} (--max-payload)")
+            return True
         try:
             header = self.writer.write(key, sample.payload.to_bytes(), time.time_ns())
         except OSError as exc:
@@ -145,18 +150,23 @@ class Recorder(bus.NodeLogic):
         if header is not None:
             schema = header["schema"]
             self.node.received[schema] = self.node.received.get(schema, 0) + 1
-            self._count_sequence(key, header.get("seq"))
+            problem = guards.key_disagreement(key, header.get("stream"), header.get("source"))
+            if problem:  # recorded as it came, but its numbers are not a publisher's
+                self.node.reject("key_mismatch", f"recorded, not counted: {key}: {problem}")
+            else:
+                self._count_sequence(key, guards.sample_session(sample), header.get("seq"))
         return True
 
-    def _count_sequence(self, key: str, seq) -> None:
+    def _count_sequence(self, key: str, session, seq) -> None:
+        """Gaps and resets per publisher session on a key (as pipeline/bus.py counts them)."""
         if not isinstance(seq, int):
             return
-        last = self._last_seq.get(key, -1)
+        last = self._last_seq.get((key, session), -1)
         if seq > last + 1:
             self.node.gaps[key] = self.node.gaps.get(key, 0) + seq - last - 1
         elif seq <= last:
             self.node.publisher_resets[key] = self.node.publisher_resets.get(key, 0) + 1
-        self._last_seq[key] = seq
+        self._last_seq[(key, session)] = seq
 
     def stop(self) -> None:
         """Stop listening and write what is still queued. The undeclaration runs in a thread

@@ -24,6 +24,7 @@ class RecorderConfig(NodeSettings):
         "", "comma-separated node names: stop once they were all seen and then all left the bus", metavar="NODES"
     )
     linger: float = setting(1.0, "seconds all of --until-gone must stay away before the recorder stops")
+    max_payload: int = setting(64 << 20, "bytes: larger payloads are not recorded (counted as rejected too_large)")
 
 
 CONFIG = RecorderConfig
