@@ -199,7 +199,9 @@ def run_and_write(options, out: Path, echo: bool = True, on_start=None):
             break
         summary.verdict = verdict().to_dict()
     else:
-        print(f"mot3d run: cannot write {staging / 'run.json'}; the run's verdict: {verdict().summary()}", file=sys.stderr)
+        print(
+            f"mot3d run: cannot write {staging / 'run.json'}; the run's verdict: {verdict().summary()}", file=sys.stderr
+        )
     _move_into_place(staging, out, record_to)
     return result, summary
 
