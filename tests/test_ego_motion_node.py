@@ -106,7 +106,7 @@ def test_node_process_over_a_hub(tmp_path):
     try:
         with hub() as endpoint:
             procs.node("ego_motion", "ego_motion", endpoint)
-            client = bus.BusNode("test_feeder", endpoint)
+            client = bus.BusNode("detector_replay", endpoint)  # its ends of stream name it (eos/detector_replay)
             try:
                 client.subscribe("mot/0000/pose/kiss-icp", codecs.EgoPose)
                 client.subscribe("mot/0000/eos/ego_motion", codecs.EndOfStream)

@@ -374,27 +374,33 @@ def test_rejections_are_logged_once_per_reason_per_second(intruded):
 
 @pytest.fixture(scope="module")
 def stopped(kitti_root, tmp_path_factory):
-    """The tracker and the evaluator stopped at once for 15 s (longer than zenoh's default lease
-    of 10 s and its BLOCK wait of 5 s), then resumed."""
+    """Every node stopped (SIGSTOP) for 15 s and resumed, in two rounds: first the three consumers
+    at once (the tracker, the evaluator, the recorder: the replay's BLOCK publications wait on
+    them, longer than zenoh's default 5 s), then the replay alone (silent for longer than zenoh's
+    default lease of 10 s)."""
     out = tmp_path_factory.mktemp("stopped")
 
-    def on_start(launcher, collector):
-        wait_tracks(collector, 40)
-        pids = [launcher.pid("tracker"), launcher.pid("evaluator")]
+    def stop(pids) -> None:
         for pid in pids:
             os.kill(pid, signal.SIGSTOP)
         time.sleep(STOP_S)
         for pid in pids:
             os.kill(pid, signal.SIGCONT)
 
+    def on_start(launcher, collector):
+        wait_tracks(collector, 40)
+        stop([launcher.pid("tracker"), launcher.pid("evaluator"), launcher.pid("recorder")])
+        wait_tracks(collector, 150)  # the second stream is under way
+        stop([launcher.pid("detector_replay")])
+
     start = time.monotonic()
-    result, summary = run_in_process(kitti_root, out, on_start)
+    result, summary = run_in_process(kitti_root, out, on_start, rate=50.0)
     return result, summary, out, time.monotonic() - start
 
 
 def test_row08_a_tracker_stopped_for_15_s_loses_nothing(stopped, clean):
     result, summary, out, seconds = stopped
-    assert seconds > STOP_S
+    assert seconds > 2 * STOP_S
     assert summary.verdict["complete"], summary.verdict
     assert_identical(out, clean)
     tracker = final_health(result, "tracker")
@@ -407,9 +413,17 @@ def test_row09_an_evaluator_stopped_for_15_s_sees_every_end_of_stream(stopped, c
     assert_identical(out, clean)
     evaluator = final_health(result, "evaluator")
     assert evaluator.gaps == {} and "end_timeouts" not in evaluator.extra
-    assert evaluator.received["mot3d.end_of_stream"] >= len(
-        SEQS
-    )  # the replay's (and the tracker's, unless done before)
+    # the replay's ends (and the tracker's, unless the evaluator had every frame before)
+    assert evaluator.received["mot3d.end_of_stream"] >= len(SEQS)
+
+
+def test_a_stopped_recorder_or_replay_loses_nothing_either(stopped):
+    result, summary, out, _ = stopped
+    recorder = final_health(result, "recorder")
+    assert recorder.gaps == {} and "disk_full" not in recorder.extra
+    assert final_health(result, "detector_replay").published["mot3d.detections"] == sum(FRAMES.values())
+    assert recorder.received["mot3d.detections"] == sum(FRAMES.values())
+    assert set(summary.launcher.restarts.values()) == {0}
 
 
 # ----------------------------------------------------------------------------------------------
