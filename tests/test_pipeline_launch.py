@@ -112,7 +112,8 @@ def test_a_node_that_keeps_failing_is_restarted_up_to_its_limit_then_the_launch_
 
 
 @pytest.mark.pipeline
-def test_ctrl_c_stops_every_node(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_stops_every_node(tmp_path, signum):
     config = {
         "endpoint": "auto",
         "nodes": [{"name": "tracker", "node": "tracker"}, {"name": "evaluator", "node": "evaluator"}],
@@ -122,9 +123,13 @@ def test_ctrl_c_stops_every_node(tmp_path):
     deadline = time.monotonic() + 60
     while sum("INFO" in line for line in lines) < 2 and time.monotonic() < deadline:  # both nodes logged their start
         lines.append(proc.stdout.readline())
-    os.killpg(proc.pid, signal.SIGINT)
+    if signum == signal.SIGINT:
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole foreground group
+    else:
+        proc.send_signal(signal.SIGTERM)  # `timeout`, a container stop: the launcher alone
     out, _ = proc.communicate(timeout=30)
-    assert proc.returncode == 130, "".join(lines) + out
+    assert proc.returncode == 128 + signum, "".join(lines) + out
+    assert f"interrupted ({signal.Signals(signum).name}): shutting down" in out
     pids = [int(line.split("pid ")[1].split(")")[0]) for line in lines if "started " in line]
     assert len(pids) == 2
     for pid in pids:
