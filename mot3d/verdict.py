@@ -61,6 +61,10 @@ class Verdict:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Verdict:
+        return cls(d["complete"], [Problem(**p) for p in d["problems"]], list(d.get("notes", [])))
+
     def kinds(self) -> set[str]:
         return {p.kind for p in self.problems}
 

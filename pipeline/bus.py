@@ -18,22 +18,22 @@ decodes it, then applies `pipeline.guards.EdgeGuard` (well-formed but wrong: siz
 ranges, duplicates, classes, ends of stream); a rejected message is counted by reason, logged at
 most once per reason per second, and is not counted as a gap.
 
-Recovery. Every publisher gives its samples its zenoh id as source (`source_info`: the
+Recovery. Every plain publisher gives its samples its zenoh id as source (`source_info`: the
 publisher session, with the sequence number). Messages a restarted consumer needs again
 (`CACHED_SCHEMAS`: detections, poses, ground truth, tracks, starts and ends of streams, source
 switches) are also kept, the last CACHE_SAMPLES per publisher, and answered on request
 (pipeline/recovery.py). A node the launcher restarted (MOT3D_RESTARTS > 0) catches up on each
 subscription: it takes the cached messages first, then the live ones, without a gap or a
-duplicate, into an unbounded inbox (the backlog is bounded by the caches).
-(zenoh-ext's advanced publisher and subscriber offer history too, but a live sample that
-overtakes the history of a publisher it detects late makes it drop that history: it lost the
-first 73 frames of a stream in a test here.)
+duplicate, into an unbounded inbox (the backlog is bounded by the caches). (zenoh-ext's advanced
+subscriber offers history too, but a live sample that overtakes the history of a publisher it
+detects late makes it drop that history: it lost the first 73 frames of a stream in a test here.)
 
 Stalls. A process that is stopped (SIGSTOP, a debugger) neither reads nor answers keep-alives;
 zenoh closes such a session after its lease (10 s by default), and a BLOCK publisher waiting on a
 full queue gives up after 5 s, closing the session too, so a consumer stopped for 15 s lost what
-was published meanwhile. Both are LEASE_S here: a stall shorter than that only pauses the
-pipeline (back-pressure), and nothing is lost.
+was published meanwhile. Both are LEASE_S here (a multi-host launch file's `lease_s` replaces the
+lease: there a silent host is lost sooner): a stall shorter than that only pauses the pipeline
+(back-pressure), and nothing is lost.
 
 Shared memory is off. Zenoh's implicit shared-memory transport (on by default since 1.x for
 messages over 3 kB between processes of one host) reuses buffers of a 16 MB pool; with a
@@ -58,6 +58,7 @@ from dataclasses import dataclass, replace
 
 from pipeline import codecs, guards, recovery
 from pipeline.config import DEFAULT_ENDPOINT
+from pipeline.logs import RateLimitedLog
 
 ALIVE_PREFIX = "mot/@alive"
 HEALTH_PREFIX = "mot/@health"
@@ -79,6 +80,9 @@ CACHED_SCHEMAS = frozenset(
         codecs.EndOfStream,
         codecs.SourceSwitch,
     )
+)
+BUS_CONFIG_ENV = (
+    "MOT3D_BUS_CONFIG"  # set by the launcher: JSON {zenoh config key: value} (TLS, lease; pipeline/hosts.py)
 )
 
 log = logging.getLogger("mot3d.bus")
@@ -130,7 +134,8 @@ def _zenoh():
     return zenoh
 
 
-def _config(mode: str, endpoint: str):
+def _config(mode: str, endpoint: str, extra: dict | None = None):
+    """`extra`: more zenoh config entries (key path -> value), after those of $MOT3D_BUS_CONFIG."""
     zenoh = _zenoh()
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
@@ -140,20 +145,32 @@ def _config(mode: str, endpoint: str):
     config.insert_json5(
         "transport/link/tx/queue/congestion_control/block/wait_before_close", json.dumps(int(LEASE_S * 1e6))
     )
+    # timestamps order the latest-value caches (zenoh.ext's AdvancedPublisher needs them)
+    config.insert_json5("timestamping/enabled", json.dumps({"router": True, "peer": True, "client": True}))
     if mode == "router":
         config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     else:
         config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    for key, value in {**json.loads(os.environ.get(BUS_CONFIG_ENV) or "{}"), **(extra or {})}.items():
+        config.insert_json5(key, json.dumps(value))
     return config
 
 
-def open_hub(endpoint: str = DEFAULT_ENDPOINT):
-    """The router session every node connects to. Listening when this returns."""
-    return _zenoh().open(_config("router", endpoint))
+def open_hub(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
+    """The router session every node connects to. Listening when this returns; an endpoint it
+    cannot listen on (port taken, unknown address) is an InputError naming it."""
+    from pipeline.errors import InputError
+
+    zenoh = _zenoh()
+    try:
+        return zenoh.open(_config("router", endpoint, extra))
+    except zenoh.ZError as exc:
+        reason = str(exc).split(" at /", 1)[0]  # zenoh appends the Rust source location
+        raise InputError(f"the hub cannot listen on {endpoint}: {reason}") from None
 
 
-def open_client(endpoint: str = DEFAULT_ENDPOINT):
-    return _zenoh().open(_config("client", endpoint))
+def open_client(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
+    return _zenoh().open(_config("client", endpoint, extra))
 
 
 def free_endpoint() -> str:
@@ -165,6 +182,22 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+def _zenoh_ext():
+    _zenoh()
+    import zenoh.ext
+
+    return zenoh.ext
+
+
+def latest_subscriber(session, key_expr: str, callback):
+    """A subscriber that also gets, at once, the last message of every latest-value publisher
+    (`Publisher(latest=True)`) already publishing on `key_expr`: a late joiner's view."""
+    ext = _zenoh_ext()
+    return ext.declare_advanced_subscriber(
+        session, key_expr, callback, history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
+    )
+
+
 def delivery_options(reliable: bool) -> dict:
     """declare_publisher options: RELIABLE + BLOCK (lossless) or BEST_EFFORT + DROP."""
     zenoh = _zenoh()
@@ -174,25 +207,39 @@ def delivery_options(reliable: bool) -> dict:
 
 
 class Publisher:
-    """Publishes messages of one type on one key; stamps the per-publisher sequence number and
-    gives each sample its source (this publisher's zenoh id and the sequence number). With
-    `cache` (a recovery.MessageCache), keeps what it sent for restarted consumers."""
+    """Publishes messages of one type on one key; stamps the per-publisher sequence number.
+    `latest=True` keeps the last message in a cache (zenoh.ext's AdvancedPublisher) that answers
+    subscribers joining later (`latest_subscriber`): the monitor shows health and metrics at once.
+    Otherwise each sample gets its source (this publisher's zenoh id and the sequence number), and
+    with `cache` (recovery.MessageCache) what it sent is kept for restarted consumers."""
 
-    def __init__(self, session, key: str, reliable: bool, cache: bool = False):
+    def __init__(self, session, key: str, reliable: bool, latest: bool = False, cache: bool = False):
         self.key = key
         self.seq = 0
-        self._publisher = session.declare_publisher(key, **delivery_options(reliable))
-        self._id = self._publisher.id
-        self._source_info = _zenoh().SourceInfo
-        self.session_id = f"{self._id.zid}/{self._id.eid}"  # what guards.sample_session reads back
-        self.cache = recovery.MessageCache(key, self.session_id) if cache else None
+        self.cache = None
+        self._source = None
+        if latest:
+            ext = _zenoh_ext()
+            self._publisher = ext.declare_advanced_publisher(
+                session, key, cache=ext.CacheConfig(1), publisher_detection=True, **delivery_options(reliable)
+            )
+        else:
+            self._publisher = session.declare_publisher(key, **delivery_options(reliable))
+            pid = self._publisher.id
+            self._source = (pid, _zenoh().SourceInfo)
+            if cache:
+                self.cache = recovery.MessageCache(key, f"{pid.zid}/{pid.eid}")  # as guards.sample_session reads it
 
     def put(self, message: codecs.Message) -> bytes:
         message.header = replace(message.header, seq=self.seq)
         payload = codecs.encode(message)
         if self.cache is not None:
             self.cache.add(payload)
-        self._publisher.put(payload, source_info=self._source_info(self._id, self.seq))
+        if self._source is None:
+            self._publisher.put(payload)
+        else:
+            pid, source_info = self._source
+            self._publisher.put(payload, source_info=source_info(pid, self.seq))
         self.seq += 1
         return payload
 
@@ -221,8 +268,8 @@ class BusNode:
     ):
         """`announce=False`: the liveliness token is declared only by `announce()`, which a node
         calls once it subscribed (and warmed up), so that whoever waits for it loses nothing.
-        `recover` (default: when the launcher restarted this node): subscriptions first fetch the
-        publishers' cached history (see the module docstring)."""
+        `recover` (default: when the launcher restarted this node): each subscription first takes
+        the publishers' cached messages (see the module docstring)."""
         self.name = name
         self.session = session if session is not None else open_client(endpoint)
         self.started = time.monotonic()
@@ -236,16 +283,16 @@ class BusNode:
         self.publisher_resets: dict[str, int] = {}
         self.extra: dict[str, float] = {}
         self.guard = guards.EdgeGuard()
-        self.warnings = guards.RateLimitedLog(log)
         self._last_seq: dict[tuple, tuple[int, str]] = {}  # (key, session) -> (seq, header.source)
         self._rejected_since: dict[tuple, int] = {}  # (key, session) -> rejected since its last accepted
-        self._publishers: dict[str, Publisher] = {}
-        self._subscribers = []
         self._closing = False
         self._cache_queryable: recovery.CacheQueryable | None = None
         self.keys_seen: set[str] = set()  # every key a sample arrived on (in zenoh's thread, in arrival order)
+        self._rejections = RateLimitedLog(log)  # one line per reason per second, however many arrive
+        self._publishers: dict[str, Publisher] = {}
+        self._subscribers = []
         self._next_health = 0.0
-        self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True)
+        self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True, latest=True)
         self._token = None
         if announce:
             self.announce()
@@ -262,8 +309,16 @@ class BusNode:
 
     # -- publishing ------------------------------------------------------------------------
     def header(
-        self, cls: type, stream: str, frame: int, stamp_ns: int | None = None, frame_id: str | None = None
+        self,
+        cls: type,
+        stream: str,
+        frame: int,
+        stamp_ns: int | None = None,
+        frame_id: str | None = None,
+        source: str | None = None,
     ) -> codecs.Header:
+        """`source`: header.source when it is not this node's name (schemas/README.md section 5:
+        a detections message carries the source chunk of its key)."""
         return codecs.Header(
             cls.SCHEMA,
             cls.VERSION,
@@ -271,14 +326,15 @@ class BusNode:
             frame,
             time.time_ns() if stamp_ns is None else stamp_ns,
             0,
-            self.name,
+            source or self.name,
             frame_id or cls.FRAME_ID or "none",
         )
 
-    def publish(self, key: str, message: codecs.Message, reliable: bool = True) -> None:
+    def publish(self, key: str, message: codecs.Message, reliable: bool = True, latest: bool = False) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publishers[key] = Publisher(self.session, key, reliable, message.SCHEMA in CACHED_SCHEMAS)
+            cache = message.SCHEMA in CACHED_SCHEMAS
+            publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest, cache)
             if publisher.cache is not None:
                 if self._cache_queryable is None:
                     self._cache_queryable = recovery.CacheQueryable(self.session, self.name)
@@ -291,7 +347,8 @@ class BusNode:
         """Deliver messages matching `key_expr` to `receive`, decoded as `cls`. A reliable
         subscription blocks zenoh's delivery while the inbox is full (back-pressure; released
         when the node closes); a best-effort one drops what does not fit. A payload over
-        `cls.MAX_BYTES` is not even copied: `receive` rejects it by its size."""
+        `cls.MAX_BYTES` is not even copied: `receive` rejects it by its size. A recovering node
+        first takes the publishers' cached messages (pipeline/recovery.py)."""
         inbox = self.inbox
         limit = cls.MAX_BYTES
         keys_seen = self.keys_seen
@@ -331,7 +388,7 @@ class BusNode:
     def receive(self, timeout: float) -> Received | None:
         """Next valid message, or None after `timeout` seconds without one. Malformed payloads
         and well-formed but wrong ones (pipeline/guards.py) are counted in health by reason,
-        logged (at most a line per reason per second) and skipped. Publishes health when due."""
+        logged (one line per reason per second) and skipped. Publishes health when due."""
         deadline = time.monotonic() + timeout
         while True:
             self.maybe_publish_health()
@@ -361,28 +418,30 @@ class BusNode:
     def reject(self, reason: str, text: str) -> None:
         """Count a rejected message (or request) by reason and log it (rate-limited)."""
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
-        self.warnings.warning(reason, "%s", text)
+        self._rejections.warning(reason, "%s", text)
 
     def _check_sequence(self, key: str, session, header: codecs.Header) -> None:
         """Per publisher session on `key`: a jump is a gap (less the messages of that session we
         rejected), a step back or a new session of the same producer is a publisher restart."""
         seq, source = header.seq, header.source
-        last, last_source = self._last_seq.get((key, session), (-1, None))
+        last, _ = self._last_seq.get((key, session), (-1, None))
         skipped = self._rejected_since.pop((key, session), 0)
         if last < 0 and session is not None:  # a new session: the producer's earlier one on this key?
             earlier = [s for (k, other), (_, s) in self._last_seq.items() if k == key and other != session]
             if source in earlier:
                 self.publisher_resets[key] = self.publisher_resets.get(key, 0) + 1
-                self.warnings.warning("restart", "publisher %s of %s restarted (a new session)", source, key)
+                self._rejections.warning("restart", "publisher %s of %s restarted (a new session)", source, key)
         missing = seq - last - 1 - skipped
         if missing > 0:
             self.gaps[key] = self.gaps.get(key, 0) + missing
-            self.warnings.warning(
+            self._rejections.warning(
                 "gap", "gap on %s: %d message(s) missing before sequence number %d", key, missing, seq
             )
         elif seq <= last:
             self.publisher_resets[key] = self.publisher_resets.get(key, 0) + 1
-            self.warnings.warning("restart", "publisher of %s restarted (sequence number %d after %d)", key, seq, last)
+            self._rejections.warning(
+                "restart", "publisher of %s restarted (sequence number %d after %d)", key, seq, last
+            )
         self._last_seq[(key, session)] = (seq, source)
 
     # -- liveliness ------------------------------------------------------------------------
@@ -449,6 +508,7 @@ class BusNode:
         the full inbox gives up, so the session's close never waits for a reader that is gone)."""
         self._closing = True
         self._health.put(self.health_message("stopping"))
+        self._rejections.flush()
         if self._cache_queryable is not None:
             self._cache_queryable.close()
         self.flush()
@@ -543,32 +603,6 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
         return 130
 
 
-def run_node_module(module: str) -> None:
-    """The body of `python -m nodes.<name>`: import the node's module and exit with its `main()`.
-    A Ctrl-C or SIGTERM that arrives while the node is still importing (its compiled kernels take
-    a moment) ends it as cleanly as one that arrives later, with the same log line."""
-    import importlib
-
-    signal.signal(signal.SIGTERM, _stop_requested)
-    try:
-        main = importlib.import_module(module).main
-    except (KeyboardInterrupt, StopRequested) as exc:
-        setup_node_logging()
-        interrupted = isinstance(exc, KeyboardInterrupt)
-        log.info("%s while starting", "interrupted (SIGINT)" if interrupted else "stopped (SIGTERM)")
-        _exit(130 if interrupted else 0)
-    _exit(main())
-
-
-def _exit(code: int) -> None:
-    """End the process now: the node has left the bus (run_node's `finally`), so nothing is left
-    for the interpreter's finalisation, which could otherwise wait for ever on a zenoh thread
-    blocked in a Python callback (the tracker that outlived a SIGKILLed launcher)."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
 class StopRequested(Exception):
     """SIGTERM: leave the bus cleanly (the node's `finally` closes its session) and exit 0."""
 
@@ -588,9 +622,13 @@ def _stop_requested(signum, frame) -> None:
 
 def exit_after(seconds: float, code: int) -> None:
     """A backstop: end the process hard after `seconds`, whatever the main thread is stuck in."""
-    timer = threading.Timer(
-        seconds, lambda: (log.error("still running %.0f s after stopping: exiting", seconds), _exit(code))
-    )
+
+    def hard_exit() -> None:
+        log.error("still running %.0f s after stopping: exiting", seconds)
+        sys.stdout.flush()
+        os._exit(code)
+
+    timer = threading.Timer(seconds, hard_exit)
     timer.daemon = True
     timer.start()
 

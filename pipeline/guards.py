@@ -7,9 +7,9 @@ one in the key. `EdgeGuard.check` rejects those with a reason of `codecs.REJECT_
 node counts it in its health message (`rejected`) and goes on, as it does for malformed payloads:
 
 - key_mismatch: `header.stream` is the key's stream chunk (`mot/<stream>/...`; `@all` on the
-  run-wide keys `mot/@health/<node>` and `mot/@metrics/<node>[/<source>]`), and on keys named
-  after their producer (`eos/<node>`, `start/<node>`, `source/<tracker>`, `@health`, `@metrics`)
-  `header.source` is that name.
+  run-wide keys `mot/@health/<node>` and `mot/@metrics/<node>[/<source>]`), and on keys that name
+  their producer (`detections/<source>`, `eos/<node>`, `start/<node>`, `source/<tracker>`,
+  `@health/<node>`, `@metrics/<node>`) `header.source` is that name (schemas/README.md section 5).
 - bad_size: a box whose l, w or h is not in (0, MAX_BOX_SIZE_M].
 - unknown_class: a class that is not a KITTI object type (KNOWN_CLASSES).
 - unknown_stream: a frame of a stream that no announcement (mot3d.stream_start) lists, once one
@@ -23,13 +23,10 @@ node counts it in its health message (`rejected`) and goes on, as it does for ma
 A publisher session is the zenoh source of the sample when the publisher gives one (the bus's
 cached publishers do: `sample.source_info`), else the key. The checks are a few comparisons and
 reductions over arrays the codec already decoded: no schema validation on the receive path.
-`RateLimitedLog` writes one line per reason per second, however many messages are rejected.
 """
 
 from __future__ import annotations
 
-import logging
-import time
 from dataclasses import dataclass
 
 from pipeline import codecs
@@ -38,7 +35,7 @@ KNOWN_CLASSES = frozenset(("Car", "Van", "Truck", "Pedestrian", "Person_sitting"
 MAX_BOX_SIZE_M = 50.0  # a KITTI tram is ~30 m long
 MAX_FRAME_JUMP = 1000  # frames beyond the newest frame seen of a stream nobody announced
 RUN_STREAM = "@all"
-_NAMED_AFTER_PRODUCER = ("eos", "start", "source")  # mot/<stream>/<kind>/<producer>
+_NAMED_AFTER_PRODUCER = ("detections", "eos", "start", "source")  # mot/<stream>/<kind>/<producer>
 _BOXED = (codecs.Detections, codecs.Tracks, codecs.GroundTruth)
 
 
@@ -174,31 +171,3 @@ def sample_session(sample):
     info = sample.source_info
     source = info.source_id if info is not None else None
     return None if source is None else f"{source.zid}/{source.eid}"
-
-
-class RateLimitedLog:
-    """Warnings of one kind (reason) at most once per `period` seconds; the next line says how
-    many were left out meanwhile. A flood of bad messages writes a line a second, not a line each."""
-
-    def __init__(self, logger: logging.Logger, period: float = 1.0, clock=time.monotonic):
-        self.logger = logger
-        self.period = period
-        self.clock = clock
-        self._last: dict[str, float] = {}
-        self._left_out: dict[str, int] = {}
-
-    def warning(self, reason: str, text: str, *args) -> bool:
-        """Log `text % args` unless a line of this reason was logged less than `period` s ago
-        (then count it). Returns whether it was logged."""
-        now = self.clock()
-        last = self._last.get(reason)
-        if last is not None and now - last < self.period:
-            self._left_out[reason] = self._left_out.get(reason, 0) + 1
-            return False
-        self._last[reason] = now
-        left_out = self._left_out.pop(reason, 0)
-        if left_out:
-            text += " (and %d more like it in the last %.0f s)"
-            args = (*args, left_out, now - last)
-        self.logger.warning(text, *args)
-        return True

@@ -2,8 +2,11 @@
 
 Launch file (YAML):
 
+    params: {data: null, out: runs/kitti}   # optional: parameters, used as ${data} in any string value below;
+                                   # null = no default (`mot3d launch FILE --param data=DIR` must give it)
     endpoint: tcp/127.0.0.1:7447   # hub endpoint; "auto" = a free port on 127.0.0.1
-    log_dir: runs/logs             # optional: also write each node's output to <log_dir>/<name>.log
+    log_dir: ${out}/logs           # optional: also write each node's output to <log_dir>/<name>.log
+    out: ${out}                    # optional: `mot3d launch` writes the run's data_0/, metrics.json, ... there
     shutdown_timeout_s: 5          # after Ctrl-C / a failure: seconds before children are killed
     stall_timeout_s: 120           # no node made progress for this long: stop everything, exit code 1
     nodes:
@@ -12,8 +15,15 @@ Launch file (YAML):
                                    # repository root, e.g. examples/noisy_detector.py) runs that program
         max_restarts: 2            # a node that exits non-zero is restarted this many times
         args: {categories: "Car,Pedestrian,Cyclist", mode: default}   # -> --categories ... --mode ...
+        replicas: 2                # optional: nodes tracker_0, tracker_1 ...
+        shards: ["0000,0002", "0003,0004"]   # ... replica i with --streams shards[i]; "tracker" in other
+                                   # nodes' node-list settings (wait_for, tracks_from) stands for all of them
+        host: perception           # with `hosts` (pipeline/hosts.py): the host it runs on
+        access: {publishes: [...]} # with `security`, for a program node: its keys (pipeline/roles.py)
+    hosts: {lidar: 10.231.0.1, perception: 10.231.0.2}   # optional, with port, lease_s, security: pipeline/hosts.py
 
 The hub (a Zenoh router session) lives in the launcher process; nodes connect to it as clients.
+With `hosts`, one launcher runs per host (`Launcher(config, host=NAME)`): that host's router and nodes.
 The launcher also runs the hub's state store (pipeline/state_store.py: the snapshots restarted
 nodes resume from). Each node's output lines are printed prefixed with its name. The launch ends
 when every node has exited by itself (nodes stop at the end of their streams), on Ctrl-C or
@@ -28,20 +38,24 @@ hard if it has not exited STOP_GRACE_S after being told to stop (pipeline/bus.py
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from pipeline import bus, codecs
+from pipeline import bus, codecs, roles
 from pipeline import config as settings
 from pipeline.errors import InputError
+from pipeline.formats.text import read_text
+from pipeline.hosts import HostsConfig, HostWatch
 
 
 @dataclass
@@ -50,6 +64,8 @@ class NodeSpec:
     node: str
     args: dict[str, Any] = field(default_factory=dict)
     max_restarts: int = 2
+    host: str | None = None  # with the launch file's `hosts`: the host it runs on
+    access: dict[str, list[str]] | None = None  # its keys (roles.Access fields), for the access control
 
     def command(self, endpoint: str) -> list[str]:
         cmd = (
@@ -67,56 +83,93 @@ class LaunchConfig:
     log_dir: str | None = None
     shutdown_timeout_s: float = 5.0
     stall_timeout_s: float = 120.0
+    hosts: HostsConfig = field(default_factory=HostsConfig)
+    out: str | None = None  # where `mot3d launch` writes the run's outputs (data_0/, metrics.json, ...)
+    params: dict[str, Any] = field(default_factory=dict)  # the values ${name} was replaced by
 
     def to_dict(self) -> dict:
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "nodes"}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("nodes", "hosts")}
         out["nodes"] = [{f.name: getattr(n, f.name) for f in fields(n)} for n in self.nodes]
+        if self.hosts.hosts:
+            out.update(hosts=self.hosts.hosts, port=self.hosts.port, lease_s=self.hosts.lease_s)
+            if self.hosts.certs:
+                out["security"] = {"certs": self.hosts.certs}
         return out
 
+    def nodes_of(self, host: str | None) -> list[NodeSpec]:
+        """The nodes one host runs (all of them without `hosts`)."""
+        return [n for n in self.nodes if host is None or n.host == host]
 
-def load_launch_file(path: str | os.PathLike, node_settings: Callable[[str], type] | None = None) -> LaunchConfig:
+
+PARAMETER = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
+
+
+def load_launch_file(
+    path: str | os.PathLike, node_settings: Callable[[str], type] | None = None, params: dict[str, str] | None = None
+) -> LaunchConfig:
     """A launch file, checked; with `node_settings` (node type -> its settings dataclass, given by
-    the application, which knows the nodes) every node's `args` are checked against its settings."""
+    the application, which knows the nodes) every node's `args` are checked against its settings.
+    `params` override the values of the file's parameters."""
     import yaml
 
     path = str(path)
     try:
-        with open(path) as f:
-            raw = yaml.safe_load(f)
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", path) from None
+        raw = yaml.safe_load(read_text(path))
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         raise InputError(
             f"not valid YAML: {getattr(exc, 'problem', exc)}", path, None if line is None else line + 1
         ) from None
-    return parse_launch_config(raw, path, node_settings)
+    return parse_launch_config(raw, path, node_settings, params)
 
 
 def parse_launch_config(
-    raw: Any, path: str = "<launch config>", node_settings: Callable[[str], type] | None = None
+    raw: Any,
+    path: str = "<launch config>",
+    node_settings: Callable[[str], type] | None = None,
+    params: dict[str, str] | None = None,
 ) -> LaunchConfig:
     if not isinstance(raw, dict):
         raise InputError("a launch file is a mapping with a 'nodes' list", path)
-    _check_keys(raw, {f.name for f in fields(LaunchConfig)}, path, "launch file")
+    _check_keys(raw, {f.name for f in fields(LaunchConfig)} | HOST_KEYS, path, "launch file")
+    values = _parameters(raw.get("params"), params or {}, path)
+    raw = {key: value if key == "params" else _substitute(value, values, path, key) for key, value in raw.items()}
+    try:
+        hosts = HostsConfig.parse({k: v for k, v in raw.items() if k in HOST_KEYS}, "launch file")
+    except ValueError as exc:
+        raise InputError(str(exc), path) from None
     if not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
         raise InputError("'nodes' must be a non-empty list", path)
-    nodes = []
+    nodes: list[NodeSpec] = []
+    replicated: dict[str, list[str]] = {}  # name -> its replicas' names
     for i, entry in enumerate(raw["nodes"]):
         where = f"nodes[{i}]"
         if not isinstance(entry, dict) or "node" not in entry:
             raise InputError(f"{where} must be a mapping with at least 'node'", path)
-        _check_keys(entry, {f.name for f in fields(NodeSpec)}, path, where)
+        _check_keys(entry, {f.name for f in fields(NodeSpec)} | REPLICA_KEYS, path, where)
         if not isinstance(entry.get("args", {}), dict):
             raise InputError(f"{where}.args must be a mapping of option -> value", path)
-        nodes.append(
-            NodeSpec(
-                name=str(entry.get("name", entry["node"])),
-                node=str(entry["node"]),
-                args=dict(entry.get("args") or {}),
-                max_restarts=int(entry.get("max_restarts", 2)),
-            )
+        spec = NodeSpec(
+            name=str(entry.get("name", entry["node"])),
+            node=str(entry["node"]),
+            args=dict(entry.get("args") or {}),
+            max_restarts=int(entry.get("max_restarts", 2)),
+            host=None if entry.get("host") is None else str(entry["host"]),
+            access=entry.get("access"),
         )
+        if hosts.hosts and spec.host not in hosts.hosts:
+            raise InputError(f"{where} ({spec.name}): 'host' must be one of {', '.join(hosts.hosts)}", path)
+        if not hosts.hosts and spec.host is not None:
+            raise InputError(f"{where} ({spec.name}): 'host' needs the launch file's 'hosts'", path)
+        try:
+            specs = replicate(spec, entry.get("replicas"), entry.get("shards"), where)
+        except ValueError as exc:
+            raise InputError(str(exc), path) from None
+        if "replicas" in entry:
+            replicated[spec.name] = [s.name for s in specs]
+        nodes += specs
+    if node_settings is not None:
+        expand_replica_names(nodes, replicated, node_settings)
     names = [n.name for n in nodes]
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
@@ -133,9 +186,20 @@ def parse_launch_config(
     for i, spec in enumerate(nodes):
         if node_settings is not None and not spec.node.endswith(".py"):
             try:
-                settings.from_mapping(
-                    node_settings(spec.node), spec.args, f"nodes[{i}] ({spec.name}, a {spec.node}) args"
+                config = settings.from_mapping(
+                    node_settings(spec.node), spec.args, f"nodes[{i}] (name {spec.name}, node {spec.node}) args"
                 )
+            except ValueError as exc:
+                raise InputError(str(exc), path) from None
+            if hosts.secure and spec.access is None:
+                access = roles.access_of(spec.node, replace(config, name=spec.name))
+                spec.access = None if access is None else {k: list(v) for k, v in asdict(access).items() if v}
+        if hosts.secure and (spec.access is not None or spec.node.endswith(".py")):
+            where = f"nodes[{i}] ({spec.name}).access"
+            if spec.access is None:
+                raise InputError(f"{where}: under 'security' a program node must list its keys (roles.Access)", path)
+            try:
+                roles.Access.from_mapping(spec.access, where)
             except ValueError as exc:
                 raise InputError(str(exc), path) from None
     return LaunchConfig(
@@ -144,7 +208,89 @@ def parse_launch_config(
         log_dir=raw.get("log_dir"),
         shutdown_timeout_s=float(raw.get("shutdown_timeout_s", 5.0)),
         stall_timeout_s=float(raw.get("stall_timeout_s", 120.0)),
+        hosts=hosts,
+        out=raw.get("out"),
+        params=values,
     )
+
+
+def _parameters(declared: Any, given: dict[str, str], path: str) -> dict[str, Any]:
+    """The file's `params` (name -> default, None = none) with the given values applied."""
+    if declared is None:
+        declared = {}
+    if not isinstance(declared, dict) or not all(
+        isinstance(k, str) and PARAMETER.fullmatch(f"${{{k}}}") for k in declared
+    ):
+        raise InputError("'params' must map parameter names (letters, digits, _) to default values or null", path)
+    unknown = sorted(set(given) - set(declared))
+    if unknown:
+        known = ", ".join(sorted(declared)) or "none"
+        raise InputError(f"unknown parameter(s) {', '.join(unknown)} (this launch file declares: {known})", path)
+    return {**declared, **given}
+
+
+def _substitute(value: Any, params: dict[str, Any], path: str, where: str) -> Any:
+    """`value` with every ${name} in its strings replaced by the parameter's value."""
+    if isinstance(value, dict):
+        return {k: _substitute(v, params, path, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, list):
+        return [_substitute(v, params, path, f"{where}[{i}]") for i, v in enumerate(value)]
+    if not isinstance(value, str):
+        return value
+
+    def one(match: re.Match) -> str:
+        name = match.group(1)
+        if name not in params:
+            known = ", ".join(sorted(params)) or "none"
+            raise InputError(f"{where}: unknown parameter ${{{name}}} (declared in 'params': {known})", path)
+        if params[name] is None:
+            raise InputError(f"{where}: parameter '{name}' has no value: pass --param {name}=VALUE", path)
+        return str(params[name])
+
+    return PARAMETER.sub(one, value)
+
+
+HOST_KEYS = {"hosts", "port", "lease_s", "security"}  # pipeline/hosts.py
+REPLICA_KEYS = {"replicas", "shards"}
+
+
+def replicate(spec: NodeSpec, replicas, shards, where: str) -> list[NodeSpec]:
+    """A node entry with `replicas: N` and `shards: [S0, ..., S(N-1)]` is N nodes `<name>_<i>`,
+    replica i with `streams: Si` (its key-expression chunks, e.g. "0000,0002" or "*"): trackers
+    that split the streams of a run. Without `replicas`, the node itself."""
+    if replicas is None and shards is None:
+        return [spec]
+    if not isinstance(replicas, int) or isinstance(replicas, bool) or replicas < 1:
+        raise ValueError(f"{where} ({spec.name}): 'replicas' must be a positive integer")
+    if not isinstance(shards, list) or len(shards) != replicas or not all(isinstance(s, (str, list)) for s in shards):
+        raise ValueError(
+            f"{where} ({spec.name}): 'shards' must list the streams of each of the {replicas} replica(s) "
+            '(key-expression chunks, e.g. "0000,0002")'
+        )
+    if "streams" in spec.args:
+        raise ValueError(f"{where} ({spec.name}): a replicated node's 'streams' come from 'shards', not args")
+    return [
+        replace(
+            spec,
+            name=f"{spec.name}_{i}",
+            args={**spec.args, "streams": ",".join(map(str, s)) if isinstance(s, list) else s},
+        )
+        for i, s in enumerate(shards)
+    ]
+
+
+def expand_replica_names(
+    nodes: list[NodeSpec], replicas: dict[str, list[str]], node_settings: Callable[[str], type]
+) -> None:
+    """In settings that list node names (`node_list`: wait_for, tracks_from, until_gone), the name
+    of a replicated node stands for all its replicas (`replicas`: name -> their names)."""
+    for spec in nodes:
+        if spec.node.endswith(".py"):
+            continue
+        for key, default in settings.node_list_keys(node_settings(spec.node)).items():
+            listed = roles.names(spec.args.get(key, default) or "")
+            if any(name in replicas for name in listed):
+                spec.args[key] = ",".join(n for name in listed for n in replicas.get(name, [name]))
 
 
 def _check_keys(mapping: dict, allowed: set, path: str, where: str) -> None:
@@ -258,12 +404,20 @@ class ChildState:
 
 
 class Launcher:
-    def __init__(self, config: LaunchConfig, hub=None, echo: bool = True):
+    def __init__(self, config: LaunchConfig, hub=None, echo: bool = True, host: str | None = None):
+        """`host`: with the launch file's `hosts`, the host to run (its router and nodes)."""
+        if config.hosts.hosts and host not in config.hosts.hosts:
+            raise InputError(f"this launch file runs on hosts {', '.join(config.hosts.hosts)}: say which (--host NAME)")
         self.config = config
-        self.endpoint = bus.free_endpoint() if config.endpoint == "auto" else config.endpoint
+        self.host = host
+        if host is not None:
+            self.endpoint = config.hosts.endpoint(host)
+        else:
+            self.endpoint = bus.free_endpoint() if config.endpoint == "auto" else config.endpoint
         self.hub = hub
         self.echo = echo
-        self.children = {spec.name: ChildState(spec) for spec in config.nodes}
+        self.children = {spec.name: ChildState(spec) for spec in config.nodes_of(host)}
+        self.host_watch: HostWatch | None = None
         self.events: list[str] = []  # what happened, in order (also printed)
         self._log_files = {}
         self._pumps: list[threading.Thread] = []
@@ -283,6 +437,8 @@ class Launcher:
             PYTHONUNBUFFERED="1",
             **{bus.RESTARTS_ENV: str(child.restarts), bus.LAUNCHER_PID_ENV: str(os.getpid())},
         )
+        if self.host is not None:  # its router's TLS and lease settings
+            env[bus.BUS_CONFIG_ENV] = json.dumps(self.config.hosts.client_settings(child.spec.name))
         child.process = subprocess.Popen(
             child.spec.command(self.endpoint),
             stdout=subprocess.PIPE,
@@ -305,12 +461,13 @@ class Launcher:
 
     def _pump(self, name: str, stream) -> None:
         for line in stream:
-            self._emit(name, line.rstrip("\n"))
+            self.emit(name, line.rstrip("\n"))
 
-    def _emit(self, name: str, line: str) -> None:
-        """Echo a node's line and append it to its log file. A log that cannot be written (a full
-        disk) is given up, said once, and remembered in `log_errors`: the pump goes on reading,
-        so the node never blocks on a full pipe."""
+    def emit(self, name: str, line: str) -> None:
+        """One output line of `name` (a node, the launcher, or a program run beside them): printed with
+        its prefix and appended to <log_dir>/<name>.log. A log that cannot be written (a full disk)
+        is given up, said once, and remembered in `log_errors`: the pump goes on reading, so the
+        node never blocks on a full pipe."""
         with self._print_lock:
             if self.echo:
                 print(f"[{name}] {line}", flush=True)
@@ -330,7 +487,19 @@ class Launcher:
 
     def _event(self, text: str) -> None:
         self.events.append(text)
-        self._emit("launcher", text)
+        self.emit("launcher", text)
+
+    def open_hub(self):
+        """This launch's router: on loopback, or (with `hosts`) this host's, connected to the others."""
+        if self.host is None:
+            return bus.open_hub(self.endpoint)
+        missing = [n.name for n in self.config.nodes_of(self.host) if n.access is None and self.config.hosts.secure]
+        if missing:  # the launch file was loaded without the nodes' settings, which give their keys
+            raise InputError(f"no keys known for the access control of {', '.join(missing)}")
+        clients = {
+            n.name: roles.Access.from_mapping(n.access, n.name) for n in self.config.nodes_of(self.host) if n.access
+        }
+        return bus.open_hub(self.endpoint, self.config.hosts.router_settings(self.host, clients))
 
     # -- running ---------------------------------------------------------------------------
     def run(self) -> int:
@@ -339,10 +508,12 @@ class Launcher:
 
         own_hub = self.hub is None
         if own_hub:
-            self.hub = bus.open_hub(self.endpoint)
+            self.hub = self.open_hub()
         self._event(f"hub listening on {self.endpoint}")
         store = StateStore(self.hub)
         self._progress = ProgressWatch(self.hub)
+        if self.host is not None:
+            self.host_watch = HostWatch(self.hub, self.host, list(self.config.hosts.hosts), self._event)
         try:
             for child in self.children.values():
                 self._start(child)
@@ -358,6 +529,10 @@ class Launcher:
             self.shutdown()
             self._progress.close()
             store.close()
+            if self.host_watch is not None:
+                self.host_watch.close()
+                if self.host_watch.lost:
+                    self._event(f"hosts lost during the run: {', '.join(self.host_watch.lost)}")
             if own_hub:
                 self.hub.close()
             for pump in self._pumps:

@@ -27,7 +27,10 @@ def detections(node: bus.BusNode, stream: str, frame: int, n: int = 2) -> codecs
     boxes = np.full((n, 7), float(frame))
     boxes[:, 3:6] = 1.0  # sizes: the edge checks reject boxes of size 0
     return codecs.Detections(
-        node.header(codecs.Detections, stream, frame), boxes=boxes, scores=np.ones(n), classes=["Car"] * n
+        node.header(codecs.Detections, stream, frame, source="pointrcnn"),  # the key's source chunk
+        boxes=boxes,
+        scores=np.ones(n),
+        classes=["Car"] * n,
     )
 
 

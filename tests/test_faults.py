@@ -197,8 +197,12 @@ def boxes(n: int, size: float = 2.0) -> np.ndarray:
 
 
 def a_detections(stream: str, frame: int, n: int = 2, size: float = 2.0, seq: int = 0) -> bytes:
+    """Detections in the name of the source they are sent as (`pointrcnn`), so that only the fault
+    the test puts in them is wrong."""
     return codecs.encode(
-        codecs.Detections(header(codecs.Detections, stream, frame, seq), boxes(n, size), np.ones(n), ["Car"] * n)
+        codecs.Detections(
+            header(codecs.Detections, stream, frame, seq, source="pointrcnn"), boxes(n, size), np.ones(n), ["Car"] * n
+        )
     )
 
 

@@ -3,8 +3,6 @@ hand-made messages (no bus)."""
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 import pytest
 
@@ -14,6 +12,8 @@ KEY = "mot/0000/detections/pointrcnn"
 
 
 def header(cls, stream="0000", frame=0, source="detector_replay") -> codecs.Header:
+    if cls is codecs.Detections:
+        source = "pointrcnn"  # the source chunk of KEY
     return codecs.Header(cls.SCHEMA, cls.VERSION, stream, frame, 1, 0, source, cls.FRAME_ID or "none")
 
 
@@ -53,7 +53,9 @@ def test_a_valid_stream_passes_every_check():
         ("mot/0000/eos/detector_replay", "0000", "intruder", "header.source is 'intruder'"),
         ("mot/@health/tracker", "0000", "tracker", "header.stream is '0000'"),
         ("mot/@metrics/evaluator/noisy", "@all", "evaluator", None),
-        ("mot/0000/detections/pointrcnn", "0000", "detector_replay", None),  # the key names the detector
+        ("mot/0000/detections/pointrcnn", "0000", "detector_replay", "header.source is 'detector_replay'"),
+        ("mot/0000/detections/pointrcnn", "0000", "pointrcnn", None),  # the detector the key names
+        ("mot/0000/pose/orbslam3", "0000", "detector_replay", None),  # a pose key names its source, not the node
         ("test/private", "anything", "x", None),
     ],
 )
@@ -106,19 +108,6 @@ def test_ends_of_stream_that_disagree_are_rejected():
     assert rejects(guard, "mot/0000/eos/detector_replay", end(frames=12)) == "end_mismatch"
     guard.check("mot/0000/eos/detector_replay", end(frames=10))
     assert rejects(guard, "mot/0000/eos/detector_replay", end(frames=10)) == "duplicate"
-
-
-def test_rate_limited_log_writes_one_line_per_reason_per_period(caplog):
-    now = [0.0]
-    log = guards.RateLimitedLog(logging.getLogger("test.guards"), period=1.0, clock=lambda: now[0])
-    with caplog.at_level(logging.WARNING, logger="test.guards"):
-        assert log.warning("a", "first %d", 1)
-        assert not any(log.warning("a", "again") for _ in range(500))
-        assert log.warning("b", "another reason")
-        now[0] = 1.5
-        assert log.warning("a", "later")
-    lines = [r.getMessage() for r in caplog.records]
-    assert lines == ["first 1", "another reason", "later (and 500 more like it in the last 2 s)"]
 
 
 def test_every_reason_the_guard_gives_is_a_documented_reject_reason():

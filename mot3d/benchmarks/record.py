@@ -166,7 +166,7 @@ def timed_run(frames: dict[str, list], path: Path, rate: float, compression: str
                     ),
                     (
                         bus.detections_key(seq, "bench"),
-                        codecs.Detections(probe.header(codecs.Detections, seq, f, stamp), **fields),
+                        codecs.Detections(probe.header(codecs.Detections, seq, f, stamp, source="bench"), **fields),
                     ),
                 ):
                     publisher = publishers.get(key) or publishers.setdefault(

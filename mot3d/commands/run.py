@@ -9,8 +9,10 @@ from mot3d.verdict import INCOMPLETE_EXIT_CODE
 from nodes.detector_replay.settings import DetectorReplayConfig
 from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.tracker.settings import TrackerNodeConfig
+from nodes.viewer.settings import ViewerConfig
 from pipeline import config as settings
 
+VIEWER_PORT = ViewerConfig().port  # `--viewer` without a port
 STAGING = ".partial"  # OUT/.partial/: the outputs while the run is on
 RUN_OUTPUTS = (  # what a run writes into OUT (removed at the start of the next run into it)
     "data_0",
@@ -58,6 +60,15 @@ def add_parser(sub) -> None:
     settings.add_argument_from(p, EvaluatorNodeConfig, "threshold")
     settings.add_argument_from(p, DetectorReplayConfig, "rate")
     settings.add_argument_from(p, EvaluatorNodeConfig, "period", "--metrics-period")
+    p.add_argument(
+        "--external-detector",
+        default=None,
+        metavar="S",
+        help="the detections come from a detector named S outside the run (schemas/README.md section 9): the replay "
+        "publishes ground truth but no detections, the run waits for S's token mot/@alive/S, the tracker tracks "
+        "mot/*/detections/S and ends on mot/*/eos/S; connect S to --endpoint",
+    )
+    settings.add_argument_from(p, DetectorReplayConfig, "wait_timeout")
     p.add_argument("--endpoint", default="auto", help="hub endpoint (default: auto = a free port on 127.0.0.1)")
     p.add_argument(
         "--stall-timeout",
@@ -71,6 +82,21 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--no-record", action="store_true", help="run without the recorder node")
     p.add_argument(
+        "--foxglove",
+        default=None,
+        metavar="FILE",
+        help="the recorder also writes a Foxglove-native MCAP copy (the live viewer's channels) to FILE",
+    )
+    p.add_argument(
+        "--viewer",
+        nargs="?",
+        type=int,
+        const=VIEWER_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"add the viewer node: a live Foxglove WebSocket on ws://127.0.0.1:PORT (default port {VIEWER_PORT})",
+    )
+    p.add_argument(
         "--quiet", action="store_true", help="do not echo the node logs (they are still written to OUT/logs/)"
     )
     p.set_defaults(func=run)
@@ -79,7 +105,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from pathlib import Path
 
-    from mot3d.dataset_run import LIDAR_EGO, RunOptions
+    from mot3d.dataset_run import LIDAR_EGO, RunOptions, summary_line
     from pipeline.errors import InputError
     from pipeline.formats.dataset import KittiLayout, parse_categories
     from pipeline.launcher import handle_stop_signals
@@ -87,6 +113,11 @@ def run(args) -> int:
     handle_stop_signals()  # SIGTERM (timeout, a container stop) ends the run as Ctrl-C does
     layout = KittiLayout(args.data)
     seqs = layout.resolve_sequences(args.seqs)
+    if args.external_detector and args.ego == LIDAR_EGO:
+        raise InputError(
+            f"--external-detector with --ego {LIDAR_EGO} is not supported: the tracker would end its streams on the "
+            "detector's end while the LiDAR poses may still be on their way"
+        )
     if args.ego == LIDAR_EGO:
         missing = [s for s in seqs if not layout.velodyne_dir(s).is_dir()]
         if missing:
@@ -94,6 +125,8 @@ def run(args) -> int:
                 f"--ego {LIDAR_EGO} needs LiDAR scans: no {layout.velodyne_dir(missing[0])}/ "
                 f"(sequences without: {', '.join(missing)})"
             )
+    if args.foxglove and args.no_record:
+        raise InputError("--foxglove is written by the recorder: it cannot go with --no-record")
     options = RunOptions.for_dataset(
         data=args.data,
         seqs=seqs,
@@ -109,30 +142,47 @@ def run(args) -> int:
         endpoint=args.endpoint,
         log_dir=str(Path(args.out) / "logs"),
         record=None if args.no_record else args.record or str(Path(args.out) / "recording.mcap"),
+        external_detector=args.external_detector,
+        wait_timeout=args.wait_timeout,
+        foxglove=args.foxglove,
+        viewer=args.viewer,
         stall_timeout_s=args.stall_timeout,
     )
     out = Path(args.out)
-    result, summary = run_and_write(options, out, echo=not args.quiet)
-    print(
-        f"mot3d run: {summary.tracks_messages} tracks messages over {len(options.seqs)} sequence(s) -> {out / 'data_0'}; "
-        f"final metrics: {'yes' if summary.final_metrics else 'NO'} -> {out / 'metrics.json'}; launcher exit code {result.exit_code}"
-    )
+    if options.viewer is not None:
+        print(f"mot3d run: live view: {viewer_hint(options.viewer.port)}", flush=True)
+    on_start = None
+    if args.external_detector:
+
+        def on_start(launcher, collector) -> None:
+            print(
+                f"mot3d run: waiting up to {options.replay.wait_timeout:.0f} s for the detector "
+                f"{args.external_detector} (mot/@alive/{args.external_detector}) on {launcher.endpoint}",
+                flush=True,
+            )
+
+    result, summary = run_and_write(options, out, echo=not args.quiet, on_start=on_start)
+    print(summary_line("mot3d run", summary, len(options.seqs), out))
     return exit_code(result, summary)
 
 
 def exit_code(result, summary) -> int:
     """0 for a complete run, 128 + the signal for an interrupted one, else INCOMPLETE_EXIT_CODE."""
-    from mot3d.verdict import Problem, Verdict
-
-    verdict = summary.verdict
-    if verdict is not None:
-        judged = Verdict(verdict["complete"], [Problem(**p) for p in verdict["problems"]], verdict["notes"])
-        print(f"mot3d run: {judged.summary()}")
-    if verdict is not None and verdict["complete"]:
+    if summary.verdict is not None and summary.verdict["complete"]:
         return 0
     if result.launcher.interrupted:
         return result.exit_code
     return INCOMPLETE_EXIT_CODE
+
+
+def viewer_hint(port: int) -> str:
+    from pathlib import Path
+
+    layout = Path(__file__).resolve().parents[2] / "launch" / "foxglove_layout.json"
+    return (
+        f"in Foxglove, Open connection -> Foxglove WebSocket -> ws://127.0.0.1:{port}; "
+        f"Layouts -> Import from file: {layout}"
+    )
 
 
 def run_and_write(options, out: Path, echo: bool = True, on_start=None):
@@ -140,14 +190,12 @@ def run_and_write(options, out: Path, echo: bool = True, on_start=None):
     logs/ and the recording (returns the DatasetRun and the summary, verdict included).
 
     The outputs of a previous run into OUT are removed first; everything is written into
-    OUT/.partial/ and moved into place at the end, run.json last. Each result file is written
-    whole or not at all. An output that cannot be written (a full disk) is a problem of the
-    verdict; when run.json itself cannot be written the result files are removed (nothing stands
-    without its verdict) and the verdict is printed."""
+    OUT/.partial/ and moved into place at the end, run.json last (see
+    mot3d.dataset_run.write_outputs for what a full disk does)."""
     from dataclasses import replace
 
-    from mot3d.dataset_run import LauncherSummary, launch_config, run_dataset
-    from mot3d.verdict import judge
+    from mot3d.dataset_run import launch_config, run_dataset, write_outputs
+    from pipeline.formats.kitti import write_text_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     record_to = Path(options.recorder.out) if options.recorder is not None else None
@@ -160,48 +208,14 @@ def run_and_write(options, out: Path, echo: bool = True, on_start=None):
         recorder=None if record_to is None else replace(options.recorder, out=str(staging / "recording.mcap")),
     )
     write_errors: list[tuple[str, OSError]] = []
-    _write(staging / "launch.yaml", _launch_yaml(launch_config(options)), write_errors)
-    result = run_dataset(staged, echo=echo, on_start=on_start)
-    collector = result.collector
-
-    def verdict():
-        return judge(
-            options.seqs,
-            collector.announced(),
-            collector.tracks(),
-            collector.final_metrics(),
-            collector.final_health(),
-            result.launcher,
-            evaluated=options.evaluator is not None,
-            write_errors=write_errors,
-        )
-
-    judged = verdict()
     try:
-        summary = collector.write(
-            staging, options.seqs, {"complete": judged.complete, "problems": list(map(str, judged.problems))}
-        )
+        write_text_atomic(staging / "launch.yaml", _launch_yaml(launch_config(options)))
     except OSError as exc:
-        write_errors.append((exc.filename or str(staging), exc))
-        _remove(staging, ("data_0", "metrics.json", "health.json"))
-        judged, summary = verdict(), collector.summary()
-    summary.launcher = LauncherSummary(
-        exit_code=result.exit_code,
-        events=result.launcher.events,
-        restarts={name: c.restarts for name, c in result.launcher.children.items()},
-    )
-    summary.verdict = judged.to_dict()
-    # without room for run.json, make some: first the results (nothing may stand without its
-    # verdict), then a recording that is incomplete anyway
-    for room in ((), ("data_0", "metrics.json", "health.json"), ("recording.mcap",)):
-        _remove(staging, room)
-        if _write(staging / "run.json", summary.to_json(), write_errors):
-            break
-        summary.verdict = verdict().to_dict()
-    else:
-        print(
-            f"mot3d run: cannot write {staging / 'run.json'}; the run's verdict: {verdict().summary()}", file=sys.stderr
-        )
+        write_errors.append((str(staging / "launch.yaml"), exc))
+    result = run_dataset(staged, echo=echo, on_start=on_start)
+    summary = write_outputs(result, staging, options.seqs, write_errors)
+    if not (staging / "run.json").exists():
+        print(f"mot3d run: cannot write {staging / 'run.json'}", file=sys.stderr)
     _move_into_place(staging, out, record_to)
     return result, summary
 
@@ -233,28 +247,6 @@ def _move_into_place(staging: Path, out: Path, record_to: Path | None) -> None:
         except OSError:  # another file system (--record elsewhere)
             shutil.move(str(staging / name), str(target))
     staging.rmdir()
-
-
-def _write(path: Path, text: str, errors: list) -> bool:
-    from pipeline.formats.kitti import write_text_atomic
-
-    try:
-        write_text_atomic(path, text)
-    except OSError as exc:
-        errors.append((str(path), exc))
-        return False
-    return True
-
-
-def _remove(folder: Path, names) -> None:
-    import shutil
-
-    for name in names:
-        path = folder / name
-        if path.is_dir():
-            shutil.rmtree(path, ignore_errors=True)
-        elif path.exists():
-            path.unlink()
 
 
 def _launch_yaml(config) -> str:

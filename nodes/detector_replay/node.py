@@ -4,12 +4,18 @@ Per frame of each sequence (stream = sequence name), in this order: ground truth
 (mot/<s>/groundtruth), the ego pose when a pose source is set (mot/<s>/pose/<source>), the
 LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point times and the
 calibration's ego <- velodyne extrinsic), and the detections of every
-requested category (mot/<s>/detections/<detector>). After a sequence's last frame it publishes
-its end (mot/<s>/eos/<node name>). Before the first frame it waits for the nodes named in
---wait-for, so nothing is published before they listen, and then announces every sequence
-(mot/<s>/start/<node name>: its frame count and the run's list of streams), so consumers reject
-frames beyond a stream's end, streams that are not part of the run, and false ends. With --rate 0 it goes as fast as the
-slowest reliable subscriber lets it.
+requested category (mot/<s>/detections/<detector>, header.source <detector>; none with
+--detector none, when an external detector publishes the detections). After a sequence's last
+frame it publishes its end (mot/<s>/eos/<node name>); with --interleave, frame f of every
+sequence goes out together (concurrent streams: a fleet), the end-of-stream list then ordered by
+length, the order the streams end in. Before the first frame it waits for the
+nodes named in --wait-for, so nothing is published before they listen, and announces every
+sequence (mot/<s>/start/<node name>: its frame count and the run's stream list), so consumers
+reject frames beyond a stream's end, streams not of the run and false ends; after the last one it
+stays until the --linger-for nodes (default: the --wait-for ones) have left. With --rate 0 it
+goes as fast as the slowest reliable subscriber lets it. Ground truth
+carries the camera projection of DIR/calib/<s>.txt when there is one (the evaluator projects
+tracks without 2D boxes with it).
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nodes.detector_replay.settings import DetectorReplayConfig
+from nodes.detector_replay.settings import NO_DETECTOR, DetectorReplayConfig
 from pipeline import bus, codecs
 from pipeline.errors import InputError
 from pipeline.formats import kitti
@@ -44,7 +50,7 @@ class SequenceFrames:
 
     seq: str
     n_frames: int
-    detections: list[DetectionFrame]
+    detections: list[DetectionFrame] | None  # None: the replay publishes no detections
     groundtruth: list  # per frame: GroundTruth fields
     poses: EgoPoses | None
     velodyne: Path | None
@@ -52,16 +58,24 @@ class SequenceFrames:
 
 
 def load_frames(layout: KittiLayout, seq: str, config: DetectorReplayConfig, n_frames: int) -> SequenceFrames:
-    detections = read_detection_frames(layout, seq, config.detector, parse_categories(config.categories), n_frames)
+    categories = parse_categories(config.categories)
+    detections = (
+        None
+        if config.detector == NO_DETECTOR
+        else read_detection_frames(layout, seq, config.detector, categories, n_frames)
+    )
     poses = read_ego_poses(layout, seq, config.poses, n_frames)
     velodyne = layout.velodyne_dir(seq) if layout.velodyne_dir(seq).is_dir() else None
-    ego_from_velo = kitti.ego_from_velo(kitti.read_calib(layout.calib_path(seq))) if velodyne is not None else None
-    return SequenceFrames(
-        seq, n_frames, detections, groundtruth_frames(layout.label_path(seq), n_frames), poses, velodyne, ego_from_velo
-    )
+    calib_path = layout.calib_path(seq)
+    calib = kitti.read_calib(calib_path) if velodyne is not None or calib_path.is_file() else None
+    ego_from_velo = kitti.ego_from_velo(calib) if velodyne is not None else None
+    groundtruth = groundtruth_frames(layout.label_path(seq), n_frames, calib)
+    return SequenceFrames(seq, n_frames, detections, groundtruth, poses, velodyne, ego_from_velo)
 
 
-def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
+def groundtruth_frames(path: Path, n_frames: int, calib: kitti.Calib | None = None) -> list[dict]:
+    """Per frame, the fields of its mot3d.groundtruth; with `calib`, the image projection that lets
+    the evaluator give tracks without 2D boxes the image box of their 3D box."""
     table = kitti.read_tracking_file(path, results=False)
     beyond = table.frame >= n_frames
     if beyond.any():
@@ -73,6 +87,9 @@ def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
     dontcare = table.obj_type == "DontCare"
     objects = table.select(~dontcare)
     boxes = kitti.kitti_to_ego_boxes(objects.hwl, objects.xyz, objects.ry)
+    camera = {}
+    if calib is not None:
+        camera = dict(image_from_ego=kitti.image_from_ego(calib), image_size=np.array(kitti.KITTI_IMAGE_SIZE, float))
     out = []
     for f in range(n_frames):
         rows = objects.frame == f
@@ -86,6 +103,7 @@ def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
                 alpha=objects.alpha[rows],
                 bbox2d=objects.bbox2d[rows],
                 dontcare_bbox2d=table.bbox2d[dontcare & (table.frame == f)],
+                **camera,
             )
         )
     return out
@@ -93,8 +111,8 @@ def groundtruth_frames(path: Path, n_frames: int) -> list[dict]:
 
 class Replay(bus.NodeLogic):
     """Waits for the --wait-for nodes (before its own token and first health message), publishes one
-    sequence per tick, then lingers until those nodes have left the bus (closing a session drops
-    what a slow subscriber has not taken yet)."""
+    sequence per tick, then lingers until the --linger-for nodes (default: those) have left the bus
+    (closing a session drops what a slow subscriber has not taken yet)."""
 
     receive_timeout = 0.0  # nothing is subscribed: ticks follow each other
 
@@ -103,7 +121,10 @@ class Replay(bus.NodeLogic):
         self.node = node
         self.sequences = sequences
         self.streams = [frames.seq for frames in sequences]
+        if config.interleave:  # streams end in this order (shortest first): consumers rely on it
+            self.streams = [f.seq for f in sorted(sequences, key=lambda f: f.n_frames)]
         self.wait_for = [n for n in config.wait_for.split(",") if n]
+        self.linger_for = self.wait_for if config.linger_for is None else [n for n in config.linger_for.split(",") if n]
         self.published = 0  # sequences published so far
         self.linger_until: float | None = None
 
@@ -114,6 +135,8 @@ class Replay(bus.NodeLogic):
             log.info("nodes up: %s", ", ".join(self.wait_for))
 
     def announce_streams(self) -> None:
+        """Before the first frame: every stream's frame count and the run's stream list (the one
+        its ends of stream carry), so consumers can reject what does not belong to it."""
         for frames in self.sequences:
             start = codecs.StreamStart(
                 self.node.header(codecs.StreamStart, frames.seq, -1), frames=frames.n_frames, streams=self.streams
@@ -123,7 +146,11 @@ class Replay(bus.NodeLogic):
     def tick(self) -> None:
         if self.published == 0:
             self.announce_streams()
-        if self.published < len(self.sequences):
+        if self.config.interleave and self.published < len(self.sequences):
+            self.publish_interleaved()
+            self.published = len(self.sequences)
+            self.linger_until = time.monotonic() + self.config.linger_timeout
+        elif self.published < len(self.sequences):
             self.publish_sequence(self.sequences[self.published], self.streams)
             self.published += 1
             self.linger_until = time.monotonic() + self.config.linger_timeout
@@ -133,50 +160,81 @@ class Replay(bus.NodeLogic):
     def done(self) -> bool:
         if self.published < len(self.sequences):
             return False
-        if not self.wait_for or not set(self.wait_for) & self.node.alive_nodes():
+        if not self.linger_for or not set(self.linger_for) & self.node.alive_nodes():
             return True
         if time.monotonic() > self.linger_until:
             log.warning(
                 "nodes %s still running %.0f s after the end of the replay; leaving",
-                ", ".join(self.wait_for),
+                ", ".join(self.linger_for),
                 self.config.linger_timeout,
             )
             return True
         return False
 
     def publish_sequence(self, frames: SequenceFrames, streams: list[str]) -> None:
-        node, cfg, seq = self.node, self.config, frames.seq
         start = time.monotonic()
         for f in range(frames.n_frames):
-            if cfg.rate > 0:
-                delay = start + f / cfg.rate - time.monotonic()
+            if self.config.rate > 0:
+                delay = start + f / self.config.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            stamp = time.time_ns()
-            node.publish(
-                bus.groundtruth_key(seq),
-                codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
+            self.publish_frame(frames, f)
+        self.publish_end(frames, streams)
+        seconds = time.monotonic() - start
+        log.info(
+            "published sequence %s: %d frames in %.2f s (%.0f frames/s)",
+            frames.seq,
+            frames.n_frames,
+            seconds,
+            frames.n_frames / seconds if seconds > 0 else float("inf"),
+        )
+
+    def publish_interleaved(self) -> None:
+        """--interleave: frame f of every sequence at time f / rate; each sequence's end after its last frame."""
+        start, rate = time.monotonic(), self.config.rate
+        by_name = {frames.seq: frames for frames in self.sequences}
+        for f in range(max(frames.n_frames for frames in self.sequences)):
+            if rate > 0:
+                delay = start + f / rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            for frames in self.sequences:
+                if f < frames.n_frames:
+                    self.publish_frame(frames, f)
+            for seq in self.streams:
+                if by_name[seq].n_frames == f + 1:
+                    self.publish_end(by_name[seq], self.streams)
+        seconds = time.monotonic() - start
+        log.info("published %d sequences interleaved in %.2f s", len(self.sequences), seconds)
+
+    def publish_frame(self, frames: SequenceFrames, f: int) -> None:
+        node, cfg, seq = self.node, self.config, frames.seq
+        stamp = time.time_ns()
+        node.publish(
+            bus.groundtruth_key(seq),
+            codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
+        )
+        if frames.poses is not None:
+            pose = codecs.EgoPose(
+                node.header(codecs.EgoPose, seq, f, stamp),
+                matrix=frames.poses.matrices[f],
+                body_from_ego=frames.poses.body_from_ego,
             )
-            if frames.poses is not None:
-                pose = codecs.EgoPose(
-                    node.header(codecs.EgoPose, seq, f, stamp),
-                    matrix=frames.poses.matrices[f],
-                    body_from_ego=frames.poses.body_from_ego,
+            node.publish(bus.pose_key(seq, cfg.poses), pose)
+        if frames.velodyne is not None:
+            path = frames.velodyne / f"{f:06d}.bin"
+            if path.is_file():
+                points, times = read_scan(path)
+                cloud = codecs.PointCloud(
+                    node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo
                 )
-                node.publish(bus.pose_key(seq, cfg.poses), pose)
-            if frames.velodyne is not None:
-                path = frames.velodyne / f"{f:06d}.bin"
-                if path.is_file():
-                    points, times = read_scan(path)
-                    cloud = codecs.PointCloud(
-                        node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo
-                    )
-                    node.publish(bus.points_key(seq), cloud)
+                node.publish(bus.points_key(seq), cloud)
+        if frames.detections is not None:
             dets = frames.detections[f]
             node.publish(
                 bus.detections_key(seq, cfg.detector),
                 codecs.Detections(
-                    node.header(codecs.Detections, seq, f, stamp),
+                    node.header(codecs.Detections, seq, f, stamp, source=cfg.detector),
                     dets.boxes,
                     dets.scores,
                     dets.classes,
@@ -184,18 +242,15 @@ class Replay(bus.NodeLogic):
                     alpha=dets.alpha,
                 ),
             )
-            node.maybe_publish_health()
+        node.maybe_publish_health()
+
+    def publish_end(self, frames: SequenceFrames, streams: list[str]) -> None:
+        node = self.node
         node.publish(
-            bus.eos_key(seq, node.name),
-            codecs.EndOfStream(node.header(codecs.EndOfStream, seq, -1), frames=frames.n_frames, streams=streams),
-        )
-        seconds = time.monotonic() - start
-        log.info(
-            "published sequence %s: %d frames in %.2f s (%.0f frames/s)",
-            seq,
-            frames.n_frames,
-            seconds,
-            frames.n_frames / seconds if seconds > 0 else float("inf"),
+            bus.eos_key(frames.seq, node.name),
+            codecs.EndOfStream(
+                node.header(codecs.EndOfStream, frames.seq, -1), frames=frames.n_frames, streams=streams
+            ),
         )
 
 

@@ -1,14 +1,15 @@
 """evaluator: the incremental KITTI 3D MOT evaluation (nodes/evaluator/engine.py) over the bus.
 
 Subscribes to mot/*/groundtruth (from the replay), mot/*/tracks and the tracker's end of
-stream (mot/*/eos/<tracks_from>), plus the replay's end of stream (mot/*/eos/<eos_from>) as a
-fallback, and the streams' announcements (mot/*/start/*: only announced streams are evaluated).
-Frame f of a stream is evaluated once its ground truth is in and either its tracks arrived or
-the tracker has moved past it (a later frame's tracks or its end of stream arrived). After the
-replay's end, the evaluator waits for the tracker as long as it is on the bus (its liveliness
-token: a slow, stopped or restarting tracker still delivers), and gives up on its missing tracks
-only when it has been gone for --end-timeout s or silent for --wait-timeout s; those frames are
-evaluated without tracks, counted in `frames_without_tracks`, and the time-out in the health
+stream (mot/*/eos/<tracks_from>; --tracks-from may name several trackers that split the streams),
+plus the replay's end of stream (mot/*/eos/<eos_from>) as a fallback, and the streams'
+announcements (mot/*/start/*: only announced streams are evaluated). Frame f of a stream is
+evaluated once its ground truth is in and either its tracks arrived or the tracker has moved
+past it (a later frame's tracks or its end of stream arrived). After the replay's end, the
+evaluator waits for the trackers as long as one of them is on the bus (their liveliness tokens:
+a slow, stopped or restarting tracker still delivers), and gives up on the missing tracks only
+when they have all been gone for --end-timeout s or silent for --wait-timeout s; those frames
+are evaluated without tracks, counted in `frames_without_tracks`, and the time-out in the health
 extra `end_timeouts`. A frame whose ground truth never arrives (a later frame's did, or the
 replay ended the stream) cannot be evaluated: it is skipped with a warning and counted in health
 (`frames_without_groundtruth`) and it is not in `frames_evaluated` (frames actually evaluated).
@@ -24,6 +25,9 @@ source's frames), so the effect of a detector switch is visible.
 
 Tracks are evaluated at the precision of a KITTI result file (each written value rounded as
 "%f" does), so the streamed metrics equal `mot3d eval` of the result files `mot3d run` writes.
+Tracks without 2D boxes (no bbox2d, or rows of -1 or 0, as such a file holds them) get the image
+box of their 3D box, projected with the ground truth's `image_from_ego`, as `mot3d eval` projects
+such rows with the sequence's calibration.
 """
 
 from __future__ import annotations
@@ -40,10 +44,11 @@ from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.objects import Objects
 from nodes.evaluator.report import json_ready
 from nodes.evaluator.settings import EvaluatorNodeConfig
-from pipeline import bus, codecs, control
+from pipeline import bus, codecs, control, roles
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
 from pipeline.liveliness import LivelinessWatch
+from pipeline.watch import InputWatch
 
 log = logging.getLogger("mot3d.evaluator")
 
@@ -82,14 +87,19 @@ def kitti_precision(values: np.ndarray) -> np.ndarray:
     return np.char.mod("%f", values).astype(float).reshape(values.shape) if values.size else values
 
 
-def result_objects(frame: int, tracks: codecs.Tracks | None) -> Objects:
+def result_objects(frame: int, tracks: codecs.Tracks | None, gt: codecs.GroundTruth | None = None) -> Objects:
+    """The frame's tracks as the rows of a KITTI result file; missing 2D boxes projected with `gt`'s camera."""
     if tracks is None or not len(tracks.ids):
         return Objects.of_frame(frame, [], [], np.zeros((0, 4)), np.zeros((0, 7)), score=[])
     hwl, xyz, ry = kitti.ego_to_kitti_boxes(tracks.boxes)
     boxes = kitti.kitti_to_ego_boxes(kitti_precision(hwl), kitti_precision(xyz), kitti_precision(ry))
-    return Objects.of_frame(
-        frame, tracks.ids, tracks.classes, kitti_precision(tracks.bbox2d), boxes, score=kitti_precision(tracks.scores)
+    bbox2d = np.full((len(tracks.ids), 4), kitti.NO_BBOX2D) if tracks.bbox2d is None else tracks.bbox2d
+    objects = Objects.of_frame(
+        frame, tracks.ids, tracks.classes, kitti_precision(bbox2d), boxes, score=kitti_precision(tracks.scores)
     )
+    if gt is None or gt.image_from_ego is None:
+        return objects
+    return objects.with_projected_bbox2d(gt.image_from_ego, gt.image_size)
 
 
 def groundtruth_objects(frame: int, gt: codecs.GroundTruth) -> Objects:
@@ -121,18 +131,21 @@ class EvaluatorNode(bus.NodeLogic):
         self.source_frames: dict[str, dict[str, int]] = {}  # source -> stream -> frames evaluated
         self.source_without_tracks: dict[str, dict[str, int]] = {}
         self.receive_timeout = min(config.period, 0.25)
-        self.tracker: LivelinessWatch | None = None
-        self.tracker_heard = time.monotonic()  # when the tracker's last message arrived
+        self.trackers = roles.names(config.tracks_from)  # several when trackers split the streams
+        self.alive: LivelinessWatch | None = None  # the trackers' liveliness
+        self.tracker_heard = time.monotonic()  # when a tracker's last message arrived
         self.end_timeouts: dict[str, str] = {}  # stream -> why its missing tracks were given up
 
     def subscribe(self) -> None:
-        self.tracker = LivelinessWatch(self.node.session, [self.config.tracks_from])
+        self.alive = LivelinessWatch(self.node.session, self.trackers)
         self.node.subscribe("mot/*/start/*", codecs.StreamStart)
         self.node.subscribe("mot/*/groundtruth", codecs.GroundTruth)
         self.node.subscribe("mot/*/tracks", codecs.Tracks)
-        self.node.subscribe(f"mot/*/eos/{self.config.tracks_from}", codecs.EndOfStream)
-        self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
-        self.node.subscribe(control.source_key("*", self.config.tracks_from), control.SourceSwitch)
+        for tracker in self.trackers:  # the keys of roles.evaluator
+            self.node.subscribe(bus.eos_key("*", tracker), codecs.EndOfStream)
+            self.node.subscribe(control.source_key("*", tracker), control.SourceSwitch)
+        self.node.subscribe(bus.eos_key("*", self.config.eos_from), codecs.EndOfStream)
+        self.input_watch = InputWatch(self.node, codecs.Tracks.SCHEMA, self.trackers, self.config.input_timeout)
 
     def stream(self, name: str) -> EvaluatedStream:
         if name not in self.streams:
@@ -144,7 +157,7 @@ class EvaluatorNode(bus.NodeLogic):
         if isinstance(message, codecs.StreamStart):
             self.expected_streams = self.announced = list(message.streams)
             return
-        if message.header.source == self.config.tracks_from:
+        if message.header.source in self.trackers:
             self.tracker_heard = time.monotonic()
         state = self.stream(message.header.stream)
         frame = message.header.frame
@@ -161,7 +174,7 @@ class EvaluatorNode(bus.NodeLogic):
         elif isinstance(message, codecs.EndOfStream):
             state.frames = message.frames
             self.expected_streams = list(message.streams)
-            if message.header.source == self.config.tracks_from:
+            if message.header.source in self.trackers:
                 state.tracker_ended = True
             elif state.replay_ended_at is None:
                 state.replay_ended_at = time.monotonic()
@@ -203,7 +216,7 @@ class EvaluatorNode(bus.NodeLogic):
             if tracks is None:
                 state.without_tracks += 1
             del state.groundtruth[f]
-            gt_objects, track_objects = groundtruth_objects(f, gt), result_objects(f, tracks)
+            gt_objects, track_objects = groundtruth_objects(f, gt), result_objects(f, tracks, gt)
             self.add_to_source(state, f, gt_objects, track_objects, tracks is None)
             self.engine.add_frame(state.name, f, gt_objects, track_objects)
             state.next_frame = f + 1
@@ -250,12 +263,12 @@ class EvaluatorNode(bus.NodeLogic):
         if state.replay_ended_at is None:
             return False
         now = time.monotonic()
-        gone = self.tracker.gone_for(self.config.tracks_from)
+        gone = min(self.alive.gone_for(name) for name in self.trackers)  # 0 while one is on the bus
         silent = now - max(self.tracker_heard, state.replay_ended_at)
         if gone > self.config.end_timeout:
-            reason = f"tracker {self.config.tracks_from} gone from the bus for {gone:.0f} s"
+            reason = f"tracker(s) {self.config.tracks_from} gone from the bus for {gone:.0f} s"
         elif silent > self.config.wait_timeout:
-            reason = f"tracker {self.config.tracks_from} silent for {silent:.0f} s"
+            reason = f"tracker(s) {self.config.tracks_from} silent for {silent:.0f} s"
         else:
             return False
         if state.name not in self.end_timeouts:
@@ -277,9 +290,11 @@ class EvaluatorNode(bus.NodeLogic):
             self.advance_all()
         if time.monotonic() >= self._next_metrics:
             self.publish_metrics(final=False)
+        self.input_watch.check()
 
     def finish(self) -> None:
-        self.tracker.close()
+        self.alive.close()
+        self.input_watch.close()
         self.publish_metrics(final=True)
         log.info(
             "final metrics published: %d stream(s), %d frames, %d without tracks",
@@ -299,7 +314,7 @@ class EvaluatorNode(bus.NodeLogic):
             frames_without_tracks={s.name: s.without_tracks for s in self.streams.values()},
             classes=json_ready(evaluation),
         )
-        self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}", message)
+        self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}", message, latest=True)  # late joiners see it
         for source, engine in self.source_engines.items():
             per_source = codecs.Metrics(
                 header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1),
@@ -310,7 +325,7 @@ class EvaluatorNode(bus.NodeLogic):
                 frames_without_tracks=dict(self.source_without_tracks.get(source, {})),
                 classes=json_ready(engine.metrics()),
             )
-            self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source)
+            self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source, latest=True)
         self.node.extra["frames_without_tracks"] = sum(s.without_tracks for s in self.streams.values())
         self._next_metrics = time.monotonic() + self.config.period
 

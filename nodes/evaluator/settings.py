@@ -15,14 +15,19 @@ class EvaluatorNodeConfig(NodeSettings):
     threshold: float | None = setting(None, "IoU threshold (none: 0.25 in 3D, 0.5 in 2D)")
     mode: str = setting("default", "evaluation mode", choices=("default", "reference"))
     period: float = setting(1.0, "seconds between running metrics messages")
-    tracks_from: str = setting("tracker", "node publishing the tracks and their end of stream")
+    tracks_from: str = setting(
+        "tracker", "comma-separated nodes publishing the tracks and their end of stream", node_list=True
+    )
     eos_from: str = setting("detector_replay", "node publishing the ground truth and its end of stream")
     end_timeout: float = setting(
         30.0,
-        "after the replay's end of a stream: seconds the tracker may be gone from the bus before its tracks are given up",
+        "after the replay's end of a stream: seconds the trackers may be gone from the bus before their tracks are given up",
     )
     wait_timeout: float = setting(
-        120.0, "after the replay's end of a stream: seconds the tracker may stay silent (though alive) before that"
+        120.0, "after the replay's end of a stream: seconds the trackers may stay silent (though alive) before that"
+    )
+    input_timeout: float = setting(
+        5.0, "s the trackers may publish tracks that never arrive before we warn (pipeline/watch.py)"
     )
     inbox: int = setting(4096, "messages buffered before zenoh delivery (and so the publishers) wait for us")
 

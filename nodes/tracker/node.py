@@ -13,7 +13,9 @@ request for a source that has published nothing is refused (and counted: `unknow
 When the upstream node (--eos-from) ends a stream, the tracker ends it once it has tracked the
 stream's every frame (or --end-timeout s after the end arrived, counting the frames it never
 got in `frames_missed`), and forwards the end on mot/<stream>/eos/<name>; it exits once every
-stream the upstream announced (mot/*/start/*, or the ends' stream lists) has ended.
+stream the replay announced (mot/*/start/*, or the ends' stream lists) has ended. With --streams
+(key-expression chunks, default `*`) it tracks only the streams they select: several trackers
+split a run's streams, each stream keeping its id and its tracks.
 
 Restarts. After each frame it publishes the stream's snapshot (nodes/tracker/snapshot.py) on
 mot/@state/<name>/<stream>, which the launcher's store keeps. A tracker the launcher restarted
@@ -40,9 +42,10 @@ from nodes.tracker.core import FrameDetections, StreamTracker, TrackerConfig
 from nodes.tracker.ego import EgoPoseChain
 from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
 from nodes.tracker.settings import TrackerNodeConfig
-from pipeline import bus, codecs, control
+from pipeline import bus, codecs, control, roles
 from pipeline.formats.dataset import parse_categories
 from pipeline.state_store import fetch_states, state_key
+from pipeline.watch import InputWatch
 
 log = logging.getLogger("mot3d.tracker")
 IDS_PER_RESTART = 1_000_000
@@ -89,15 +92,24 @@ class TrackerNode(bus.NodeLogic):
     def subscribe(self) -> None:
         if self.node.restarts:
             self.restore()
-        self.node.subscribe("mot/*/start/*", codecs.StreamStart)
-        self.node.subscribe("mot/*/detections/*", codecs.Detections)
+        for streams in roles.names(self.config.streams):  # the keys of roles.tracker, per stream selector
+            self.node.subscribe(bus.start_key(streams, "*"), codecs.StreamStart)
+            self.node.subscribe(bus.detections_key(streams, "*"), codecs.Detections)
+            if self.config.ego != "none":
+                self.node.subscribe(bus.pose_key(streams, self.config.ego), codecs.EgoPose)
+            self.node.subscribe(bus.eos_key(streams, self.config.eos_from), codecs.EndOfStream)
         self._control = self.node.session.declare_queryable(control.control_key(self.node.name), self.on_control)
-        if self.config.ego != "none":
-            self.node.subscribe(f"mot/*/pose/{self.config.ego}", codecs.EgoPose)
-        self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
+        self.input_watch = InputWatch(
+            self.node, codecs.Detections.SCHEMA, [self.config.eos_from], self.config.input_timeout
+        )
         warm_up(self.configs)
         gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
         log.info("ids from %d", self.first_id)
+
+    def done(self) -> bool:
+        return self.expected_streams is not None and all(
+            s in self.streams and self.streams[s].ended for s in self.expected_streams
+        )
 
     def restore(self) -> None:
         """Continue every stream the store has a snapshot of (a restarted tracker)."""
@@ -121,12 +133,8 @@ class TrackerNode(bus.NodeLogic):
             )
         publisher.put(snapshot.encode(state, self.configs, EXTRA_DIM))
 
-    def done(self) -> bool:
-        return self.expected_streams is not None and all(
-            s in self.streams and self.streams[s].ended for s in self.expected_streams
-        )
-
     def tick(self) -> None:
+        self.input_watch.check()
         self.apply_requests()
         now = time.monotonic()
         for state in list(self.streams.values()):
@@ -134,6 +142,7 @@ class TrackerNode(bus.NodeLogic):
                 self.end_stream(state, timed_out=True)
 
     def finish(self) -> None:
+        self.input_watch.close()
         log.info(
             "all %d stream(s) ended; %d tracks messages published",
             len(self.expected_streams),
@@ -188,10 +197,14 @@ class TrackerNode(bus.NodeLogic):
         state.source, state.announce_previous = new, old
         log.info("stream %s: detections/%s from frame %d on (was %s)", state.name, new, state.last_tracked + 1, old)
 
+    def ours(self, streams: list[str]) -> set[str]:
+        """The streams of a run's list that this tracker's --streams select (a shard tracks its own)."""
+        return {s for s in streams if roles.selects(self.config.streams, s)}
+
     def handle(self, received: bus.Received) -> None:
         message, key = received.message, received.key
         if isinstance(message, codecs.StreamStart):
-            self.expected_streams = set(message.streams)
+            self.expected_streams = self.ours(message.streams)
             return
         stream = message.header.stream
         state = self.streams.get(stream)
@@ -217,7 +230,7 @@ class TrackerNode(bus.NodeLogic):
             state.poses[message.header.frame] = message
         elif isinstance(message, codecs.EndOfStream):
             state.end, state.end_arrived = message, time.monotonic()
-            self.expected_streams = set(message.streams)
+            self.expected_streams = self.ours(message.streams)
             self.process_ready(state, flush=True)
         self.process_ready(state)
         if state.end is not None and state.last_tracked >= state.end.frames - 1:
@@ -325,7 +338,8 @@ class TrackerNode(bus.NodeLogic):
                 eos.frames - 1,
                 self.config.end_timeout,
             )
-        for earlier in eos.streams[: eos.streams.index(stream)] if stream in eos.streams else []:
+        ours = [s for s in eos.streams if roles.selects(self.config.streams, s)]  # a shard ends its own streams
+        for earlier in ours[: ours.index(stream)] if stream in ours else []:
             if earlier not in self.streams or self.streams[earlier].end is None:
                 log.warning("stream %s: its end of stream never arrived; ended by the end of %s", earlier, stream)
                 self.streams.setdefault(earlier, TrackedStream(earlier)).ended = True
