@@ -141,7 +141,9 @@ def test_launch_runs_the_nodes_with_prefixed_logs_and_writes_the_outputs_of_a_ru
     assert f"mot3d launch: 145 tracks messages over 1 sequence(s) -> {run / 'data_0'}; final metrics: yes" in out
     assert mot3d(["track", "--data", str(kitti_root), "--seqs", "0017", "--out", str(tmp_path / "offline")]) == 0
     assert (run / "data_0" / "0017.txt").read_text() == (tmp_path / "offline" / "data_0" / "0017.txt").read_text()
-    assert set(json.loads((run / "metrics.json").read_text())) == {"car", "pedestrian", "cyclist"}
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics.pop("verdict") == {"complete": True, "problems": []}
+    assert set(metrics) == {"car", "pedestrian", "cyclist"}
     assert json.loads((run / "run.json").read_text())["frames_evaluated"] == {"0017": 145}
 
 

@@ -195,7 +195,9 @@ def _compare_offline(result: HostsRun, data: str, seqs: list[str], out: Path, of
 
         categories = ("car", "pedestrian", "cyclist")
         evaluation = evaluate_kitti(data, offline / "data_0", seqs, categories, EvalConfig.from_mode("default"))
-        metrics = json.loads(json.dumps(json_ready(evaluation))) == json.loads((out / "metrics.json").read_text())
+        written = json.loads((out / "metrics.json").read_text())
+        written.pop("verdict", None)  # mot3d run's account of the run, beside the classes
+        metrics = json.loads(json.dumps(json_ready(evaluation))) == written
     result.check(
         "equal offline mot3d track / mot3d eval",
         code == 0 and same == seqs and metrics,
