@@ -42,10 +42,12 @@ def test_each_router_allows_its_clients_only_their_keys(tmp_path):
         "mot/*/source/tracker",
         "mot/*/eos/tracker",
         "mot/@health/tracker",
+        "mot/@state/tracker/*",  # its snapshots (nodes/tracker/snapshot.py)
     }
     assert "mot/*/detections/*" in allowed(tracker, "declare_subscriber", "ingress")
-    assert allowed(tracker, "declare_queryable", "ingress") == {  # its control, and the cache of its health
+    assert allowed(tracker, "declare_queryable", "ingress") == {  # its control, its caches, its health's
         "mot/@control/tracker",
+        "mot/@cache/tracker/**",
         "mot/@health/tracker",
         "mot/@health/tracker/@adv/**",
     }

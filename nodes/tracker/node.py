@@ -332,8 +332,10 @@ class TrackerNode(bus.NodeLogic):
             self.node.count("frames_missed", missed)
             self.node.count("end_timeouts")
             log.warning(
-                "stream %s: frames %d-%d never arrived within %.0f s of its end; ended without them",
+                "stream %s: %d of its %d frames were never received (frames %d-%d, waited %.0f s after its end)",
                 stream,
+                missed,
+                eos.frames,
                 state.last_tracked + 1,
                 eos.frames - 1,
                 self.config.end_timeout,
