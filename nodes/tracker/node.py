@@ -75,8 +75,30 @@ class TrackedStream:
     end_arrived: float = 0.0  # when (monotonic)
 
 
+class SnapshotStore:
+    """Where the tracker's snapshots go and come from: mot/@state/<tracker>/<stream> on the bus
+    (kept by the launcher's store, pipeline/state_store.py)."""
+
+    def __init__(self, session, tracker: str):
+        self.session = session
+        self.tracker = tracker
+        self._publishers: dict = {}  # stream -> zenoh publisher
+
+    def put(self, stream: str, payload: bytes) -> None:
+        publisher = self._publishers.get(stream)
+        if publisher is None:
+            publisher = self._publishers[stream] = self.session.declare_publisher(
+                state_key(self.tracker, stream), **bus.delivery_options(True)
+            )
+        publisher.put(payload)
+
+    def fetch(self) -> dict[str, bytes]:
+        return fetch_states(self.session, self.tracker)
+
+
 class TrackerNode(bus.NodeLogic):
-    def __init__(self, config: TrackerNodeConfig, node: bus.BusNode):
+    def __init__(self, config: TrackerNodeConfig, node: bus.BusNode, snapshots: SnapshotStore | None = None):
+        """`snapshots`: where to keep the streams' state for a restart (None: nowhere)."""
         self.config = config
         self.node = node
         self.categories = parse_categories(config.categories)
@@ -87,10 +109,10 @@ class TrackerNode(bus.NodeLogic):
         self.default_source = config.detector
         self._requests: list[control.SwitchRequest] = []
         self._requests_lock = threading.Lock()
-        self._state_publishers: dict = {}  # stream -> zenoh publisher of its snapshots
+        self.snapshots = snapshots
 
     def subscribe(self) -> None:
-        if self.node.restarts:
+        if self.node.restarts and self.snapshots is not None:
             self.restore()
         for streams in roles.names(self.config.streams):  # the keys of roles.tracker, per stream selector
             self.node.subscribe(bus.start_key(streams, "*"), codecs.StreamStart)
@@ -113,7 +135,7 @@ class TrackerNode(bus.NodeLogic):
 
     def restore(self) -> None:
         """Continue every stream the store has a snapshot of (a restarted tracker)."""
-        for stream, payload in sorted(fetch_states(self.node.session, self.node.name).items()):
+        for stream, payload in sorted(self.snapshots.fetch().items()):
             try:
                 fields = snapshot.decode(payload, self.configs, EXTRA_DIM)
             except snapshot.SnapshotError as exc:
@@ -126,12 +148,8 @@ class TrackerNode(bus.NodeLogic):
     def save(self, state: TrackedStream) -> None:
         """Publish the stream's snapshot (after its tracks: a snapshot in the store means the
         tracks before it went out)."""
-        publisher = self._state_publishers.get(state.name)
-        if publisher is None:
-            publisher = self._state_publishers[state.name] = self.node.session.declare_publisher(
-                state_key(self.node.name, state.name), **bus.delivery_options(True)
-            )
-        publisher.put(snapshot.encode(state, self.configs, EXTRA_DIM))
+        if self.snapshots is not None:
+            self.snapshots.put(state.name, snapshot.encode(state, self.configs, EXTRA_DIM))
 
     def tick(self) -> None:
         self.input_watch.check()
@@ -221,7 +239,7 @@ class TrackerNode(bus.NodeLogic):
                 self.keep_other(state, source, message)
                 return
             if message.header.frame <= state.last_tracked:  # a switched-to source lagging behind, or a replay
-                self.node.count("late_detections" if not self.node.recover else "frames_already_tracked")
+                self.node.count("frames_already_tracked" if self.node.restarts else "late_detections")
                 return
             state.pending[message.header.frame] = message
         elif isinstance(message, codecs.EgoPose):
@@ -381,7 +399,7 @@ def run(config: TrackerNodeConfig) -> int:
     log.info(
         "tracking %s (%s mode, ego %s) from detections/%s", config.categories, config.mode, config.ego, config.detector
     )
-    return bus.run_node(node, TrackerNode(config, node))
+    return bus.run_node(node, TrackerNode(config, node, SnapshotStore(node.session, config.name)))
 
 
 def main(argv: list[str] | None = None) -> int:
