@@ -42,6 +42,10 @@ found point clouds in the recording overwritten by later ones (sequence numbers 
 undecodable payloads) in about half the runs. With it off, every run records every message.
 
 Logs. Zenoh's own log goes to stdout only when RUST_LOG is set; node stdout is for node logs.
+
+Tracing (`--trace`, `BusNode(trace=True)`): `HopTrace` times each hop of a message through the
+node — stamp -> zenoh callback, callback -> the loop, decode, the node's work, encode, put — and the
+final health message carries the p50 / p99 of each (`extra` keys `trace.<message>.<hop>.*`).
 """
 
 from __future__ import annotations
@@ -54,7 +58,8 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, replace
+from collections import defaultdict
+from dataclasses import dataclass
 
 from pipeline import codecs, guards, recovery
 from pipeline.config import DEFAULT_ENDPOINT
@@ -147,6 +152,10 @@ def _config(mode: str, endpoint: str, extra: dict | None = None):
     )
     # timestamps order the latest-value caches (zenoh.ext's AdvancedPublisher needs them)
     config.insert_json5("timestamping/enabled", json.dumps({"router": True, "peer": True, "client": True}))
+    # a 2.5 MB scan is ~40 batches: room for 16 of them in a link's queue (zenoh's most; default 2)
+    # and reads of up to 4 MB cut its two hops (client -> hub -> client) from 7.1-8.1 to 5.6-6.4 ms
+    config.insert_json5("transport/link/tx/queue/size/data", "16")
+    config.insert_json5("transport/link/rx/buffer_size", str(4 * 1024 * 1024))
     if mode == "router":
         config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     else:
@@ -211,11 +220,21 @@ class Publisher:
     `latest=True` keeps the last message in a cache (zenoh.ext's AdvancedPublisher) that answers
     subscribers joining later (`latest_subscriber`): the monitor shows health and metrics at once.
     Otherwise each sample gets its source (this publisher's zenoh id and the sequence number), and
-    with `cache` (recovery.MessageCache) what it sent is kept for restarted consumers."""
+    with `cache` (recovery.MessageCache) what it sent is kept for restarted consumers. With a
+    `trace`, times the encoding and the put of each message."""
 
-    def __init__(self, session, key: str, reliable: bool, latest: bool = False, cache: bool = False):
+    def __init__(
+        self,
+        session,
+        key: str,
+        reliable: bool,
+        latest: bool = False,
+        trace: HopTrace | None = None,
+        cache: bool = False,
+    ):
         self.key = key
         self.seq = 0
+        self.trace = trace
         self.cache = None
         self._source = None
         if latest:
@@ -231,8 +250,10 @@ class Publisher:
                 self.cache = recovery.MessageCache(key, f"{pid.zid}/{pid.eid}")  # as guards.sample_session reads it
 
     def put(self, message: codecs.Message) -> bytes:
-        message.header = replace(message.header, seq=self.seq)
+        message.header = message.header.with_seq(self.seq)
+        start = time.time_ns() if self.trace is not None else 0
         payload = codecs.encode(message)
+        encoded = time.time_ns() if self.trace is not None else 0
         if self.cache is not None:
             self.cache.add(payload)
         if self._source is None:
@@ -240,6 +261,8 @@ class Publisher:
         else:
             pid, source_info = self._source
             self._publisher.put(payload, source_info=source_info(pid, self.seq))
+        if self.trace is not None:
+            self.trace.published(message.SCHEMA, message.header.stamp_ns, start, encoded, time.time_ns())
         self.seq += 1
         return payload
 
@@ -253,6 +276,82 @@ class Received:
     message: codecs.Message
 
 
+class HopTrace:
+    """Where a node's share of the latency goes, per message type and hop (on with `--trace`).
+
+    Hops of a received message `<kind>` (the schema name without `mot3d.`):
+      <kind>.stamp_to_callback  header.stamp_ns -> our zenoh callback (publisher's encode + put,
+                                the hub, the link; both clocks are this host's wall clock)
+      <kind>.callback_to_loop   callback -> the node's loop took it: the payload copied out of
+                                zenoh (0.6 ms for a 2.5 MB scan) and the wait for the loop
+      <kind>.decode             msgpack and the codec's structural checks
+      <kind>.work               the loop's work on it (handle and tick) until it asked for the
+                                next message, minus the encode and put of what it published
+    and of a published message:
+      <kind>.encode, <kind>.put codecs.encode, zenoh's put (a BLOCK publisher waits here)
+      <kind>.stamp_to_put       header.stamp_ns -> put returned (for a message that carries its
+                                input's stamp, as tracks do: the whole path up to and through us)
+    and `cpu_s`, the process's CPU time from its first message on (start-up left out).
+    Recording costs a few clock reads and list appends per message; `summary()` (the final health
+    message's extra: trace.<hop>.p50_ms / .p99_ms / .max_ms / .n, trace.cpu_s) computes the percentiles."""
+
+    def __init__(self):
+        self.samples: dict[str, list[int]] = defaultdict(list)  # hop -> durations in ns
+        self._handling: tuple[str, int] | None = None  # (kind, decoded at) of the message in hand
+        self._published_ns = 0  # encode + put since it was decoded
+        self._cpu_start: float | None = None  # process CPU time at the first message
+
+    def _started(self) -> None:
+        if self._cpu_start is None:
+            self._cpu_start = time.process_time()
+
+    @staticmethod
+    def kind(schema: str) -> str:
+        return schema.split(".", 1)[-1]
+
+    def received(self, schema: str, stamp_ns: int, callback_ns: int, loop_ns: int, decoded_ns: int) -> None:
+        self._started()
+        kind = self.kind(schema)
+        self.samples[f"{kind}.stamp_to_callback"].append(callback_ns - stamp_ns)
+        self.samples[f"{kind}.callback_to_loop"].append(loop_ns - callback_ns)
+        self.samples[f"{kind}.decode"].append(decoded_ns - loop_ns)
+        self._handling, self._published_ns = (kind, decoded_ns), 0
+
+    def loop_returned(self, now_ns: int) -> None:
+        """The loop asks for the next message: the one in hand has been worked on."""
+        if self._handling is not None:
+            kind, decoded_ns = self._handling
+            self.samples[f"{kind}.work"].append(now_ns - decoded_ns - self._published_ns)
+            self._handling = None
+
+    def published(self, schema: str, stamp_ns: int, start_ns: int, encoded_ns: int, put_ns: int) -> None:
+        self._started()
+        kind = self.kind(schema)
+        self.samples[f"{kind}.encode"].append(encoded_ns - start_ns)
+        self.samples[f"{kind}.put"].append(put_ns - encoded_ns)
+        self.samples[f"{kind}.stamp_to_put"].append(put_ns - stamp_ns)
+        self._published_ns += put_ns - start_ns
+
+    def summary(self) -> dict[str, float]:
+        import numpy as np
+
+        out: dict[str, float] = {}
+        if self._cpu_start is not None:
+            out["trace.cpu_s"] = time.process_time() - self._cpu_start
+        for hop, values in sorted(self.samples.items()):
+            ms = np.asarray(values, dtype=np.float64) / 1e6
+            p50, p99 = np.percentile(ms, [50, 99])
+            out.update(
+                {
+                    f"trace.{hop}.p50_ms": float(p50),
+                    f"trace.{hop}.p99_ms": float(p99),
+                    f"trace.{hop}.max_ms": float(ms.max()),
+                    f"trace.{hop}.n": len(ms),
+                }
+            )
+        return out
+
+
 class BusNode:
     """A node's bus endpoint: one client session, its liveliness token, typed publishers and
     subscriptions, the health counters, and the periodic health message."""
@@ -264,13 +363,16 @@ class BusNode:
         inbox_size: int = 256,
         session=None,
         announce: bool = True,
+        trace: bool = False,
         recover: bool | None = None,
     ):
         """`announce=False`: the liveliness token is declared only by `announce()`, which a node
         calls once it subscribed (and warmed up), so that whoever waits for it loses nothing.
-        `recover` (default: when the launcher restarted this node): each subscription first takes
-        the publishers' cached messages (see the module docstring)."""
+        `trace`: time every hop (HopTrace), reported in the final health message. `recover`
+        (default: when the launcher restarted this node): each subscription first takes the
+        publishers' cached messages (see the module docstring)."""
         self.name = name
+        self.trace = HopTrace() if trace else None
         self.session = session if session is not None else open_client(endpoint)
         self.started = time.monotonic()
         self.restarts = int(os.environ.get(RESTARTS_ENV, "0"))
@@ -291,6 +393,9 @@ class BusNode:
         self._rejections = RateLimitedLog(log)  # one line per reason per second, however many arrive
         self._publishers: dict[str, Publisher] = {}
         self._subscribers = []
+        self.handling = threading.Lock()  # held while a message is handled (and while the loop ticks)
+        self._on_arrival = None  # see handle_on_arrival
+        self._handler_error: BaseException | None = None
         self._next_health = 0.0
         self._health = Publisher(self.session, f"{HEALTH_PREFIX}/{name}", reliable=True, latest=True)
         self._token = None
@@ -334,7 +439,7 @@ class BusNode:
         publisher = self._publishers.get(key)
         if publisher is None:
             cache = message.SCHEMA in CACHED_SCHEMAS
-            publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest, cache)
+            publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest, self.trace, cache)
             if publisher.cache is not None:
                 if self._cache_queryable is None:
                     self._cache_queryable = recovery.CacheQueryable(self.session, self.name)
@@ -344,22 +449,19 @@ class BusNode:
 
     # -- subscribing -----------------------------------------------------------------------
     def subscribe(self, key_expr: str, cls: type, reliable: bool = True) -> None:
-        """Deliver messages matching `key_expr` to `receive`, decoded as `cls`. A reliable
-        subscription blocks zenoh's delivery while the inbox is full (back-pressure; released
-        when the node closes); a best-effort one drops what does not fit. A payload over
-        `cls.MAX_BYTES` is not even copied: `receive` rejects it by its size. A recovering node
-        first takes the publishers' cached messages (pipeline/recovery.py)."""
+        """Deliver messages matching `key_expr` to `receive`, decoded as `cls` (or, once
+        `handle_on_arrival` set a handler, to that handler). A reliable subscription blocks
+        zenoh's delivery while the inbox is full (back-pressure; released when the node closes); a
+        best-effort one drops what does not fit. A payload over `cls.MAX_BYTES` is not even
+        copied: it is rejected by its size. A recovering node first takes the publishers' cached
+        messages (pipeline/recovery.py)."""
         inbox = self.inbox
+        traced = self.trace is not None
         limit = cls.MAX_BYTES
         keys_seen = self.keys_seen
-        catch_up = recovery.CatchUp(inbox.put, _sequence_number) if self.recover else None
 
-        def on_sample(sample) -> None:
-            key, payload = str(sample.key_expr), sample.payload
-            size = len(payload)
-            keys_seen.add(key)
-            item = (key, cls, payload.to_bytes() if size <= limit else size, guards.sample_session(sample))
-            if catch_up is not None and catch_up.hold(item):
+        def deliver(item) -> None:
+            if self._on_arrival is not None and self._handle_now(item):
                 return
             if reliable:
                 while not self._closing:
@@ -374,46 +476,118 @@ class BusNode:
             except queue.Full:
                 self.count("dropped")
 
+        catch_up = None
+        if self.recover:
+            catch_up = recovery.CatchUp(
+                deliver,
+                _sequence_number,
+                make_item=lambda key, payload, session: (key, cls, payload, 0, session),
+                describe=lambda item: (item[0], item[4], item[2]),
+            )
+
+        def on_sample(sample) -> None:
+            callback_ns = time.time_ns() if traced else 0
+            key, payload = str(sample.key_expr), sample.payload
+            size = len(payload)
+            keys_seen.add(key)
+            data = payload.to_bytes() if size <= limit else size
+            item = (key, cls, data, callback_ns, guards.sample_session(sample))
+            if catch_up is not None and catch_up.hold(item):
+                return
+            deliver(item)
+
         # indirect=False runs the callback on zenoh's network thread: samples of all our
-        # subscriptions enter the inbox in arrival order (zenoh-python's default gives each
-        # callback its own thread, which reorders messages across key expressions), and a
-        # full inbox stalls the link, which is the back-pressure a BLOCK publisher waits on.
+        # subscriptions enter the inbox (or the handler) in arrival order (zenoh-python's default
+        # gives each callback its own thread, which reorders messages across key expressions), and
+        # a full inbox (a handler still busy) stalls the link, which is the back-pressure a BLOCK
+        # publisher waits on.
         handler = _zenoh().handlers.Callback(on_sample, indirect=False)
         self._subscribers.append(self.session.declare_subscriber(key_expr, handler))
         if catch_up is not None:
-            cached, live = catch_up.run(self.session, key_expr, cls)
+            cached, live = catch_up.run(self.session, key_expr)
             self.count("recovered_messages", cached)
             log.info("caught up on %s: %d cached message(s), then %d live", key_expr, cached, live)
 
+    def handle_on_arrival(self, handler) -> None:
+        """Hand every valid message to `handler(received)` on zenoh's thread as it arrives,
+        under `self.handling`, instead of queueing it for `receive`: the message goes from the
+        network to the node's work without a thread switch (the wake-up of another thread is a
+        scheduling delay, long on a loaded machine). What `handler` raises is raised by the next
+        `receive` in the node's own thread, and no further message is handed to it. None: queue
+        messages for `receive` again."""
+        with self.handling:
+            self._on_arrival = handler
+
+    def wake(self) -> None:
+        """Make a `receive` waiting in another thread return (None) now."""
+        try:
+            self.inbox.put_nowait(None)
+        except queue.Full:
+            pass  # it has something to return anyway
+
+    def _handle_now(self, item) -> bool:
+        """On zenoh's thread: the handler's turn for `item` (False: there is no handler any more)."""
+        with self.handling:
+            handler = self._on_arrival
+            if handler is None:
+                return False
+            received = self._accept(*item)
+            if received is not None:
+                try:
+                    handler(received)
+                except BaseException as exc:  # re-raised in the node's thread by receive()
+                    self._on_arrival, self._handler_error = None, exc
+                    self.wake()
+                if self.trace is not None:
+                    self.trace.loop_returned(time.time_ns())
+        return True
+
     def receive(self, timeout: float) -> Received | None:
-        """Next valid message, or None after `timeout` seconds without one. Malformed payloads
-        and well-formed but wrong ones (pipeline/guards.py) are counted in health by reason,
-        logged (one line per reason per second) and skipped. Publishes health when due."""
+        """Next valid message, or None after `timeout` seconds without one (or when woken).
+        Malformed payloads are counted in health, logged (one line per reason per second) and
+        skipped. Publishes health when due."""
+        if self.trace is not None:
+            self.trace.loop_returned(time.time_ns())
         deadline = time.monotonic() + timeout
         while True:
             self.maybe_publish_health()
             try:
-                key, cls, payload, session = self.inbox.get(
-                    timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S))
-                )
+                item = self.inbox.get(timeout=max(0.0, min(deadline - time.monotonic(), HEALTH_PERIOD_S)))
             except queue.Empty:
                 if time.monotonic() >= deadline:
                     return None
                 continue
-            try:
-                if isinstance(payload, int):
-                    raise codecs.MessageError(
-                        "too_large", f"payload of {payload} bytes, over the {cls.MAX_BYTES} of a {cls.SCHEMA}"
-                    )
-                message = codecs.decode(cls, payload)
-                self.guard.check(key, message, session)
-            except codecs.MessageError as exc:
-                self.reject(exc.reason, f"rejected a message on {key}: {exc}")
-                self._rejected_since[(key, session)] = self._rejected_since.get((key, session), 0) + 1
-                continue
-            self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
-            self._check_sequence(key, session, message.header)
-            return Received(key, message)
+            if item is None:  # wake()
+                if self._handler_error is not None:
+                    error, self._handler_error = self._handler_error, None
+                    raise error
+                return None
+            received = self._accept(*item)
+            if received is not None:
+                return received
+
+    def _accept(self, key: str, cls: type, payload, callback_ns: int, session) -> Received | None:
+        """Decode a payload taken in and apply the edge checks (pipeline/guards.py); None if it is
+        rejected (counted by reason, logged at most once per reason per second); else count it and
+        check its sequence number (per publisher session). `payload` is the size of one over
+        `cls.MAX_BYTES`, which is rejected unread."""
+        loop_ns = time.time_ns() if self.trace is not None else 0
+        try:
+            if isinstance(payload, int):
+                raise codecs.MessageError(
+                    "too_large", f"payload of {payload} bytes, over the {cls.MAX_BYTES} of a {cls.SCHEMA}"
+                )
+            message = codecs.decode(cls, payload)
+            self.guard.check(key, message, session)
+        except codecs.MessageError as exc:
+            self.reject(exc.reason, f"rejected a message on {key}: {exc}")
+            self._rejected_since[(key, session)] = self._rejected_since.get((key, session), 0) + 1
+            return None
+        if self.trace is not None:
+            self.trace.received(cls.SCHEMA, message.header.stamp_ns, callback_ns, loop_ns, time.time_ns())
+        self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
+        self._check_sequence(key, session, message.header)
+        return Received(key, message)
 
     def reject(self, reason: str, text: str) -> None:
         """Count a rejected message (or request) by reason and log it (rate-limited)."""
@@ -475,6 +649,10 @@ class BusNode:
 
     # -- health ----------------------------------------------------------------------------
     def health_message(self, state: str = "running") -> codecs.Health:
+        """The health message; the final one ("stopping") also carries the trace summary."""
+        extra = dict(self.extra)
+        if self.trace is not None and state == "stopping":
+            extra.update(self.trace.summary())
         return codecs.Health(
             header=self.header(codecs.Health, RUN_STREAM, -1),
             node=self.name,
@@ -487,7 +665,7 @@ class BusNode:
             rejected=dict(self.rejected),
             gaps=dict(self.gaps),
             publisher_resets=dict(self.publisher_resets),
-            extra=dict(self.extra),
+            extra=extra,
         )
 
     def maybe_publish_health(self) -> None:
@@ -504,9 +682,11 @@ class BusNode:
             pass
 
     def close(self) -> None:
-        """Publish the final health message, flush, and leave the bus (a subscription blocked on
-        the full inbox gives up, so the session's close never waits for a reader that is gone)."""
+        """Stop handling messages, publish the final health message, flush, and leave the bus (a
+        subscription blocked on the full inbox gives up, so the session's close never waits for a
+        reader that is gone)."""
         self._closing = True
+        self.handle_on_arrival(None)
         self._health.put(self.health_message("stopping"))
         self._rejections.flush()
         if self._cache_queryable is not None:
@@ -542,6 +722,10 @@ class NodeLogic:
     replay) does its work in `tick`."""
 
     receive_timeout: float = 1.0  # s `run_node` waits for a message before ticking
+    # handle (and tick after) each message on zenoh's thread as it arrives (BusNode.handle_on_arrival),
+    # the node's own thread ticking only on time-outs, under the same lock: for a node whose
+    # latency counts and whose handle is short (it holds up the link from the hub meanwhile)
+    handle_on_arrival: bool = False
 
     def subscribe(self) -> None:
         pass
@@ -561,19 +745,32 @@ class NodeLogic:
 
 def run_node(node: BusNode, logic: NodeLogic) -> int:
     """The one loop of every node: subscribe, announce, receive / handle / tick until done,
-    finish, and leave the bus (final health, flush, close) whatever happened."""
+    finish, and leave the bus (final health, flush, close) whatever happened. With
+    `logic.handle_on_arrival`, zenoh's thread handles (and ticks after) each message as it arrives
+    and this loop only ticks on time-outs; `node.handling` keeps the two apart."""
     try:
+        if logic.handle_on_arrival:
+            node.handle_on_arrival(lambda received: _handle_and_tick(node, logic, received))
         logic.subscribe()
         node.announce()
         while not logic.done():
             received = node.receive(timeout=logic.receive_timeout)
-            if received is not None:
-                logic.handle(received)
-            logic.tick()
+            with node.handling:
+                if received is not None:
+                    logic.handle(received)
+                logic.tick()
+        node.handle_on_arrival(None)
         logic.finish()
     finally:
         node.close()
     return 0
+
+
+def _handle_and_tick(node: BusNode, logic: NodeLogic, received: Received) -> None:
+    logic.handle(received)
+    logic.tick()
+    if logic.done():
+        node.wake()
 
 
 def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None) -> int:

@@ -76,12 +76,16 @@ class CacheQueryable:
 
 class CatchUp:
     """Holds a subscription's live items back until the caches answered (see the module docstring).
-    `hold(item)` is called by the subscription's callback; items are (key, cls, payload, session)
-    tuples as the bus queues them, with the payload's sequence number read by `seq_of`."""
+    `hold(item)` is called by the subscription's callback. The items are the bus's: `make_item(key,
+    payload, session)` builds one of a cached payload, `describe(item)` gives (key, session,
+    payload) back, `seq_of(payload)` the payload's sequence number (None if unreadable), and
+    `deliver(item)` passes one on, in order."""
 
-    def __init__(self, deliver, seq_of):
+    def __init__(self, deliver, seq_of, make_item, describe):
         self._deliver = deliver
         self._seq_of = seq_of
+        self._make_item = make_item
+        self._describe = describe
         self._lock = threading.Lock()
         self._held: list[tuple] = []
         self._live = False  # set once the held-back items are delivered
@@ -96,7 +100,7 @@ class CatchUp:
             self._held.append(item)
             return True
 
-    def run(self, session, key_expr: str, cls) -> tuple[int, int]:
+    def run(self, session, key_expr: str) -> tuple[int, int]:
         """Query the caches, deliver their messages, then the held-back live ones; returns
         (cached messages delivered, live ones delivered after them)."""
         cached: list[tuple] = []
@@ -116,7 +120,7 @@ class CatchUp:
             key = str(sample.key_expr).split("/", 3)[3]
             origin = sample.attachment.to_bytes().decode() if sample.attachment is not None else None
             payload = sample.payload.to_bytes()
-            item = (key, cls, payload, origin)
+            item = self._make_item(key, payload, origin)
             seq = self._seq_of(payload)
             if seq is not None:
                 newest[(key, origin)] = max(seq, newest.get((key, origin), -1))
@@ -126,8 +130,9 @@ class CatchUp:
         with self._lock:
             live = 0
             for item in self._held:
-                seq = self._seq_of(item[2]) if isinstance(item[2], bytes) else None
-                if seq is not None and seq <= newest.get((item[0], item[3]), -1):
+                key, origin, payload = self._describe(item)
+                seq = self._seq_of(payload) if isinstance(payload, bytes) else None
+                if seq is not None and seq <= newest.get((key, origin), -1):
                     continue  # the cache had it
                 self._deliver(item)
                 live += 1

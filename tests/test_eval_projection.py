@@ -175,11 +175,11 @@ def test_result_objects_project_missing_2d_boxes_with_the_ground_truths_camera()
     expected = project_boxes_to_image(np.concatenate([CAR, FAR_CAR]), gt.image_from_ego, gt.image_size)
     assert expected[1, 3] - expected[1, 1] > 25  # tall enough to count as a false positive
     for bbox2d in (None, np.zeros((2, 4)), np.full((2, 4), -1.0)):
-        objects = result_objects(0, _tracks(0, bbox2d), gt)
+        objects = result_objects([(0, gt, _tracks(0, bbox2d))])
         np.testing.assert_allclose(objects.bbox2d, expected, atol=1e-3)  # boxes at result-file precision
-    kept = result_objects(0, _tracks(0, np.array([[1.0, 2.0, 3.0, 4.0], [0.0, 0.0, 0.0, 0.0]])), gt)
+    kept = result_objects([(0, gt, _tracks(0, np.array([[1.0, 2.0, 3.0, 4.0], [0.0, 0.0, 0.0, 0.0]])))])
     assert kept.bbox2d[0].tolist() == [1.0, 2.0, 3.0, 4.0]  # only the missing ones are projected
-    without_camera = result_objects(0, _tracks(0, None), _groundtruth(0, camera=False))
+    without_camera = result_objects([(0, _groundtruth(0, camera=False), _tracks(0, None))])
     assert without_camera.bbox2d.tolist() == [[-1.0] * 4] * 2
 
 

@@ -1,11 +1,11 @@
 """detector_replay: publishes a KITTI-layout dataset frame by frame.
 
-Per frame of each sequence (stream = sequence name), in this order: ground truth
-(mot/<s>/groundtruth), the ego pose when a pose source is set (mot/<s>/pose/<source>), the
-LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point times and the
+Per frame of each sequence (stream = sequence name): the ego pose when a pose source is set
+(mot/<s>/pose/<source>), the LiDAR scan when DIR/velodyne/<s>/ exists (mot/<s>/points, with its per-point times and the
 calibration's ego <- velodyne extrinsic), and the detections of every
 requested category (mot/<s>/detections/<detector>, header.source <detector>; none with
---detector none, when an external detector publishes the detections). After a sequence's last
+--detector none, when an external detector publishes the detections), then its ground truth
+(mot/<s>/groundtruth). After a sequence's last
 frame it publishes its end (mot/<s>/eos/<node name>); with --interleave, frame f of every
 sequence goes out together (concurrent streams: a fleet), the end-of-stream list then ordered by
 length, the order the streams end in. Before the first frame it waits for the
@@ -13,9 +13,11 @@ nodes named in --wait-for, so nothing is published before they listen, and annou
 sequence (mot/<s>/start/<node name>: its frame count and the run's stream list), so consumers
 reject frames beyond a stream's end, streams not of the run and false ends; after the last one it
 stays until the --linger-for nodes (default: the --wait-for ones) have left. With --rate 0 it
-goes as fast as the slowest reliable subscriber lets it. Ground truth
-carries the camera projection of DIR/calib/<s>.txt when there is one (the evaluator projects
-tracks without 2D boxes with it).
+goes as fast as the slowest reliable subscriber lets it. Ground truth carries the camera
+projection of DIR/calib/<s>.txt when there is one (the evaluator projects tracks without 2D
+boxes with it). A frame's messages all carry its publish time and go out in the order the
+tracker needs them (pose, scan — read from disk before the frame's time — detections), the
+ground truth, which only the evaluator takes, last.
 """
 
 from __future__ import annotations
@@ -174,11 +176,12 @@ class Replay(bus.NodeLogic):
     def publish_sequence(self, frames: SequenceFrames, streams: list[str]) -> None:
         start = time.monotonic()
         for f in range(frames.n_frames):
+            scan = self.scan_of(frames, f)  # before the frame's time: a scan is complete when it is published
             if self.config.rate > 0:
                 delay = start + f / self.config.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            self.publish_frame(frames, f)
+            self.publish_frame(frames, f, scan, time.time_ns())
         self.publish_end(frames, streams)
         seconds = time.monotonic() - start
         log.info(
@@ -194,26 +197,32 @@ class Replay(bus.NodeLogic):
         start, rate = time.monotonic(), self.config.rate
         by_name = {frames.seq: frames for frames in self.sequences}
         for f in range(max(frames.n_frames for frames in self.sequences)):
+            scans = [self.scan_of(frames, f) if f < frames.n_frames else None for frames in self.sequences]
             if rate > 0:
                 delay = start + f / rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            for frames in self.sequences:
+            stamp = time.time_ns()
+            for frames, scan in zip(self.sequences, scans):
                 if f < frames.n_frames:
-                    self.publish_frame(frames, f)
+                    self.publish_frame(frames, f, scan, stamp)
             for seq in self.streams:
                 if by_name[seq].n_frames == f + 1:
                     self.publish_end(by_name[seq], self.streams)
         seconds = time.monotonic() - start
         log.info("published %d sequences interleaved in %.2f s", len(self.sequences), seconds)
 
-    def publish_frame(self, frames: SequenceFrames, f: int) -> None:
+    @staticmethod
+    def scan_of(frames: SequenceFrames, f: int) -> tuple[np.ndarray, np.ndarray] | None:
+        if frames.velodyne is None:
+            return None
+        path = frames.velodyne / f"{f:06d}.bin"
+        return read_scan(path) if path.is_file() else None
+
+    def publish_frame(self, frames: SequenceFrames, f: int, scan, stamp: int) -> None:
+        """Frame f's messages, stamped `stamp`: what the tracker waits for first (pose, scan,
+        detections), the ground truth, which only the evaluator takes, last."""
         node, cfg, seq = self.node, self.config, frames.seq
-        stamp = time.time_ns()
-        node.publish(
-            bus.groundtruth_key(seq),
-            codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
-        )
         if frames.poses is not None:
             pose = codecs.EgoPose(
                 node.header(codecs.EgoPose, seq, f, stamp),
@@ -221,14 +230,11 @@ class Replay(bus.NodeLogic):
                 body_from_ego=frames.poses.body_from_ego,
             )
             node.publish(bus.pose_key(seq, cfg.poses), pose)
-        if frames.velodyne is not None:
-            path = frames.velodyne / f"{f:06d}.bin"
-            if path.is_file():
-                points, times = read_scan(path)
-                cloud = codecs.PointCloud(
-                    node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), points, times, frames.ego_from_velo
-                )
-                node.publish(bus.points_key(seq), cloud)
+        if scan is not None:
+            cloud = codecs.PointCloud(
+                node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), *scan, frames.ego_from_velo
+            )
+            node.publish(bus.points_key(seq), cloud)
         if frames.detections is not None:
             dets = frames.detections[f]
             node.publish(
@@ -242,6 +248,10 @@ class Replay(bus.NodeLogic):
                     alpha=dets.alpha,
                 ),
             )
+        node.publish(
+            bus.groundtruth_key(seq),
+            codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
+        )
         node.maybe_publish_health()
 
     def publish_end(self, frames: SequenceFrames, streams: list[str]) -> None:
@@ -261,7 +271,7 @@ def run(config: DetectorReplayConfig) -> int:
         load_frames(layout, s, config, counts.get(s) or layout.count_frames(s))
         for s in layout.resolve_sequences(config.seqs)
     ]
-    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, announce=False, trace=config.trace)
     return bus.run_node(node, Replay(config, node, sequences))
 
 

@@ -13,6 +13,8 @@ are evaluated without tracks, counted in `frames_without_tracks`, and the time-o
 extra `end_timeouts`. A frame whose ground truth never arrives (a later frame's did, or the
 replay ended the stream) cannot be evaluated: it is skipped with a warning and counted in health
 (`frames_without_groundtruth`) and it is not in `frames_evaluated` (frames actually evaluated).
+Decided frames enter the engine in batches (before each metrics message, or every BATCH_FRAMES
+frames, and when a stream is done), which costs a fraction per frame of one engine call each.
 Running metrics go to mot/@metrics/<name> every --period seconds, the final ones (final=true)
 once every stream has ended; then the node exits. Restarted, it evaluates everything again from
 the publishers' caches (pipeline/bus.py, recovery).
@@ -71,6 +73,9 @@ class EvaluatedStream:
     without_tracks: int = 0
     done: bool = False
     sources: list[tuple[int, str]] = field(default_factory=list)  # (from frame, detection source), in frame order
+    batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]] = field(
+        default_factory=list
+    )  # decided consecutive frames not in the engine yet
 
     def source_at(self, frame: int) -> tuple[int, str] | None:
         """(from frame, source) of the segment holding `frame`; None before any announcement."""
@@ -81,38 +86,77 @@ class EvaluatedStream:
         return current
 
 
+BATCH_FRAMES = 256  # decided frames of a stream evaluated in one engine call at most
+
+
 def kitti_precision(values: np.ndarray) -> np.ndarray:
-    """Values as a KITTI result file stores them ("%f", then parsed back)."""
+    """Values as a KITTI result file stores them ("%f", then parsed back), bit for bit.
+
+    "%f" rounds the exact value to 6 decimals (half to even) and parsing gives the double nearest
+    that decimal, which is k / 1e6 for its integer k (division is correctly rounded). k is
+    rint(x * 1e6) unless the product's rounding error could cross a half-integer: those few
+    values (and huge or non-finite ones) are formatted. 150x faster than formatting them all."""
     values = np.asarray(values, dtype=float)
-    return np.char.mod("%f", values).astype(float).reshape(values.shape) if values.size else values
+    scaled = values * 1e6
+    stored = np.rint(scaled) / 1e6
+    from_half = np.abs(np.abs(scaled - np.floor(scaled)) - 0.5)
+    unsure = ~((from_half > 2.0 * np.spacing(np.abs(scaled))) & (np.abs(scaled) < 2.0**52))
+    if unsure.any():
+        stored[unsure] = np.char.mod("%f", values[unsure]).astype(float)
+    return stored
 
 
-def result_objects(frame: int, tracks: codecs.Tracks | None, gt: codecs.GroundTruth | None = None) -> Objects:
-    """The frame's tracks as the rows of a KITTI result file; missing 2D boxes projected with `gt`'s camera."""
-    if tracks is None or not len(tracks.ids):
-        return Objects.of_frame(frame, [], [], np.zeros((0, 4)), np.zeros((0, 7)), score=[])
-    hwl, xyz, ry = kitti.ego_to_kitti_boxes(tracks.boxes)
-    boxes = kitti.kitti_to_ego_boxes(kitti_precision(hwl), kitti_precision(xyz), kitti_precision(ry))
-    bbox2d = np.full((len(tracks.ids), 4), kitti.NO_BBOX2D) if tracks.bbox2d is None else tracks.bbox2d
+def result_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]]) -> Objects:
+    """The tracks of a batch of (frame, ground truth, tracks) of one stream as result rows (the
+    rows of a KITTI result file), sorted by frame; missing 2D boxes projected with the ground
+    truth's camera (one per stream)."""
+    tracked = [(f, t) for f, _, t in batch if t is not None and len(t.ids)]
+    if not tracked:
+        return Objects.of_frame(0, [], [], np.zeros((0, 4)), np.zeros((0, 7)), score=[])
+    hwl, xyz, ry = kitti.ego_to_kitti_boxes(np.concatenate([t.boxes for _, t in tracked]))
+    bbox2d = np.concatenate(
+        [t.bbox2d if t.bbox2d is not None else np.full((len(t.ids), 4), kitti.NO_BBOX2D) for _, t in tracked]
+    )
+    scores = np.concatenate([t.scores for _, t in tracked])
+    stored = kitti_precision(np.column_stack([hwl, xyz, ry, bbox2d, scores]))  # one formatting call
+    boxes = kitti.kitti_to_ego_boxes(stored[:, 0:3], stored[:, 3:6], stored[:, 6])
     objects = Objects.of_frame(
-        frame, tracks.ids, tracks.classes, kitti_precision(bbox2d), boxes, score=kitti_precision(tracks.scores)
+        0,
+        np.concatenate([t.ids for _, t in tracked]),
+        [c for _, t in tracked for c in t.classes],
+        stored[:, 7:11],
+        boxes,
+        score=stored[:, 11],
     )
-    if gt is None or gt.image_from_ego is None:
-        return objects
-    return objects.with_projected_bbox2d(gt.image_from_ego, gt.image_size)
+    objects.frame = np.concatenate([np.full(len(t.ids), f, dtype=np.int64) for f, t in tracked])
+    camera = next((gt for _, gt, _ in batch if gt.image_from_ego is not None), None)
+    return objects if camera is None else objects.with_projected_bbox2d(camera.image_from_ego, camera.image_size)
 
 
-def groundtruth_objects(frame: int, gt: codecs.GroundTruth) -> Objects:
-    n_dontcare = len(gt.dontcare_bbox2d)
-    return Objects.of_frame(
-        frame,
-        np.concatenate([gt.ids, np.full(n_dontcare, -1)]),
-        list(gt.classes) + ["DontCare"] * n_dontcare,
-        np.concatenate([gt.bbox2d, gt.dontcare_bbox2d]),
-        np.concatenate([gt.boxes, np.zeros((n_dontcare, 7))]),
-        truncated=np.concatenate([gt.truncation, np.zeros(n_dontcare)]),
-        occluded=np.concatenate([gt.occlusion, np.zeros(n_dontcare)]),
+def groundtruth_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]]) -> Objects:
+    """The ground truth of a batch of (frame, ground truth, tracks), DontCare regions after each
+    frame's objects, sorted by frame."""
+    ids, classes, bbox2d, boxes, truncated, occluded, frames = [], [], [], [], [], [], []
+    for f, gt, _ in batch:
+        m = len(gt.dontcare_bbox2d)
+        ids += [gt.ids, np.full(m, -1)]
+        classes += list(gt.classes) + ["DontCare"] * m
+        bbox2d += [gt.bbox2d, gt.dontcare_bbox2d]
+        boxes += [gt.boxes, np.zeros((m, 7))]
+        truncated += [gt.truncation, np.zeros(m)]
+        occluded += [gt.occlusion, np.zeros(m)]
+        frames.append(np.full(len(gt.ids) + m, f, dtype=np.int64))
+    objects = Objects.of_frame(
+        0,
+        np.concatenate(ids),
+        classes,
+        np.concatenate(bbox2d),
+        np.concatenate(boxes),
+        truncated=np.concatenate(truncated),
+        occluded=np.concatenate(occluded),
     )
+    objects.frame = np.concatenate(frames)
+    return objects
 
 
 class EvaluatorNode(bus.NodeLogic):
@@ -132,12 +176,12 @@ class EvaluatorNode(bus.NodeLogic):
         self.source_without_tracks: dict[str, dict[str, int]] = {}
         self.receive_timeout = min(config.period, 0.25)
         self.trackers = roles.names(config.tracks_from)  # several when trackers split the streams
-        self.alive: LivelinessWatch | None = None  # the trackers' liveliness
+        self.alive = LivelinessWatch(node.session, self.trackers)  # the trackers' liveliness
+        self.input_watch: InputWatch | None = None  # from subscribe() on
         self.tracker_heard = time.monotonic()  # when a tracker's last message arrived
         self.end_timeouts: dict[str, str] = {}  # stream -> why its missing tracks were given up
 
     def subscribe(self) -> None:
-        self.alive = LivelinessWatch(self.node.session, self.trackers)
         self.node.subscribe("mot/*/start/*", codecs.StreamStart)
         self.node.subscribe("mot/*/groundtruth", codecs.GroundTruth)
         self.node.subscribe("mot/*/tracks", codecs.Tracks)
@@ -202,6 +246,7 @@ class EvaluatorNode(bus.NodeLogic):
             f = state.next_frame
             if state.frames is not None and f >= state.frames:
                 state.done = True
+                self.evaluate_batch(state)  # into the engine before the next stream's frames
                 log.info("stream %s evaluated: %d frames, %d without tracks", state.name, f, state.without_tracks)
                 break
             gt = state.groundtruth.get(f)
@@ -216,13 +261,47 @@ class EvaluatorNode(bus.NodeLogic):
             if tracks is None:
                 state.without_tracks += 1
             del state.groundtruth[f]
-            gt_objects, track_objects = groundtruth_objects(f, gt), result_objects(f, tracks, gt)
-            self.add_to_source(state, f, gt_objects, track_objects, tracks is None)
-            self.engine.add_frame(state.name, f, gt_objects, track_objects)
+            state.batch.append((f, gt, tracks))
             state.next_frame = f + 1
             state.evaluated += 1
+            if len(state.batch) >= BATCH_FRAMES:
+                self.evaluate_batch(state)
+
+    def evaluate_batch(self, state: EvaluatedStream) -> None:
+        """Put the stream's decided frames into the engine: in one call, unless a detection
+        source other than the first one is in play (then frame by frame, per source too). Called
+        before every metrics message and every BATCH_FRAMES frames: the engine's cost per call
+        is mostly fixed, so a batch costs a fraction per frame of frame-by-frame evaluation."""
+        batch, state.batch = state.batch, []
+        if not batch:
+            return
+        gt, results = groundtruth_objects(batch), result_objects(batch)
+        if not self.per_source(state, batch):
+            for f, _, tracks in batch:
+                self.add_to_source(state, f, gt, results, tracks is None)  # counts only: no source engine
+            self.engine.add_frames(state.name, batch[0][0], len(batch), gt, results)
+            return
+        for f, _, tracks in batch:
+            frame_gt, frame_results = gt.select(gt.frame == f), results.select(results.frame == f)
+            self.add_to_source(state, f, frame_gt, frame_results, tracks is None)
+            self.engine.add_frame(state.name, f, frame_gt, frame_results)
+
+    def evaluate_batches(self) -> None:
+        """Every stream's decided frames into the engine: the announced streams in their order."""
+        order = [self.streams[n] for n in self.announced if n in self.streams]
+        for state in order + [s for s in self.streams.values() if s.name not in self.announced]:
+            self.evaluate_batch(state)
+
+    def per_source(self, state: EvaluatedStream, batch: list) -> bool:
+        """Whether a frame of `batch` needs a per-source evaluation (a second source appeared)."""
+        if self.source_engines:
+            return True
+        sources = {segment[1] for f, _, _ in batch if (segment := state.source_at(f)) is not None}
+        first = self.first_source if self.first_source is not None else next(iter(sources), None)
+        return bool(sources - {first})
 
     def skip_without_groundtruth(self, state: EvaluatedStream, frame: int) -> None:
+        self.evaluate_batch(state)  # a batch is consecutive frames
         state.tracks.pop(frame, None)
         state.without_groundtruth += 1
         state.next_frame = frame + 1
@@ -232,7 +311,8 @@ class EvaluatorNode(bus.NodeLogic):
     def add_to_source(
         self, state: EvaluatedStream, frame: int, gt: Objects, results: Objects, without_tracks: bool
     ) -> None:
-        """Evaluate the frame in its source's evaluation too (before the overall engine has it)."""
+        """Evaluate the frame in its source's evaluation too (before the overall engine has it;
+        `gt` and `results` are only read once there are per-source evaluations)."""
         segment = state.source_at(frame)
         if segment is None:
             return
@@ -290,11 +370,13 @@ class EvaluatorNode(bus.NodeLogic):
             self.advance_all()
         if time.monotonic() >= self._next_metrics:
             self.publish_metrics(final=False)
-        self.input_watch.check()
+        if self.input_watch is not None:
+            self.input_watch.check()
 
     def finish(self) -> None:
         self.alive.close()
-        self.input_watch.close()
+        if self.input_watch is not None:
+            self.input_watch.close()
         self.publish_metrics(final=True)
         log.info(
             "final metrics published: %d stream(s), %d frames, %d without tracks",
@@ -304,6 +386,7 @@ class EvaluatorNode(bus.NodeLogic):
         )
 
     def publish_metrics(self, final: bool) -> None:
+        self.evaluate_batches()
         evaluation = self.engine.metrics()
         message = codecs.Metrics(
             header=self.node.header(codecs.Metrics, bus.RUN_STREAM, -1),
@@ -331,7 +414,7 @@ class EvaluatorNode(bus.NodeLogic):
 
 
 def run(config: EvaluatorNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, inbox_size=config.inbox, announce=False, trace=config.trace)
     log.info(
         "evaluating %s (%s IoU %s, %s mode)", config.categories, config.iou, config.threshold or "default", config.mode
     )

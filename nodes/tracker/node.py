@@ -97,6 +97,8 @@ class SnapshotStore:
 
 
 class TrackerNode(bus.NodeLogic):
+    handle_on_arrival = True  # a frame is tracked on zenoh's thread as it arrives: no thread switch on its way
+
     def __init__(self, config: TrackerNodeConfig, node: bus.BusNode, snapshots: SnapshotStore | None = None):
         """`snapshots`: where to keep the streams' state for a restart (None: nowhere)."""
         self.config = config
@@ -395,7 +397,7 @@ def warm_up(configs: list[TrackerConfig]) -> None:
 
 
 def run(config: TrackerNodeConfig) -> int:
-    node = bus.BusNode(config.name, config.endpoint, announce=False)
+    node = bus.BusNode(config.name, config.endpoint, announce=False, trace=config.trace)
     log.info(
         "tracking %s (%s mode, ego %s) from detections/%s", config.categories, config.mode, config.ego, config.detector
     )
