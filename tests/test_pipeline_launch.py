@@ -82,7 +82,7 @@ def test_bad_launch_files_name_the_problem(tmp_path, config, message):
     [
         (
             {"colour": "red"},
-            "nodes[0] (name tracker, node tracker) args: unknown key 'colour' (allowed: detector, categories",
+            "nodes[0] (name tracker, node tracker) args: unknown key 'colour' (allowed: trace, detector, categories",
         ),
         ({"mode": "fancy"}, "nodes[0] (name tracker, node tracker) args.mode: must be one of default, reference"),
         ({"name": "other"}, "'name' is set by the launcher"),

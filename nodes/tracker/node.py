@@ -112,6 +112,8 @@ class TrackerNode(bus.NodeLogic):
         self._requests: list[control.SwitchRequest] = []
         self._requests_lock = threading.Lock()
         self.snapshots = snapshots
+        self.input_watch: InputWatch | None = None  # from the end of subscribe() on (a restarted
+        # tracker handles the cached frames while it subscribes)
 
     def subscribe(self) -> None:
         if self.node.restarts and self.snapshots is not None:
@@ -154,7 +156,8 @@ class TrackerNode(bus.NodeLogic):
             self.snapshots.put(state.name, snapshot.encode(state, self.configs, EXTRA_DIM))
 
     def tick(self) -> None:
-        self.input_watch.check()
+        if self.input_watch is not None:
+            self.input_watch.check()
         self.apply_requests()
         now = time.monotonic()
         for state in list(self.streams.values()):
@@ -162,7 +165,8 @@ class TrackerNode(bus.NodeLogic):
                 self.end_stream(state, timed_out=True)
 
     def finish(self) -> None:
-        self.input_watch.close()
+        if self.input_watch is not None:
+            self.input_watch.close()
         log.info(
             "all %d stream(s) ended; %d tracks messages published",
             len(self.expected_streams),
