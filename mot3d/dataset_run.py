@@ -16,7 +16,7 @@ from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.recorder.settings import RecorderConfig
 from nodes.tracker.settings import TrackerNodeConfig
 from nodes.viewer.settings import ViewerConfig
-from pipeline import bus, codecs
+from pipeline import bus, codecs, guards
 from pipeline import config as settings
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
@@ -31,10 +31,6 @@ REPLAY, TRACKER, EVALUATOR, RECORDER, EGO_MOTION, VIEWER = (
     "viewer",
 )
 LIDAR_EGO = "kiss-icp"  # the pose source the ego_motion node computes from DIR/velodyne/ in the run
-LIDAR_END_TIMEOUT = (
-    30.0  # s the evaluator waits for the tracker's end after the replay's: the tracker trails the odometry
-)
-EXTERNAL_END_TIMEOUT = 120.0  # the same, behind an external detector, which may trail the replay's ground truth
 
 
 @dataclass(frozen=True)
@@ -48,7 +44,7 @@ class RunOptions:
     With `external_detector=S` a detector outside the launch publishes the detections
     (schemas/README.md section 9): the replay publishes the ground truth (and poses) but no
     detections and also waits for S's liveliness token, the tracker tracks S and ends its streams
-    on S's ends of stream, and the evaluator waits longer for the tracker's ends."""
+    on S's ends of stream (the evaluator waits for the tracker while it is on the bus)."""
 
     replay: DetectorReplayConfig
     tracker: TrackerNodeConfig
@@ -61,6 +57,7 @@ class RunOptions:
     log_dir: str | None = None
     tracker_shards: tuple[str, ...] = ()  # several trackers, replica i tracking the streams tracker_shards[i] selects
     external_detector: str | None = None  # name S of a detector publishing mot/<s>/detections/S itself
+    stall_timeout_s: float = 120.0  # the launcher stops everything when no node made progress for this long
 
     @classmethod
     def for_dataset(
@@ -157,10 +154,6 @@ def launch_config(o: RunOptions) -> LaunchConfig:
         specs.append(_spec(recorder, "recorder", 0, "until_gone"))
     if o.evaluator is not None:
         evaluator = replace(o.evaluator, tracks_from=",".join(t.name for t in trackers), eos_from=replay.name)
-        if o.ego_motion is not None:  # the tracker trails the odometry
-            evaluator = replace(evaluator, end_timeout=LIDAR_END_TIMEOUT)
-        if o.external_detector:
-            evaluator = replace(evaluator, end_timeout=EXTERNAL_END_TIMEOUT)
         specs.append(_spec(evaluator, "evaluator", o.max_restarts, "tracks_from", "eos_from"))
     specs += trackers
     if (
@@ -170,7 +163,7 @@ def launch_config(o: RunOptions) -> LaunchConfig:
     specs.append(
         _spec(replay, "detector_replay", 0, "poses", "wait_for", *(("detector", "linger_for") if external else ()))
     )
-    return LaunchConfig(nodes=specs, endpoint=o.endpoint, log_dir=o.log_dir)
+    return LaunchConfig(nodes=specs, endpoint=o.endpoint, log_dir=o.log_dir, stall_timeout_s=o.stall_timeout_s)
 
 
 def _spec(config, node_type: str, max_restarts: int, *wiring: str) -> NodeSpec:
@@ -213,33 +206,91 @@ def run_launch(
     return DatasetRun(code, launcher, collector)
 
 
-def write_outputs(result: DatasetRun, out: Path, seqs: list[str] | None = None) -> RunSummary:
+def write_outputs(
+    result: DatasetRun, out: Path, seqs: list[str] | None = None, write_errors: list | None = None
+) -> RunSummary:
     """OUT/data_0/SSSS.txt, metrics.json, health.json and run.json (the summary, returned) of a
-    finished run; `seqs` None: every stream that has tracks."""
+    finished run, with its verdict (mot3d/verdict.py); `seqs` None: every stream announced or with
+    tracks. Each file is written whole or not at all. An output that cannot be written (a full
+    disk) is a problem of the verdict, which then also goes into the returned summary; when
+    run.json itself does not fit, the result files are removed (nothing stands without its
+    verdict), then an incomplete recording, until it does. `write_errors`: (path, OSError) of the
+    outputs that could not be written before (they are added to)."""
+    collector, launcher = result.collector, result.launcher
     if seqs is None:
-        seqs = sorted({t.header.stream for t in result.collector.tracks()})
-    observers = tuple(n.name for n in result.launcher.config.nodes if n.node == VIEWER)  # best-effort subscribers
-    summary = result.collector.write(out, seqs, observers)
+        seqs = sorted(set(collector.announced()) | {t.header.stream for t in collector.tracks()})
+    errors = write_errors if write_errors is not None else []
+    evaluated = any(n.node == EVALUATOR for n in launcher.config.nodes)
+    observers = tuple(n.name for n in launcher.config.nodes if n.node == VIEWER)  # best-effort subscribers
+
+    def verdict():
+        from mot3d.verdict import judge
+
+        final = collector.final_health()
+        pipeline_health = {node: processes for node, processes in final.items() if node not in observers}
+        return judge(
+            seqs,
+            collector.announced(),
+            collector.tracks(),
+            collector.final_metrics(),
+            pipeline_health,
+            launcher,
+            evaluated=evaluated,
+            write_errors=errors,
+        )
+
+    judged = verdict()
+    try:
+        summary = collector.write(
+            out, seqs, observers, {"complete": judged.complete, "problems": list(map(str, judged.problems))}
+        )
+    except OSError as exc:
+        errors.append((exc.filename or str(out), exc))
+        _remove(out, ("data_0", "metrics.json", "health.json"))
+        judged, summary = verdict(), collector.summary(observers)
     summary.launcher = LauncherSummary(
         exit_code=result.exit_code,
-        events=result.launcher.events,
-        restarts={name: c.restarts for name, c in result.launcher.children.items()},
-        hosts_lost=list(result.launcher.host_watch.lost) if result.launcher.host_watch is not None else [],
+        events=launcher.events,
+        restarts={name: c.restarts for name, c in launcher.children.items()},
+        hosts_lost=list(launcher.host_watch.lost) if launcher.host_watch is not None else [],
     )
-    summary.tracks_latency_ms = result.collector.tracks_latency_ms()
+    summary.tracks_latency_ms = collector.tracks_latency_ms()
     summary.tracks_latency_ms_by_stream = {
-        stream: latency_stats(values) for stream, values in result.collector.tracks_latencies().items()
+        stream: latency_stats(values) for stream, values in collector.tracks_latencies().items()
     }
-    (out / "run.json").write_text(summary.to_json())
+    summary.verdict = judged.to_dict()
+    for room in ((), ("data_0", "metrics.json", "health.json"), ("recording.mcap",)):
+        _remove(out, room)
+        try:
+            kitti.write_text_atomic(out / "run.json", summary.to_json())
+            break
+        except OSError as exc:
+            errors.append((str(out / "run.json"), exc))
+            summary.verdict = verdict().to_dict()
     return summary
 
 
+def _remove(folder: Path, names) -> None:
+    import shutil
+
+    for name in names:
+        path = folder / name
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        elif path.exists():
+            path.unlink()
+
+
 def summary_line(command: str, summary: RunSummary, streams: int, out: Path) -> str:
+    from mot3d.verdict import Verdict
+
+    verdict = Verdict.from_dict(summary.verdict) if summary.verdict else None
     return (
         f"{command}: {summary.tracks_messages} tracks messages over {streams} sequence(s) -> {out / 'data_0'}; "
         f"final metrics: {'yes' if summary.final_metrics else 'NO'} -> {out / 'metrics.json'}; "
         f"launcher exit code {summary.launcher.exit_code}"
         + (f"; hosts lost: {', '.join(summary.launcher.hosts_lost)}" if summary.launcher.hosts_lost else "")
+        + (f"\n{command}: the run is {verdict.summary()}" if verdict else "")
     )
 
 
@@ -249,6 +300,7 @@ class Collector:
     callbacks cost next to nothing."""
 
     KEYS = {
+        "starts": "mot/*/start/*",
         "tracks": "mot/*/tracks",
         "metrics": f"{bus.METRICS_PREFIX}/*",
         "health": f"{bus.HEALTH_PREFIX}/*",
@@ -260,6 +312,7 @@ class Collector:
 
         keys = dict(self.KEYS, all="mot/**") if record_all else self.KEYS
         self.received: dict[str, list[tuple[int, str, bytes]]] = {kind: [] for kind in keys}
+        self._rejected: dict[str, dict[str, int]] = {}  # kind -> reason -> payloads the collector could not use
         self._subscribers = [
             session.declare_subscriber(key, zenoh.handlers.Callback(self._append(kind), indirect=False))
             for kind, key in keys.items()
@@ -277,17 +330,51 @@ class Collector:
         for sub in self._subscribers:
             sub.undeclare()
 
+    def _decoded(self, kind: str, cls: type) -> list:
+        """The messages of one kind that decode and whose content passes the edge checks
+        (pipeline/guards.py; frames a restarted tracker sent again are kept: the verdict compares
+        them); anything else that arrived on the hub (an intruder's payload) is counted in
+        `rejected`."""
+        out = []
+        guard = guards.EdgeGuard()
+        rejected = self._rejected[kind] = {}
+        for _, key, payload in list(self.received[kind]):
+            try:
+                message = codecs.decode(cls, payload)
+                if isinstance(message, codecs.StreamStart):
+                    guard.check(key, message)
+                else:
+                    guard.check_content(key, message)
+            except codecs.MessageError as exc:
+                rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
+                continue
+            out.append(message)
+        return out
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """reason -> payloads on the collector's keys it could not use (as of the last decoding)."""
+        out: dict[str, int] = {}
+        for counts in self._rejected.values():
+            for reason, n in counts.items():
+                out[reason] = out.get(reason, 0) + n
+        return out
+
     def tracks(self) -> list[codecs.Tracks]:
-        return [codecs.decode(codecs.Tracks, p) for _, _, p in self.received["tracks"]]
+        return self._decoded("tracks", codecs.Tracks)
 
     def metrics(self) -> list[codecs.Metrics]:
-        return [codecs.decode(codecs.Metrics, p) for _, _, p in self.received["metrics"]]
+        return self._decoded("metrics", codecs.Metrics)
 
     def poses(self) -> list[codecs.EgoPose]:
-        return [codecs.decode(codecs.EgoPose, p) for _, _, p in self.received["poses"]]
+        return self._decoded("poses", codecs.EgoPose)
 
     def health(self) -> list[codecs.Health]:
-        return [codecs.decode(codecs.Health, p) for _, _, p in self.received["health"]]
+        return self._decoded("health", codecs.Health)
+
+    def announced(self) -> dict[str, int]:
+        """stream -> frame count, from the streams' announcements (mot3d.stream_start)."""
+        return {s.header.stream: s.frames for s in self._decoded("starts", codecs.StreamStart)}
 
     def final_health(self) -> dict[str, list[codecs.Health]]:
         """Per node, the last health message of each of its processes (in order)."""
@@ -308,7 +395,9 @@ class Collector:
         out: dict[str, list[float]] = defaultdict(list)
         for t, _, payload in self.received["tracks"]:
             header = peek_header(payload)
-            out[header["stream"]].append((t - header["stamp_ns"]) / 1e6)
+            if header is None or not isinstance(header.get("stamp_ns"), int):
+                continue  # not a tracks message (the collector counts it when decoding)
+            out[str(header.get("stream"))].append((t - header["stamp_ns"]) / 1e6)
         return dict(out)
 
     def streams(self) -> list[str]:
@@ -317,24 +406,36 @@ class Collector:
         names = set(final.frames_evaluated) if final else set()
         return sorted(names | {t.header.stream for t in self.tracks()})
 
-    def write(self, out: Path, seqs: list[str], observers: tuple[str, ...] = ()) -> RunSummary:
-        """OUT/data_0/SSSS.txt, OUT/metrics.json, OUT/health.json; returns the run's summary.
+    def final_metrics(self) -> codecs.Metrics | None:
+        return next((m for m in reversed(self.metrics()) if m.final), None)
+
+    def write(
+        self, out: Path, seqs: list[str], observers: tuple[str, ...] = (), verdict: dict | None = None
+    ) -> RunSummary:
+        """OUT/data_0/SSSS.txt, OUT/metrics.json (with `verdict`, when given, under the key
+        "verdict"), OUT/health.json, each written whole or not at all; returns the run's summary.
         `observers`: nodes with best-effort subscriptions (the viewer), whose missed messages
-        (dropped when behind, or published before they joined) are not gaps of the pipeline."""
-        tracks = self.tracks()
+        (dropped when behind, or published before they joined) are not gaps of the pipeline. A
+        frame tracked twice is written as first received (the verdict says if they differ)."""
         by_stream: dict[str, dict[int, codecs.Tracks]] = defaultdict(dict)
-        for t in tracks:
-            by_stream[t.header.stream][t.header.frame] = t
+        for t in self.tracks():
+            by_stream[t.header.stream].setdefault(t.header.frame, t)
         for seq in seqs:
             kitti.write_text_atomic(out / "data_0" / f"{seq}.txt", tracks_text(by_stream.get(seq, {})))
-        metrics = self.metrics()
-        final = next((m for m in reversed(metrics) if m.final), None)
+        final = self.final_metrics()
         if final is not None:
-            (out / "metrics.json").write_text(json.dumps(final.classes, indent=2) + "\n")
+            document = final.classes if verdict is None else {"verdict": verdict, **final.classes}
+            kitti.write_text_atomic(out / "metrics.json", json.dumps(document, indent=2) + "\n")
         health = [h for processes in self.final_health().values() for h in processes]
-        (out / "health.json").write_text(
-            json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n"
+        kitti.write_text_atomic(
+            out / "health.json", json.dumps([codecs.to_jsonable(codecs.to_obj(h)) for h in health], indent=2) + "\n"
         )
+        return self.summary(observers)
+
+    def summary(self, observers: tuple[str, ...] = ()) -> RunSummary:
+        tracks, metrics = self.tracks(), self.metrics()
+        final = next((m for m in reversed(metrics) if m.final), None)
+        health = [h for processes in self.final_health().values() for h in processes]
         return RunSummary(
             tracks_messages=len(tracks),
             metrics_messages=len(metrics),
@@ -344,6 +445,7 @@ class Collector:
             gaps={h.node: h.gaps for h in health if h.gaps and h.node not in observers},
             observer_gaps={h.node: h.gaps for h in health if h.gaps and h.node in observers},
             rejected={h.node: h.rejected for h in health if h.rejected},
+            collector_rejected=dict(self.rejected),
         )
 
 
@@ -370,6 +472,8 @@ class RunSummary:
     launcher: LauncherSummary | None = None
     tracks_latency_ms: dict[str, float] = field(default_factory=dict)  # p50 / p99 / max, tracks received - stamp
     tracks_latency_ms_by_stream: dict[str, dict[str, float]] = field(default_factory=dict)
+    collector_rejected: dict[str, int] = field(default_factory=dict)  # what `mot3d run` itself could not use
+    verdict: dict | None = None  # mot3d.verdict.Verdict: complete, problems, notes
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2) + "\n"

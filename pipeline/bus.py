@@ -10,7 +10,30 @@ slowest one. Reliable subscriptions feed a bounded inbox that blocks when full, 
 makes the back-pressure reach the publisher. `reliable=False` publishers use DROP and
 best-effort subscriptions drop what does not fit their inbox (counted in health as
 `dropped`). Every publisher stamps a sequence number; `BusNode.receive` counts gaps (messages a
-sequence number says were missed) and resets (a publisher that restarted) per key.
+sequence number says were missed) and resets (a publisher that restarted) per publisher session
+(the zenoh source of a sample when it has one, else its key), reported per key.
+
+Edge checks. `receive` refuses a payload over its message type's `MAX_BYTES` before unpacking it,
+decodes it, then applies `pipeline.guards.EdgeGuard` (well-formed but wrong: sizes, keys, frame
+ranges, duplicates, classes, ends of stream); a rejected message is counted by reason, logged at
+most once per reason per second, and is not counted as a gap.
+
+Recovery. Every plain publisher gives its samples its zenoh id as source (`source_info`: the
+publisher session, with the sequence number). Messages a restarted consumer needs again
+(`CACHED_SCHEMAS`: detections, poses, ground truth, tracks, starts and ends of streams, source
+switches) are also kept, the last CACHE_SAMPLES per publisher, and answered on request
+(pipeline/recovery.py). A node the launcher restarted (MOT3D_RESTARTS > 0) catches up on each
+subscription: it takes the cached messages first, then the live ones, without a gap or a
+duplicate, into an unbounded inbox (the backlog is bounded by the caches). (zenoh-ext's advanced
+subscriber offers history too, but a live sample that overtakes the history of a publisher it
+detects late makes it drop that history: it lost the first 73 frames of a stream in a test here.)
+
+Stalls. A process that is stopped (SIGSTOP, a debugger) neither reads nor answers keep-alives;
+zenoh closes such a session after its lease (10 s by default), and a BLOCK publisher waiting on a
+full queue gives up after 5 s, closing the session too, so a consumer stopped for 15 s lost what
+was published meanwhile. Both are LEASE_S here (a multi-host launch file's `lease_s` replaces the
+lease: there a silent host is lost sooner): a stall shorter than that only pauses the pipeline
+(back-pressure), and nothing is lost.
 
 Shared memory is off. Zenoh's implicit shared-memory transport (on by default since 1.x for
 messages over 3 kB between processes of one host) reuses buffers of a 16 MB pool; with a
@@ -38,7 +61,7 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass
 
-from pipeline import codecs
+from pipeline import codecs, guards, recovery
 from pipeline.config import DEFAULT_ENDPOINT
 from pipeline.logs import RateLimitedLog
 
@@ -49,6 +72,20 @@ FLUSH_PREFIX = "mot/@flush"  # queried (nobody answers) to know the hub routed a
 RUN_STREAM = "@all"  # header.stream of run-wide messages (health, metrics)
 HEALTH_PERIOD_S = 1.0
 RESTARTS_ENV = "MOT3D_RESTARTS"  # set by the launcher: how many times this node was restarted
+LAUNCHER_PID_ENV = "MOT3D_LAUNCHER_PID"  # set by the launcher: a node whose launcher died stops
+STOP_GRACE_S = 10.0  # after SIGTERM (or its launcher's death), a node still running is ended hard
+CACHED_SCHEMAS = frozenset(
+    cls.SCHEMA
+    for cls in (
+        codecs.Detections,
+        codecs.EgoPose,
+        codecs.GroundTruth,
+        codecs.Tracks,
+        codecs.StreamStart,
+        codecs.EndOfStream,
+        codecs.SourceSwitch,
+    )
+)
 BUS_CONFIG_ENV = (
     "MOT3D_BUS_CONFIG"  # set by the launcher: JSON {zenoh config key: value} (TLS, lease; pipeline/hosts.py)
 )
@@ -80,10 +117,17 @@ def eos_key(stream: str, source: str) -> str:
     return f"mot/{stream}/eos/{source}"
 
 
+def start_key(stream: str, source: str) -> str:
+    return f"mot/{stream}/start/{source}"
+
+
 # A BLOCK message waits on zenoh's receive thread of the link it arrived on, so a router with
 # as many blocked links as receive threads (2 by default) stops routing at all: the pipeline
 # deadlocks when two consumers fall behind at once. More threads than links avoid it.
 ZENOH_RUNTIME = "(rx: (worker_threads: 8))"
+# How long a peer may be silent (a stopped process: SIGSTOP, a debugger, a swapped-out machine) or a
+# BLOCK message may wait for room before zenoh closes the session (defaults 10 s and 5 s).
+LEASE_S = 60.0
 
 
 def _zenoh():
@@ -102,6 +146,10 @@ def _config(mode: str, endpoint: str, extra: dict | None = None):
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("transport/shared_memory/enabled", "false")  # see the module docstring
+    config.insert_json5("transport/link/tx/lease", json.dumps(int(LEASE_S * 1000)))  # see "Stalls" above
+    config.insert_json5(
+        "transport/link/tx/queue/congestion_control/block/wait_before_close", json.dumps(int(LEASE_S * 1e6))
+    )
     # timestamps order the latest-value caches (zenoh.ext's AdvancedPublisher needs them)
     config.insert_json5("timestamping/enabled", json.dumps({"router": True, "peer": True, "client": True}))
     # a 2.5 MB scan is ~40 batches: room for 16 of them in a link's queue (zenoh's most; default 2)
@@ -171,12 +219,24 @@ class Publisher:
     """Publishes messages of one type on one key; stamps the per-publisher sequence number.
     `latest=True` keeps the last message in a cache (zenoh.ext's AdvancedPublisher) that answers
     subscribers joining later (`latest_subscriber`): the monitor shows health and metrics at once.
-    With a `trace`, times the encoding and the put of each message."""
+    Otherwise each sample gets its source (this publisher's zenoh id and the sequence number), and
+    with `cache` (recovery.MessageCache) what it sent is kept for restarted consumers. With a
+    `trace`, times the encoding and the put of each message."""
 
-    def __init__(self, session, key: str, reliable: bool, latest: bool = False, trace: HopTrace | None = None):
+    def __init__(
+        self,
+        session,
+        key: str,
+        reliable: bool,
+        latest: bool = False,
+        trace: HopTrace | None = None,
+        cache: bool = False,
+    ):
         self.key = key
         self.seq = 0
         self.trace = trace
+        self.cache = None
+        self._source = None
         if latest:
             ext = _zenoh_ext()
             self._publisher = ext.declare_advanced_publisher(
@@ -184,17 +244,24 @@ class Publisher:
             )
         else:
             self._publisher = session.declare_publisher(key, **delivery_options(reliable))
+            pid = self._publisher.id
+            self._source = (pid, _zenoh().SourceInfo)
+            if cache:
+                self.cache = recovery.MessageCache(key, f"{pid.zid}/{pid.eid}")  # as guards.sample_session reads it
 
     def put(self, message: codecs.Message) -> bytes:
         message.header = message.header.with_seq(self.seq)
-        if self.trace is None:
-            payload = codecs.encode(message)
+        start = time.time_ns() if self.trace is not None else 0
+        payload = codecs.encode(message)
+        encoded = time.time_ns() if self.trace is not None else 0
+        if self.cache is not None:
+            self.cache.add(payload)
+        if self._source is None:
             self._publisher.put(payload)
         else:
-            start = time.time_ns()
-            payload = codecs.encode(message)
-            encoded = time.time_ns()
-            self._publisher.put(payload)
+            pid, source_info = self._source
+            self._publisher.put(payload, source_info=source_info(pid, self.seq))
+        if self.trace is not None:
             self.trace.published(message.SCHEMA, message.header.stamp_ns, start, encoded, time.time_ns())
         self.seq += 1
         return payload
@@ -297,23 +364,32 @@ class BusNode:
         session=None,
         announce: bool = True,
         trace: bool = False,
+        recover: bool | None = None,
     ):
         """`announce=False`: the liveliness token is declared only by `announce()`, which a node
         calls once it subscribed (and warmed up), so that whoever waits for it loses nothing.
-        `trace`: time every hop (HopTrace), reported in the final health message."""
+        `trace`: time every hop (HopTrace), reported in the final health message. `recover`
+        (default: when the launcher restarted this node): each subscription first takes the
+        publishers' cached messages (see the module docstring)."""
         self.name = name
         self.trace = HopTrace() if trace else None
         self.session = session if session is not None else open_client(endpoint)
         self.started = time.monotonic()
         self.restarts = int(os.environ.get(RESTARTS_ENV, "0"))
-        self.inbox: queue.Queue = queue.Queue(maxsize=inbox_size)
+        self.recover = self.restarts > 0 if recover is None else recover
+        self.inbox: queue.Queue = queue.Queue(maxsize=0 if self.recover else inbox_size)
         self.received: dict[str, int] = {}
         self.published: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
         self.gaps: dict[str, int] = {}
         self.publisher_resets: dict[str, int] = {}
         self.extra: dict[str, float] = {}
-        self._last_seq: dict[str, int] = {}
+        self.guard = guards.EdgeGuard()
+        self._last_seq: dict[tuple, tuple[int, str]] = {}  # (key, session) -> (seq, header.source)
+        self._rejected_since: dict[tuple, int] = {}  # (key, session) -> rejected since its last accepted
+        self._closing = False
+        self._cache_queryable: recovery.CacheQueryable | None = None
+        self.keys_seen: set[str] = set()  # every key a sample arrived on (in zenoh's thread, in arrival order)
         self._rejections = RateLimitedLog(log)  # one line per reason per second, however many arrive
         self._publishers: dict[str, Publisher] = {}
         self._subscribers = []
@@ -362,7 +438,12 @@ class BusNode:
     def publish(self, key: str, message: codecs.Message, reliable: bool = True, latest: bool = False) -> None:
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest, self.trace)
+            cache = message.SCHEMA in CACHED_SCHEMAS
+            publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest, self.trace, cache)
+            if publisher.cache is not None:
+                if self._cache_queryable is None:
+                    self._cache_queryable = recovery.CacheQueryable(self.session, self.name)
+                self._cache_queryable.caches.append(publisher.cache)
         publisher.put(message)
         self.published[message.SCHEMA] = self.published.get(message.SCHEMA, 0) + 1
 
@@ -370,23 +451,50 @@ class BusNode:
     def subscribe(self, key_expr: str, cls: type, reliable: bool = True) -> None:
         """Deliver messages matching `key_expr` to `receive`, decoded as `cls` (or, once
         `handle_on_arrival` set a handler, to that handler). A reliable subscription blocks
-        zenoh's delivery while the inbox is full (back-pressure); a best-effort one drops what
-        does not fit."""
+        zenoh's delivery while the inbox is full (back-pressure; released when the node closes); a
+        best-effort one drops what does not fit. A payload over `cls.MAX_BYTES` is not even
+        copied: it is rejected by its size. A recovering node first takes the publishers' cached
+        messages (pipeline/recovery.py)."""
         inbox = self.inbox
         traced = self.trace is not None
+        limit = cls.MAX_BYTES
+        keys_seen = self.keys_seen
 
-        def on_sample(sample) -> None:
-            callback_ns = time.time_ns() if traced else 0
-            item = (str(sample.key_expr), cls, sample.payload.to_bytes(), callback_ns)
+        def deliver(item) -> None:
             if self._on_arrival is not None and self._handle_now(item):
                 return
             if reliable:
-                inbox.put(item)
+                while not self._closing:
+                    try:
+                        inbox.put(item, timeout=0.5)
+                        return
+                    except queue.Full:
+                        continue
                 return
             try:
                 inbox.put_nowait(item)
             except queue.Full:
                 self.count("dropped")
+
+        catch_up = None
+        if self.recover:
+            catch_up = recovery.CatchUp(
+                deliver,
+                _sequence_number,
+                make_item=lambda key, payload, session: (key, cls, payload, 0, session),
+                describe=lambda item: (item[0], item[4], item[2]),
+            )
+
+        def on_sample(sample) -> None:
+            callback_ns = time.time_ns() if traced else 0
+            key, payload = str(sample.key_expr), sample.payload
+            size = len(payload)
+            keys_seen.add(key)
+            data = payload.to_bytes() if size <= limit else size
+            item = (key, cls, data, callback_ns, guards.sample_session(sample))
+            if catch_up is not None and catch_up.hold(item):
+                return
+            deliver(item)
 
         # indirect=False runs the callback on zenoh's network thread: samples of all our
         # subscriptions enter the inbox (or the handler) in arrival order (zenoh-python's default
@@ -395,6 +503,10 @@ class BusNode:
         # publisher waits on.
         handler = _zenoh().handlers.Callback(on_sample, indirect=False)
         self._subscribers.append(self.session.declare_subscriber(key_expr, handler))
+        if catch_up is not None:
+            cached, live = catch_up.run(self.session, key_expr)
+            self.count("recovered_messages", cached)
+            log.info("caught up on %s: %d cached message(s), then %d live", key_expr, cached, live)
 
     def handle_on_arrival(self, handler) -> None:
         """Hand every valid message to `handler(received)` on zenoh's thread as it arrives,
@@ -454,31 +566,57 @@ class BusNode:
             if received is not None:
                 return received
 
-    def _accept(self, key: str, cls: type, payload: bytes, callback_ns: int) -> Received | None:
-        """Decode a payload taken in (None if malformed: logged once, counted); count it and
-        check its sequence number."""
+    def _accept(self, key: str, cls: type, payload, callback_ns: int, session) -> Received | None:
+        """Decode a payload taken in and apply the edge checks (pipeline/guards.py); None if it is
+        rejected (counted by reason, logged at most once per reason per second); else count it and
+        check its sequence number (per publisher session). `payload` is the size of one over
+        `cls.MAX_BYTES`, which is rejected unread."""
         loop_ns = time.time_ns() if self.trace is not None else 0
         try:
+            if isinstance(payload, int):
+                raise codecs.MessageError(
+                    "too_large", f"payload of {payload} bytes, over the {cls.MAX_BYTES} of a {cls.SCHEMA}"
+                )
             message = codecs.decode(cls, payload)
+            self.guard.check(key, message, session)
         except codecs.MessageError as exc:
-            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-            self._rejections.warning(exc.reason, "rejected a message on %s: %s", key, exc)
+            self.reject(exc.reason, f"rejected a message on {key}: {exc}")
+            self._rejected_since[(key, session)] = self._rejected_since.get((key, session), 0) + 1
             return None
         if self.trace is not None:
             self.trace.received(cls.SCHEMA, message.header.stamp_ns, callback_ns, loop_ns, time.time_ns())
         self.received[cls.SCHEMA] = self.received.get(cls.SCHEMA, 0) + 1
-        self._check_sequence(key, message.header.seq)
+        self._check_sequence(key, session, message.header)
         return Received(key, message)
 
-    def _check_sequence(self, key: str, seq: int) -> None:
-        last = self._last_seq.get(key, -1)
-        if seq > last + 1:
-            self.gaps[key] = self.gaps.get(key, 0) + seq - last - 1
-            log.warning("gap on %s: %d message(s) missing before sequence number %d", key, seq - last - 1, seq)
+    def reject(self, reason: str, text: str) -> None:
+        """Count a rejected message (or request) by reason and log it (rate-limited)."""
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self._rejections.warning(reason, "%s", text)
+
+    def _check_sequence(self, key: str, session, header: codecs.Header) -> None:
+        """Per publisher session on `key`: a jump is a gap (less the messages of that session we
+        rejected), a step back or a new session of the same producer is a publisher restart."""
+        seq, source = header.seq, header.source
+        last, _ = self._last_seq.get((key, session), (-1, None))
+        skipped = self._rejected_since.pop((key, session), 0)
+        if last < 0 and session is not None:  # a new session: the producer's earlier one on this key?
+            earlier = [s for (k, other), (_, s) in self._last_seq.items() if k == key and other != session]
+            if source in earlier:
+                self.publisher_resets[key] = self.publisher_resets.get(key, 0) + 1
+                self._rejections.warning("restart", "publisher %s of %s restarted (a new session)", source, key)
+        missing = seq - last - 1 - skipped
+        if missing > 0:
+            self.gaps[key] = self.gaps.get(key, 0) + missing
+            self._rejections.warning(
+                "gap", "gap on %s: %d message(s) missing before sequence number %d", key, missing, seq
+            )
         elif seq <= last:
             self.publisher_resets[key] = self.publisher_resets.get(key, 0) + 1
-            log.warning("publisher of %s restarted (sequence number %d after %d)", key, seq, last)
-        self._last_seq[key] = seq
+            self._rejections.warning(
+                "restart", "publisher of %s restarted (sequence number %d after %d)", key, seq, last
+            )
+        self._last_seq[(key, session)] = (seq, source)
 
     # -- liveliness ------------------------------------------------------------------------
     def alive_nodes(self) -> set[str]:
@@ -544,16 +682,30 @@ class BusNode:
             pass
 
     def close(self) -> None:
-        """Stop handling messages, publish the final health message, flush, and leave the bus."""
+        """Stop handling messages, publish the final health message, flush, and leave the bus (a
+        subscription blocked on the full inbox gives up, so the session's close never waits for a
+        reader that is gone)."""
+        self._closing = True
         self.handle_on_arrival(None)
         self._health.put(self.health_message("stopping"))
         self._rejections.flush()
+        if self._cache_queryable is not None:
+            self._cache_queryable.close()
         self.flush()
         if self._token is not None:
             self._token.undeclare()
         for sub in self._subscribers:
             sub.undeclare()
         self.session.close()
+
+
+def _sequence_number(payload: bytes) -> int | None:
+    """header.seq of a payload (None if unreadable): how recovery tells cached from live copies."""
+    try:
+        seq = codecs.unpack(payload).get("header", {}).get("seq")
+    except (codecs.MessageError, AttributeError):
+        return None
+    return seq if isinstance(seq, int) else None
 
 
 def setup_node_logging() -> None:
@@ -634,6 +786,7 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
     config = settings.from_namespace(config_cls, parser.parse_args(argv))
     setup_node_logging()
     signal.signal(signal.SIGTERM, _stop_requested)
+    _watch_launcher()
     try:
         return int(run(config) or 0)
     except InputError as exc:
@@ -651,5 +804,45 @@ class StopRequested(Exception):
     """SIGTERM: leave the bus cleanly (the node's `finally` closes its session) and exit 0."""
 
 
+_stop_signalled = threading.Event()
+
+
 def _stop_requested(signum, frame) -> None:
+    """SIGTERM: raise StopRequested in the main thread, once (a second signal must not break the
+    clean-up the first one started), with a hard exit as the backstop."""
+    if _stop_signalled.is_set():
+        return
+    _stop_signalled.set()
+    exit_after(STOP_GRACE_S, 143)
     raise StopRequested()
+
+
+def exit_after(seconds: float, code: int) -> None:
+    """A backstop: end the process hard after `seconds`, whatever the main thread is stuck in."""
+
+    def hard_exit() -> None:
+        log.error("still running %.0f s after stopping: exiting", seconds)
+        sys.stdout.flush()
+        os._exit(code)
+
+    timer = threading.Timer(seconds, hard_exit)
+    timer.daemon = True
+    timer.start()
+
+
+def _watch_launcher() -> None:
+    """Under the launcher (MOT3D_LAUNCHER_PID set): stop when it is gone. The kernel sends SIGTERM
+    when it dies (PR_SET_PDEATHSIG, pipeline/launcher.py); this thread also sees it when that
+    signal was lost (the launcher's thread that started us ended, a PID namespace) by polling
+    the parent pid, and then stops the node the same way."""
+    launcher = os.environ.get(LAUNCHER_PID_ENV)
+    if not launcher or not launcher.isdigit():
+        return
+
+    def watch() -> None:
+        while os.getppid() == int(launcher):
+            time.sleep(0.5)
+        log.warning("launcher (pid %s) gone: stopping", launcher)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="launcher-watch", daemon=True).start()

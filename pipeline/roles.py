@@ -6,7 +6,9 @@ queries on (queryables) and queries, built with the key helpers of `pipeline/bus
 nodes themselves publish and subscribe with. `schemas/README.md`'s table of keys says the same
 in prose. Every node also has the `common` part: its liveliness token `mot/@alive/<name>`, its
 health `mot/@health/<name>` (a latest-value key, see below), the liveliness of the others
-(`mot/@alive/*`, to wait for them) and its flush query (`mot/@flush/<name>`).
+(`mot/@alive/*`, to wait for them), its flush query (`mot/@flush/<name>`), and recovery
+(pipeline/recovery.py): answering queries on its cache `mot/@cache/<name>/**` and querying the
+others' caches when it is restarted.
 
 `latest` keys are published with a cache of the last message (`bus.Publisher(latest=True)`:
 zenoh.ext's AdvancedPublisher), so a subscriber that joins later gets the current value at once
@@ -23,6 +25,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from pipeline import bus
+from pipeline.recovery import CACHE_PREFIX
+from pipeline.state_store import STATE_PREFIX
 
 MONITOR = "monitor"  # the client name (certificate) of `mot3d monitor`: reads, never publishes
 
@@ -78,7 +82,8 @@ def common(name: str) -> Access:
     return Access(
         publishes=(health,),
         latest=(health,),
-        queries=(f"{bus.FLUSH_PREFIX}/{name}",),
+        queryables=(f"{CACHE_PREFIX}/{name}/**",),
+        queries=(f"{bus.FLUSH_PREFIX}/{name}", f"{CACHE_PREFIX}/**"),
         liveliness=(f"{bus.ALIVE_PREFIX}/{name}",),
         watches=(f"{bus.ALIVE_PREFIX}/*",),
     )
@@ -86,7 +91,7 @@ def common(name: str) -> Access:
 
 def detector_replay(s) -> Access:
     publishes = [bus.groundtruth_key("*"), bus.detections_key("*", s.detector), bus.points_key("*")]
-    publishes.append(bus.eos_key("*", s.name))
+    publishes += [bus.eos_key("*", s.name), bus.start_key("*", s.name)]
     if s.poses != "none":
         publishes.append(bus.pose_key("*", s.poses))
     return Access(publishes=tuple(publishes))
@@ -97,18 +102,25 @@ def tracker(s) -> Access:
 
     subscribes, publishes = [], []
     for streams in names(s.streams):
-        subscribes += [bus.detections_key(streams, "*"), bus.eos_key(streams, s.eos_from)]
+        subscribes += [bus.start_key(streams, "*"), bus.detections_key(streams, "*"), bus.eos_key(streams, s.eos_from)]
         if s.ego != "none":
             subscribes.append(bus.pose_key(streams, s.ego))
         publishes += [bus.tracks_key(streams), source_key(streams, s.name), bus.eos_key(streams, s.name)]
     subscribes.append(f"{bus.HEALTH_PREFIX}/{s.eos_from}")  # pipeline/watch.py: what it published
-    return Access(publishes=tuple(publishes), subscribes=tuple(subscribes), queryables=(control_key(s.name),))
+    snapshots = f"{STATE_PREFIX}/{s.name}/*"  # nodes/tracker/snapshot.py, kept by the launcher's store
+    publishes.append(snapshots)
+    return Access(
+        publishes=tuple(publishes),
+        subscribes=tuple(subscribes),
+        queryables=(control_key(s.name),),
+        queries=(snapshots,),
+    )
 
 
 def evaluator(s) -> Access:
     from pipeline.control import source_key
 
-    subscribes = [bus.groundtruth_key("*"), bus.tracks_key("*"), bus.eos_key("*", s.eos_from)]
+    subscribes = [bus.start_key("*", "*"), bus.groundtruth_key("*"), bus.tracks_key("*"), bus.eos_key("*", s.eos_from)]
     for tracker_name in names(s.tracks_from):
         subscribes += [bus.eos_key("*", tracker_name), source_key("*", tracker_name)]
         subscribes.append(f"{bus.HEALTH_PREFIX}/{tracker_name}")  # pipeline/watch.py

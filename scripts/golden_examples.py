@@ -6,7 +6,7 @@ runs `mot3d run --seqs 0003,0007 --ego orbslam3` (recording every message), then
 messages of the recording byte for byte into <name>.msgpack and writes their JSON rendering
 (msgpack bin as base64) into <name>.json. The choice: frame 87 of 0003 (two Car detections, the
 worked example of schemas/README.md) for detections, ground truth, pose and tracks; frame 256 of 0007 (no
-detection at all) for detections_empty; the replay's end of 0003; the tracker's source
+detection at all) for detections_empty; the replay's announcement and end of 0003; the tracker's source
 announcement of 0003; the evaluator's final metrics; the tracker's last health message.
 `point_cloud` is not taken from the run (the shared KITTI data has no LiDAR scans, and a real
 scan is 100,000+ points): that example stays the hand-made three-point cloud.
@@ -43,8 +43,9 @@ def choices(key: str, header: dict, obj: dict) -> list[str]:
         }.get(key, [])
     if at == EMPTY_FRAME and key == "mot/0007/detections/pointrcnn":
         names.append("detections_empty")
-    if key in ("mot/0003/eos/detector_replay", "mot/0003/source/tracker"):
-        names.append({"mot3d.end_of_stream": "end_of_stream", "mot3d.source_switch": "source_switch"}[header["schema"]])
+    if key in ("mot/0003/eos/detector_replay", "mot/0003/source/tracker", "mot/0003/start/detector_replay"):
+        kinds = {"mot3d.end_of_stream": "end_of_stream", "mot3d.source_switch": "source_switch"}
+        names.append(kinds.get(header["schema"], "stream_start"))
     if key == "mot/@metrics/evaluator" and obj["final"]:
         names.append("metrics")
     if key == "mot/@health/tracker" and obj["state"] == "stopping":
@@ -83,6 +84,7 @@ def main() -> int:
         "tracks",
         "end_of_stream",
         "source_switch",
+        "stream_start",
         "metrics",
         "health",
     }

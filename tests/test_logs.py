@@ -53,7 +53,9 @@ def test_a_flood_of_bad_payloads_is_counted_exactly_and_logged_a_few_times(caplo
     producer = bus.BusNode("producer", endpoint)
     producer.wait_for(["consumer"], timeout=10)
     key = bus.detections_key("0000", "pointrcnn")
-    good = codecs.Detections(producer.header(codecs.Detections, "0000", 0), np.zeros((0, 7)), np.zeros(0), [])
+    good = codecs.Detections(
+        producer.header(codecs.Detections, "0000", 0, source="pointrcnn"), np.zeros((0, 7)), np.zeros(0), []
+    )
     with caplog.at_level(logging.WARNING, logger="mot3d.bus"):
         start = time.monotonic()
         for _ in range(2000):

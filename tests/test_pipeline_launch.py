@@ -82,7 +82,7 @@ def test_bad_launch_files_name_the_problem(tmp_path, config, message):
     [
         (
             {"colour": "red"},
-            "nodes[0] (name tracker, node tracker) args: unknown key 'colour' (allowed: detector, categories",
+            "nodes[0] (name tracker, node tracker) args: unknown key 'colour' (allowed: trace, detector, categories",
         ),
         ({"mode": "fancy"}, "nodes[0] (name tracker, node tracker) args.mode: must be one of default, reference"),
         ({"name": "other"}, "'name' is set by the launcher"),
@@ -141,7 +141,9 @@ def test_launch_runs_the_nodes_with_prefixed_logs_and_writes_the_outputs_of_a_ru
     assert f"mot3d launch: 145 tracks messages over 1 sequence(s) -> {run / 'data_0'}; final metrics: yes" in out
     assert mot3d(["track", "--data", str(kitti_root), "--seqs", "0017", "--out", str(tmp_path / "offline")]) == 0
     assert (run / "data_0" / "0017.txt").read_text() == (tmp_path / "offline" / "data_0" / "0017.txt").read_text()
-    assert set(json.loads((run / "metrics.json").read_text())) == {"car", "pedestrian", "cyclist"}
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics.pop("verdict") == {"complete": True, "problems": []}
+    assert set(metrics) == {"car", "pedestrian", "cyclist"}
     assert json.loads((run / "run.json").read_text())["frames_evaluated"] == {"0017": 145}
 
 
@@ -169,7 +171,8 @@ def test_a_node_that_keeps_failing_is_restarted_up_to_its_limit_then_the_launch_
 
 
 @pytest.mark.pipeline
-def test_ctrl_c_stops_every_node(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_stops_every_node(tmp_path, signum):
     config = {
         "endpoint": "auto",
         "nodes": [{"name": "tracker", "node": "tracker"}, {"name": "evaluator", "node": "evaluator"}],
@@ -179,9 +182,13 @@ def test_ctrl_c_stops_every_node(tmp_path):
     deadline = time.monotonic() + 60
     while sum("INFO" in line for line in lines) < 2 and time.monotonic() < deadline:  # both nodes logged their start
         lines.append(proc.stdout.readline())
-    os.killpg(proc.pid, signal.SIGINT)
+    if signum == signal.SIGINT:
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole foreground group
+    else:
+        proc.send_signal(signal.SIGTERM)  # `timeout`, a container stop: the launcher alone
     out, _ = proc.communicate(timeout=30)
-    assert proc.returncode == 130, "".join(lines) + out
+    assert proc.returncode == 128 + signum, "".join(lines) + out
+    assert f"interrupted ({signal.Signals(signum).name}): shutting down" in out
     pids = [int(line.split("pid ")[1].split(")")[0]) for line in lines if "started " in line]
     assert len(pids) == 2
     for pid in pids:

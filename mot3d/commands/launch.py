@@ -10,7 +10,8 @@ def add_parser(sub) -> None:
         "launch",
         help="run the hub and the nodes of a launch file",
         description="Start the Zenoh hub and every node of the YAML launch file as child processes, prefix their logs, "
-        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or when all nodes finished. With an output "
+        "restart crashed nodes (up to max_restarts), stop on Ctrl-C or SIGTERM (exit code 130 / 143), when all nodes "
+        "finished, or when no node made progress for the launch file's stall_timeout_s (exit code 1). With an output "
         "folder (the file's `out`, or --out), write OUT/data_0/SSSS.txt (the tracks of every stream), "
         "OUT/metrics.json (the final metrics), OUT/health.json and OUT/run.json, as `mot3d run` does. A launch file "
         "with 'hosts' runs one host per command: --host NAME starts that host's router (listening on its address, "
@@ -54,8 +55,9 @@ def run(args) -> int:
 
     from mot3d.dataset_run import run_launch, summary_line, write_outputs
     from mot3d.node_settings import settings_of
-    from pipeline.launcher import Launcher, load_launch_file
+    from pipeline.launcher import Launcher, handle_stop_signals, load_launch_file
 
+    handle_stop_signals()  # SIGTERM stops the launch as Ctrl-C does (exit code 143)
     config = load_launch_file(args.config, settings_of, parse_params(args.param))
     if args.endpoint:
         config.endpoint = args.endpoint

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+from mot3d.verdict import INCOMPLETE_EXIT_CODE
 from nodes.detector_replay.settings import DetectorReplayConfig
 from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.tracker.settings import TrackerNodeConfig
@@ -9,6 +13,17 @@ from nodes.viewer.settings import ViewerConfig
 from pipeline import config as settings
 
 VIEWER_PORT = ViewerConfig().port  # `--viewer` without a port
+STAGING = ".partial"  # OUT/.partial/: the outputs while the run is on
+RUN_OUTPUTS = (  # what a run writes into OUT (removed at the start of the next run into it)
+    "data_0",
+    "metrics.json",
+    "health.json",
+    "run.json",
+    "launch.yaml",
+    "logs",
+    "recording.mcap",
+    "ego_trajectory.json",  # mot3d demo's, from the run's poses
+)
 
 
 def add_parser(sub) -> None:
@@ -18,8 +33,11 @@ def add_parser(sub) -> None:
         description="Launch the hub, detector_replay, tracker and evaluator nodes on a KITTI-layout dataset and write "
         "OUT/data_0/SSSS.txt (the tracks received over the bus), OUT/metrics.json (the final streamed "
         "metrics, as `mot3d eval --json`), OUT/health.json (each node process's last health message), "
-        "OUT/run.json (summary and launcher events), OUT/launch.yaml, OUT/logs/<node>.log and, unless "
-        "--no-record, OUT/recording.mcap (every message of the run; `mot3d record --info`, `mot3d replay`).",
+        "OUT/run.json (summary, launcher events and the run's verdict), OUT/launch.yaml, OUT/logs/<node>.log and, "
+        "unless --no-record, OUT/recording.mcap (every message of the run; `mot3d record --info`, `mot3d replay`). "
+        "While it runs they are in OUT/.partial/; the previous run's outputs in OUT are removed at the start. Exit "
+        f"code 0: the run is complete; {INCOMPLETE_EXIT_CODE}: it is not (run.json's verdict says what is missing); "
+        "2: bad input; 130 / 143: interrupted by SIGINT / SIGTERM (the outputs and verdict are written).",
     )
     p.add_argument(
         "--data",
@@ -52,6 +70,12 @@ def add_parser(sub) -> None:
     )
     settings.add_argument_from(p, DetectorReplayConfig, "wait_timeout")
     p.add_argument("--endpoint", default="auto", help="hub endpoint (default: auto = a free port on 127.0.0.1)")
+    p.add_argument(
+        "--stall-timeout",
+        type=float,
+        default=120.0,
+        help="stop the run (incomplete) when no node made progress for this many seconds (default: 120)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
         "--record", default=None, metavar="FILE", help="MCAP recording of every message (default: OUT/recording.mcap)"
@@ -84,7 +108,9 @@ def run(args) -> int:
     from mot3d.dataset_run import LIDAR_EGO, RunOptions, summary_line
     from pipeline.errors import InputError
     from pipeline.formats.dataset import KittiLayout, parse_categories
+    from pipeline.launcher import handle_stop_signals
 
+    handle_stop_signals()  # SIGTERM (timeout, a container stop) ends the run as Ctrl-C does
     layout = KittiLayout(args.data)
     seqs = layout.resolve_sequences(args.seqs)
     if args.external_detector and args.ego == LIDAR_EGO:
@@ -120,6 +146,7 @@ def run(args) -> int:
         wait_timeout=args.wait_timeout,
         foxglove=args.foxglove,
         viewer=args.viewer,
+        stall_timeout_s=args.stall_timeout,
     )
     out = Path(args.out)
     if options.viewer is not None:
@@ -136,9 +163,16 @@ def run(args) -> int:
 
     result, summary = run_and_write(options, out, echo=not args.quiet, on_start=on_start)
     print(summary_line("mot3d run", summary, len(options.seqs), out))
-    if result.exit_code == 0 and not summary.final_metrics:
-        return 1
-    return result.exit_code
+    return exit_code(result, summary)
+
+
+def exit_code(result, summary) -> int:
+    """0 for a complete run, 128 + the signal for an interrupted one, else INCOMPLETE_EXIT_CODE."""
+    if summary.verdict is not None and summary.verdict["complete"]:
+        return 0
+    if result.launcher.interrupted:
+        return result.exit_code
+    return INCOMPLETE_EXIT_CODE
 
 
 def viewer_hint(port: int) -> str:
@@ -151,14 +185,71 @@ def viewer_hint(port: int) -> str:
     )
 
 
-def run_and_write(options, out, echo: bool = True, on_start=None):
-    """Run the pipeline and write OUT/launch.yaml, data_0/, metrics.json, health.json and run.json
-    (the summary, returned with the DatasetRun)."""
-    import yaml
+def run_and_write(options, out: Path, echo: bool = True, on_start=None):
+    """Run the pipeline and write OUT/launch.yaml, data_0/, metrics.json, health.json, run.json,
+    logs/ and the recording (returns the DatasetRun and the summary, verdict included).
+
+    The outputs of a previous run into OUT are removed first; everything is written into
+    OUT/.partial/ and moved into place at the end, run.json last (see
+    mot3d.dataset_run.write_outputs for what a full disk does)."""
+    from dataclasses import replace
 
     from mot3d.dataset_run import launch_config, run_dataset, write_outputs
+    from pipeline.formats.kitti import write_text_atomic
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "launch.yaml").write_text(yaml.safe_dump(launch_config(options).to_dict(), sort_keys=False))
-    result = run_dataset(options, echo=echo, on_start=on_start)
-    return result, write_outputs(result, out, options.seqs)
+    record_to = Path(options.recorder.out) if options.recorder is not None else None
+    clear_outputs(out, record_to)
+    staging = out / STAGING
+    staging.mkdir()
+    staged = replace(
+        options,
+        log_dir=str(staging / "logs"),
+        recorder=None if record_to is None else replace(options.recorder, out=str(staging / "recording.mcap")),
+    )
+    write_errors: list[tuple[str, OSError]] = []
+    try:
+        write_text_atomic(staging / "launch.yaml", _launch_yaml(launch_config(options)))
+    except OSError as exc:
+        write_errors.append((str(staging / "launch.yaml"), exc))
+    result = run_dataset(staged, echo=echo, on_start=on_start)
+    summary = write_outputs(result, staging, options.seqs, write_errors)
+    if not (staging / "run.json").exists():
+        print(f"mot3d run: cannot write {staging / 'run.json'}", file=sys.stderr)
+    _move_into_place(staging, out, record_to)
+    return result, summary
+
+
+def clear_outputs(out: Path, record_to: Path | None) -> None:
+    """Remove what an earlier run wrote into OUT (and its --record file), so none of it can be
+    taken for this run's."""
+    import shutil
+
+    for name in (*RUN_OUTPUTS, STAGING):
+        path = out / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+    if record_to is not None and record_to.is_file():
+        record_to.unlink()
+
+
+def _move_into_place(staging: Path, out: Path, record_to: Path | None) -> None:
+    import os
+    import shutil
+
+    names = sorted(p.name for p in staging.iterdir())
+    for name in [n for n in names if n != "run.json"] + [n for n in names if n == "run.json"]:
+        target = record_to if name == "recording.mcap" and record_to is not None else out / name
+        try:
+            os.replace(staging / name, target)
+        except OSError:  # another file system (--record elsewhere)
+            shutil.move(str(staging / name), str(target))
+    staging.rmdir()
+
+
+def _launch_yaml(config) -> str:
+    import yaml
+
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)

@@ -9,7 +9,9 @@ requested category (mot/<s>/detections/<detector>, header.source <detector>; non
 frame it publishes its end (mot/<s>/eos/<node name>); with --interleave, frame f of every
 sequence goes out together (concurrent streams: a fleet), the end-of-stream list then ordered by
 length, the order the streams end in. Before the first frame it waits for the
-nodes named in --wait-for, so nothing is published before they listen; after the last one it
+nodes named in --wait-for, so nothing is published before they listen, and announces every
+sequence (mot/<s>/start/<node name>: its frame count and the run's stream list), so consumers
+reject frames beyond a stream's end, streams not of the run and false ends; after the last one it
 stays until the --linger-for nodes (default: the --wait-for ones) have left. With --rate 0 it
 goes as fast as the slowest reliable subscriber lets it. Ground truth carries the camera
 projection of DIR/calib/<s>.txt when there is one (the evaluator projects tracks without 2D
@@ -134,7 +136,18 @@ class Replay(bus.NodeLogic):
             self.node.wait_for(self.wait_for, self.config.wait_timeout)
             log.info("nodes up: %s", ", ".join(self.wait_for))
 
+    def announce_streams(self) -> None:
+        """Before the first frame: every stream's frame count and the run's stream list (the one
+        its ends of stream carry), so consumers can reject what does not belong to it."""
+        for frames in self.sequences:
+            start = codecs.StreamStart(
+                self.node.header(codecs.StreamStart, frames.seq, -1), frames=frames.n_frames, streams=self.streams
+            )
+            self.node.publish(bus.start_key(frames.seq, self.node.name), start)
+
     def tick(self) -> None:
+        if self.published == 0:
+            self.announce_streams()
         if self.config.interleave and self.published < len(self.sequences):
             self.publish_interleaved()
             self.published = len(self.sequences)

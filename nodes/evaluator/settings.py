@@ -19,7 +19,13 @@ class EvaluatorNodeConfig(NodeSettings):
         "tracker", "comma-separated nodes publishing the tracks and their end of stream", node_list=True
     )
     eos_from: str = setting("detector_replay", "node publishing the ground truth and its end of stream")
-    end_timeout: float = setting(5.0, "seconds to wait for the tracker's end of stream after the replay's")
+    end_timeout: float = setting(
+        30.0,
+        "after the replay's end of a stream: seconds the trackers may be gone from the bus before their tracks are given up",
+    )
+    wait_timeout: float = setting(
+        120.0, "after the replay's end of a stream: seconds the trackers may stay silent (though alive) before that"
+    )
     input_timeout: float = setting(
         5.0, "s the trackers may publish tracks that never arrive before we warn (pipeline/watch.py)"
     )

@@ -18,6 +18,9 @@ class TrackerNodeConfig(NodeSettings):
     input_timeout: float = setting(
         5.0, "s the --eos-from node may publish detections that never arrive before we warn (pipeline/watch.py)"
     )
+    end_timeout: float = setting(
+        10.0, "seconds to wait, after a stream's end arrived, for frames still missing before ending it without them"
+    )
     streams: str = setting(
         "*",
         "comma-separated key-expression chunks selecting the streams to track (mot/<chunk>/...): trackers with "
