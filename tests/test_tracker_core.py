@@ -170,3 +170,97 @@ def test_coasted_tracks_score_lower_in_default_mode_only():
         scores[mode] = [float(tracker.update(FrameDetections.empty()).scores[0]) for _ in range(3)]
     assert scores["reference"] == [3.0, 3.0, 3.0]  # AB3DMOT repeats the last detection's score
     assert scores["default"] == [1.0, -1.0, -3.0]
+
+
+def test_two_stage_association_low_scores_only_continue_tracks():
+    """Track 1 at (10, 0). Next frame: a low-score detection beside it and another far away.
+    Two-stage: the first continues track 1, the second is dropped; one stage: it starts track 2."""
+    counts = {}
+    for low in (None, 0.0):
+        tracker = Tracker(TrackerConfig.for_category("Car", low_score_threshold=low, min_hits=1))
+        tracker.update(dets(box(10, 0), scores=[5.0]))
+        out = tracker.update(dets(box(10.2, 0), box(30, 10), scores=[-0.5, -0.5]))
+        counts[low] = (len(tracker.tracks), out.time_since_update[out.ids == 1].tolist())
+    assert counts[0.0] == (1, [0]) and counts[None] == (2, [0])
+
+
+def test_two_stage_confident_detection_is_matched_first():
+    """Two detections on one track: the confident one updates it (stage 1) even though the weak one
+    overlaps more; the weak one is left over and dropped."""
+    tracker = Tracker(TrackerConfig.for_category("Car", low_score_threshold=0.0, min_hits=1))
+    tracker.update(dets(box(10, 0), scores=[5.0]))
+    out = tracker.update(dets(box(10.0, 0), box(10.6, 0), scores=[-0.5, 4.0]))
+    assert len(tracker.tracks) == 1 and out.scores[0] == 4.0
+
+
+def test_confidence_rises_with_hits_and_decays_with_misses():
+    cfg = TrackerConfig.for_category("Pedestrian", score_mode="confidence", confidence_decay=1.0)
+    tracker = Tracker(cfg)
+    ped = box(5, 2, l=0.8, w=0.6, h=1.7)
+    assert tracker.update(dets(ped, scores=[2.0])).scores.tolist() == [2.0]
+    # softplus(c) = softplus(2) + softplus(3) = 2.126928 + 3.048587 = 5.175515 -> c = 5.169846
+    hit = float(tracker.update(dets(ped, scores=[3.0])).scores[0])
+    assert hit == pytest.approx(5.169846, abs=1e-6)
+    assert float(tracker.update(FrameDetections.empty()).scores[0]) == pytest.approx(hit - 1.0)
+    # a weak detection still adds evidence: softplus(-1) = 0.313262
+    expected = np.log(np.expm1(np.logaddexp(0, hit - 1.0) + np.logaddexp(0, -1.0)))
+    assert float(tracker.update(dets(ped, scores=[-1.0])).scores[0]) == pytest.approx(expected)
+
+
+def test_high_score_birth_is_confirmed_at_once():
+    tracker = Tracker(TrackerConfig.for_category("Car", birth_score=4.0))  # min_hits 3
+    for k in range(4):  # past the first min_hits frames
+        tracker.update(dets(box(10 + k, 0), scores=[5.0]))
+    out = tracker.update(dets(box(14, 0), box(20, 8), box(20, -8), scores=[5.0, 4.5, 3.5]))
+    # the 4.5 track is shown in its first frame; the 3.5 one waits for its hits
+    assert sorted(out.ids.tolist()) == [1, 2]
+
+
+def test_coasted_tracks_can_be_hidden_but_live_on():
+    tracker = Tracker(TrackerConfig.for_category("Pedestrian", output_coasted=False))  # max_age 4
+    ped = box(5, 2, l=0.8, w=0.6, h=1.7)
+    tracker.update(dets(ped))
+    assert len(tracker.update(FrameDetections.empty())) == 0  # missed: not shown ...
+    assert tracker.update(dets(ped)).ids.tolist() == [1]  # ... but kept, and continued
+
+
+def test_turn_detection_keeps_the_track_heading():
+    tracker = Tracker(TrackerConfig.for_category("Car", orientation="turn_detection"))
+    for k in range(5):
+        tracker.update(dets(box(10 + k, 0, yaw=0.3)))
+    out = tracker.update(dets(box(15, 0, yaw=0.3 + np.pi - 0.02)))  # detector flipped the heading
+    assert out.ids.tolist() == [1] and out.boxes[0, 6] == pytest.approx(0.3 - 0.02 * 10 / 11, abs=0.01)
+
+
+def test_noise_diagonals_set_the_filter():
+    """Measurement variance 1e6 on position: a second detection 1 m away moves the track by the gain
+    P/(P + R) = 10 011/(10 011 + 10^6) of it (P: 10 + 10 000 velocity + 1 process after one predict)."""
+    cfg = TrackerConfig.for_category(
+        "Car",
+        min_hits=1,
+        measurement_noise_diag=(1e6, 1e6, 1e6, 1, 1, 1, 1),
+        process_noise_diag=(1.0,) * 7 + (0.01,) * 3,
+    )
+    tracker = Tracker(cfg)
+    tracker.update(dets(box(10, 0)))
+    out = tracker.update(dets(box(11, 0)))
+    assert out.boxes[0, 0] == pytest.approx(10 + 10011.01 / (10011.01 + 1e6), abs=1e-6)
+    assert np.diag(tracker._R)[0] == 1e6
+
+
+def test_reference_mode_rejects_default_mode_settings():
+    with pytest.raises(ValueError, match="low_score_threshold"):
+        TrackerConfig.for_category("Car", mode="reference", low_score_threshold=0.0)
+
+
+def test_kitti_heading_keeps_a_new_tracks_ry_as_written():
+    """AB3DMOT filters KITTI's ry: a track born from a detection with ry = -3.3075 shows it in its
+    first frame as written, and wrapped to [-pi, pi) once predicted."""
+    tracker = Tracker(TrackerConfig.for_category("Pedestrian", mode="reference"))
+    ry = -3.3075
+    ped = box(5, 2, yaw=-ry - np.pi / 2, l=0.8, w=0.6, h=1.7)
+    first = tracker.update(FrameDetections(np.array([ped]), np.ones(1), kitti_ry=np.array([ry])))
+    assert first.kitti_ry.tolist() == [ry]
+    second = tracker.update(FrameDetections.empty())
+    assert second.kitti_ry[0] == pytest.approx(ry + 2 * np.pi)
+    assert second.boxes[0, 6] == pytest.approx(first.boxes[0, 6]) == -ry - np.pi / 2  # the ego yaw: wrapped

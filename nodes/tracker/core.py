@@ -14,9 +14,15 @@ Modes (`TrackerConfig.mode`):
   affinity matrix and pairs below the threshold are dropped afterwards; the affinity matrix is
   float32; ego compensation moves only the track centres, with the rotation R_{k-1} R_k^T
   computed in the frame of `reference_body_from_ego` (AB3DMOT's IMU frame).
+  The filter's heading is KITTI's camera angle ry, handled in that convention (`kitti_heading`).
 - "default" fixes those flaws: pairs below the threshold are forbidden before the assignment;
   the ego motion is applied as the exact rigid transform inv(T_k) T_{k-1} to position, heading,
-  velocity and covariance; the Mahalanobis yaw difference is wrapped properly.
+  velocity and covariance; the Mahalanobis yaw difference is wrapped properly. Its improvements
+  (two-stage association, track confidence, life cycle, noise, orientation handling: the
+  `TrackerConfig` fields after `kitti_heading`) are each chosen per class by cross-validation
+  (`mot3d tune`); all are off in the reference mode.
+
+Online: `update()` sees one frame and returns that frame's tracks; nothing looks ahead.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ from pipeline import geometry
 Metric = Literal["iou_3d", "giou_3d", "iou_bev", "giou_bev", "dist_3d", "dist_2d", "m_dis"]
 Algorithm = Literal["hungar", "greedy"]
 Mode = Literal["default", "reference"]
+ScoreMode = Literal["detection", "confidence"]
+Orientation = Literal["turn_track", "turn_detection"]
 
 _FORBIDDEN = 1e6  # cost of a gated pair in the default mode's assignment
 
@@ -67,6 +75,52 @@ class TrackerConfig:
     process_noise: float = 1.0
     process_velocity_noise_factor: float = 0.01
     measurement_noise: float = 1.0
+    # Reference mode only (AB3DMOT's heading): the filter's heading is KITTI's camera angle
+    # ry = -yaw - pi/2, corrected and wrapped in that convention, and a new track keeps its
+    # detection's ry as given (`FrameDetections.kitti_ry`), unwrapped: the original writes such a
+    # track's first row with ry outside [-pi, pi] (47 rows of the KITTI train split).
+    kitti_heading: bool = False
+    # --- default-mode improvements (each chosen per class by `mot3d tune`; all off = AB3DMOT) ---
+    # Two-stage association: detections scoring below this are matched, after the others, only to
+    # the tracks those left unmatched, and never start a track (None: one stage, every detection).
+    low_score_threshold: float | None = None
+    # Output score. "detection": the last detection's score (minus `coast_score_penalty` per missed
+    # frame). "confidence": the track's confidence in log-odds, fused with each detection's as
+    # independent evidence (softplus(c) += softplus(score), so it rises with every hit) and lowered
+    # by `confidence_decay` per missed frame.
+    score_mode: ScoreMode = "detection"
+    confidence_decay: float = 0.0
+    # Life cycle: a new track whose detection scores at least `birth_score` is confirmed at once
+    # (else after `min_hits` hits); `output_coasted` False shows only tracks updated this frame.
+    birth_score: float | None = None
+    output_coasted: bool = True
+    # A detection more than 90 deg off its track's heading: AB3DMOT turns the track's heading by pi
+    # ("turn_track"); "turn_detection" turns the detection's instead, so a track keeps its heading
+    # through a detector's half-turn flips (3D IoU cannot tell the two apart).
+    orientation: Orientation = "turn_track"
+    # Kalman noise as diagonals (state x y z yaw l w h vx vy vz; measurement the first 7), e.g.
+    # estimated from training labels (mot3d.tuning.estimate_noise); None: the scalars above.
+    process_noise_diag: tuple[float, ...] | None = None
+    measurement_noise_diag: tuple[float, ...] | None = None
+    initial_covariance_diag: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        if self.mode == "reference" and self.improvements():
+            raise ValueError(
+                f"{self.category}: the reference mode is AB3DMOT's tracker; these default-mode settings "
+                f"are not allowed in it: {', '.join(self.improvements())}"
+            )
+        if self.mode == "default" and self.kitti_heading:
+            raise ValueError("kitti_heading reproduces AB3DMOT's heading arithmetic: reference mode only")
+        for name, size in (("process_noise_diag", 10), ("measurement_noise_diag", 7), ("initial_covariance_diag", 10)):
+            value = getattr(self, name)
+            if value is not None and (len(value) != size or min(value) <= 0):
+                raise ValueError(f"{name} needs {size} positive variances, got {value}")
+
+    def improvements(self) -> list[str]:
+        """The default-mode settings that differ from AB3DMOT's behaviour."""
+        off = _AB3DMOT_BEHAVIOUR
+        return [name for name, value in off.items() if getattr(self, name) != value]
 
     @classmethod
     def for_category(cls, category: str, mode: Mode = "default", **overrides) -> TrackerConfig:
@@ -78,9 +132,22 @@ class TrackerConfig:
             raise ValueError(
                 f"no tracker settings for category '{category}' (known: {', '.join(POINTRCNN_SETTINGS)})"
             ) from None
-        if mode == "reference":
-            base = replace(base, coast_score_penalty=0.0)
-        return replace(base, mode=mode, **overrides)
+        reference = dict(_AB3DMOT_BEHAVIOUR, kitti_heading=True) if mode == "reference" else {}
+        return replace(base, **{**reference, "mode": mode, **overrides})
+
+
+_AB3DMOT_BEHAVIOUR = dict(
+    coast_score_penalty=0.0,
+    low_score_threshold=None,
+    score_mode="detection",
+    confidence_decay=0.0,
+    birth_score=None,
+    output_coasted=True,
+    orientation="turn_track",
+    process_noise_diag=None,
+    measurement_noise_diag=None,
+    initial_covariance_diag=None,
+)
 
 
 POINTRCNN_SETTINGS = {
@@ -95,11 +162,14 @@ POINTRCNN_SETTINGS = {
 @dataclass
 class FrameDetections:
     """Detections of one frame: boxes (N, 7) ego frame, scores (N,), and per-detection float
-    `extras` (N, K) that a track carries from the last detection that updated it."""
+    `extras` (N, K) that a track carries from the last detection that updated it. `kitti_ry`
+    (optional, N): each detection's KITTI camera heading as the detector wrote it, which the
+    reference mode filters (else derived from the yaw, wrapped)."""
 
     boxes: np.ndarray
     scores: np.ndarray
     extras: np.ndarray | None = None
+    kitti_ry: np.ndarray | None = None
 
     @classmethod
     def empty(cls, extra_dim: int = 0) -> FrameDetections:
@@ -111,7 +181,9 @@ class FrameDetections:
 
 @dataclass
 class TrackSet:
-    """Tracks output in one frame (newest first, as AB3DMOT writes them)."""
+    """Tracks output in one frame (newest first, as AB3DMOT writes them). `kitti_ry`: with
+    `kitti_heading`, each track's heading as the filter holds it (KITTI camera angle, possibly
+    outside [-pi, pi] in a track's first frame), else None."""
 
     ids: np.ndarray
     boxes: np.ndarray
@@ -121,6 +193,7 @@ class TrackSet:
     hits: np.ndarray
     time_since_update: np.ndarray
     age: np.ndarray
+    kitti_ry: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -135,14 +208,34 @@ def _track_dtype(extra_dim: int) -> np.dtype:
             ("hits", np.int64),
             ("time_since_update", np.int64),
             ("age", np.int64),
-            ("score", np.float64),
+            ("confirmed", np.bool_),
+            ("score", np.float64),  # the last detection's score
+            ("confidence", np.float64),  # log-odds (score_mode "confidence")
             ("extras", np.float64, (extra_dim,)),
         ]
     )
 
 
+def _softplus(x: np.ndarray) -> np.ndarray:
+    return np.logaddexp(0.0, x)
+
+
+def _softplus_inverse(y: np.ndarray) -> np.ndarray:
+    """x with softplus(x) = y > 0 (y + log(1 - exp(-y)), exact for large y)."""
+    return y + np.log(-np.expm1(-y))
+
+
+def _diagonal(values, default: np.ndarray) -> np.ndarray:
+    return default if values is None else np.diag(np.asarray(values, float))
+
+
 class Tracker:
-    """AB3DMOT for one category. See the module docstring for frames and modes."""
+    """AB3DMOT for one category. See the module docstring for frames and modes.
+
+    `reference_body_from_ego` / `reference_ego_from_body`: AB3DMOT's camera -> IMU and IMU ->
+    camera maps (composed with the ego <-> camera axis change), in which the reference mode moves
+    tracks with the ego motion. The original computes the two separately from the calibration (and
+    they are not exactly each other's inverse); without the second, the inverse of the first."""
 
     def __init__(
         self,
@@ -150,24 +243,31 @@ class Tracker:
         id_source: Iterator[int] | None = None,
         extra_dim: int = 0,
         reference_body_from_ego: np.ndarray | None = None,
+        reference_ego_from_body: np.ndarray | None = None,
     ):
         self.config = config
         self.id_source = id_source if id_source is not None else itertools.count(1)
         self.extra_dim = extra_dim
-        self.body_from_ego = (
-            np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
-        )
+        body = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
+        back = np.linalg.inv(body) if reference_ego_from_body is None else np.asarray(reference_ego_from_body, float)
+        # in KITTI camera axes, as AB3DMOT computes: camera -> IMU, IMU -> camera, its inverse
+        self._ref_cam_to_body = body @ _EGO_FROM_CAM
+        self._ref_body_to_cam = _EGO_FROM_CAM.T @ back
+        self._ref_cam_from_body_inv = np.linalg.inv(self._ref_body_to_cam)
         self.frame_count = 0
         self.tracks = np.zeros(0, _track_dtype(extra_dim))
         self.P = np.zeros((0, STATE_DIM, STATE_DIM))
         self._last_pose: np.ndarray | None = None
         self._F = np.eye(STATE_DIM)
         self._F[:3, 7:] = np.eye(3)
-        self._Q = np.eye(STATE_DIM) * config.process_noise
-        self._Q[7:, 7:] *= config.process_velocity_noise_factor
-        self._P0 = np.eye(STATE_DIM) * config.initial_covariance
-        self._P0[7:, 7:] *= config.initial_velocity_covariance_factor
-        self._R = np.eye(MEAS_DIM) * config.measurement_noise
+        Q = np.eye(STATE_DIM) * config.process_noise
+        Q[7:, 7:] *= config.process_velocity_noise_factor
+        self._Q = _diagonal(config.process_noise_diag, Q)
+        P0 = np.eye(STATE_DIM) * config.initial_covariance
+        P0[7:, 7:] *= config.initial_velocity_covariance_factor
+        self._P0 = _diagonal(config.initial_covariance_diag, P0)
+        self._R = _diagonal(config.measurement_noise_diag, np.eye(MEAS_DIM) * config.measurement_noise)
+        self._turn_detection = config.orientation == "turn_detection"
         e = self.tracks
         self._no_tracks = TrackSet(
             e["id"],
@@ -178,6 +278,7 @@ class Tracker:
             e["hits"],
             e["time_since_update"],
             e["age"],
+            np.zeros(0) if config.kitti_heading else None,
         )
 
     # -- per frame -------------------------------------------------------------------------
@@ -192,14 +293,17 @@ class Tracker:
         if ego_pose is not None:
             self._last_pose = np.asarray(ego_pose, float)
         if len(dets):
-            det_meas = kalman.measurements_from_boxes(dets.boxes)
-            matches, unmatched = self._associate(dets)
+            det_meas = self._measurements(dets)
+            matches, births = self._associate(dets)
             if len(matches):
                 self._correct(matches, det_meas, dets)
-            if len(unmatched):
-                self._birth(det_meas[unmatched], dets.scores[unmatched], dets.extras[unmatched])
+            if len(births):
+                self._birth(det_meas[births], dets.scores[births], dets.extras[births])
         if not len(self.tracks):
             return self._no_tracks
+        if self.config.score_mode == "confidence":
+            t = self.tracks
+            t["confidence"][t["time_since_update"] > 0] -= self.config.confidence_decay
         return self._output_and_prune()
 
     def _checked(self, d: FrameDetections) -> FrameDetections:
@@ -214,6 +318,7 @@ class Tracker:
             and scores.shape == (len(boxes),)
             and isinstance(extras, np.ndarray)
             and extras.shape == (len(boxes), self.extra_dim)
+            and (d.kitti_ry is None or np.shape(d.kitti_ry) == (len(boxes),))
         )
         if not shapes_ok:
             raise ValueError(
@@ -221,8 +326,27 @@ class Tracker:
                 f"{np.shape(boxes)}, {np.shape(scores)}, {np.shape(extras)}"
             )
         return FrameDetections(
-            boxes.astype(float, copy=False), scores.astype(float, copy=False), extras.astype(float, copy=False)
+            boxes.astype(float, copy=False),
+            scores.astype(float, copy=False),
+            extras.astype(float, copy=False),
+            d.kitti_ry,
         )
+
+    def _measurements(self, dets: FrameDetections) -> np.ndarray:
+        """Measurement rows `x y z_bottom heading l w h` (heading: yaw, or KITTI's ry)."""
+        meas = kalman.measurements_from_boxes(dets.boxes)
+        if self.config.kitti_heading:
+            if dets.kitti_ry is not None:
+                meas[:, 3] = dets.kitti_ry
+            else:
+                meas[:, 3] = (-meas[:, 3] - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
+        return meas
+
+    def _state_boxes(self, x: np.ndarray) -> np.ndarray:
+        boxes = kalman.boxes_from_states(x)
+        if self.config.kitti_heading:
+            boxes[:, 6] = (-boxes[:, 6] - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
+        return boxes
 
     def _predict(self) -> None:
         t = self.tracks
@@ -231,15 +355,10 @@ class Tracker:
         t["age"] += 1
 
     def _compensate_ego(self, pose: np.ndarray) -> None:
-        x = self.tracks["x"]
         if self.config.mode == "reference":
-            B, Binv = self.body_from_ego, np.linalg.inv(self.body_from_ego)
-            prev, cur = B @ self._last_pose @ Binv, B @ pose @ Binv
-            R_prev, t_prev, R_cur, t_cur = prev[:3, :3], prev[:3, 3], cur[:3, :3], cur[:3, 3]
-            p = x[:, :3] @ B[:3, :3].T + B[:3, 3]
-            p = p @ (R_prev @ R_cur.T).T + R_cur.T @ (t_prev - t_cur)
-            x[:, :3] = p @ Binv[:3, :3].T + Binv[:3, 3]
+            self._compensate_ego_reference(pose)
             return
+        x = self.tracks["x"]
         delta = np.linalg.solve(pose, self._last_pose)  # ego_{k-1} -> ego_k
         R, tr = delta[:3, :3], delta[:3, 3]
         x[:, :3] = x[:, :3] @ R.T + tr
@@ -251,10 +370,26 @@ class Tracker:
         J[7:, 7:] = R
         self.P = J @ self.P @ J.T
 
+    def _compensate_ego_reference(self, pose: np.ndarray) -> None:
+        """AB3DMOT's compensation, in its own arithmetic (KITTI camera axes): IMU poses
+        Q = C^-1 P C of the camera poses P; each track centre c goes to the IMU frame with the
+        original's camera -> IMU map, becomes R_{k-1} R_k^-1 p + (Q_k^-1 t_{k-1}), and returns with
+        C. Only the centres move."""
+        C, C_inv, to_body = self._ref_body_to_cam, self._ref_cam_from_body_inv, self._ref_cam_to_body
+        prev = C_inv @ (_EGO_FROM_CAM.T @ self._last_pose @ _EGO_FROM_CAM) @ C
+        cur = C_inv @ (_EGO_FROM_CAM.T @ pose @ _EGO_FROM_CAM) @ C
+        ego_xyz = _homogeneous(prev[None, :3, 3]).dot(np.linalg.inv(cur).T)[:, :3]
+        ego_rot = prev[:3, :3].dot(np.linalg.inv(cur[:3, :3]))
+        x = self.tracks["x"]
+        cam = np.stack([-x[:, 1], -x[:, 2], x[:, 0]], axis=1)
+        body = (_homogeneous(cam) @ to_body.T)[:, :3] @ ego_rot.T + ego_xyz
+        rect = (_homogeneous(body) @ C.T)[:, :3]
+        x[:, 0], x[:, 1], x[:, 2] = rect[:, 2], -rect[:, 0], -rect[:, 1]
+
     # -- association -----------------------------------------------------------------------
     def affinity(self, det_boxes: np.ndarray) -> np.ndarray:
         """Affinity (N detections, T tracks) of the configured metric (higher is better)."""
-        trk_boxes = kalman.boxes_from_states(self.tracks["x"])
+        trk_boxes = self._state_boxes(self.tracks["x"])
         metric = self.config.metric
         if metric == "giou_3d":
             aff = geometry.boxes_giou3d(det_boxes, trk_boxes)
@@ -275,7 +410,10 @@ class Tracker:
         return aff.astype(np.float32) if self.config.mode == "reference" else aff
 
     def _mahalanobis(self, det_boxes: np.ndarray) -> np.ndarray:
-        diff = kalman.measurements_from_boxes(det_boxes)[:, None, :] - self.tracks["x"][None, :, :MEAS_DIM]
+        meas = kalman.measurements_from_boxes(det_boxes)
+        states = self.tracks["x"][:, :MEAS_DIM].copy()
+        states[:, 3] = self._state_boxes(self.tracks["x"])[:, 6]  # yaw, whatever the heading convention
+        diff = meas[:, None, :] - states[None, :, :]
         yaw = diff[..., 3]
         if self.config.mode == "reference":
             yaw = np.where(yaw > np.pi / 2, yaw - np.pi, yaw)
@@ -287,12 +425,33 @@ class Tracker:
         return np.sqrt(np.maximum(np.einsum("ntk,tkl,ntl->nt", diff, S_inv, diff), 0.0))
 
     def _associate(self, dets: FrameDetections) -> tuple[np.ndarray, np.ndarray]:
-        """Return matched (detection, track) pairs (M, 2) and unmatched detection indices, the
-        latter in AB3DMOT's order (unassigned first, then those dropped by the threshold)."""
+        """Return matched (detection, track) pairs (M, 2) and the detections that start tracks,
+        the latter in AB3DMOT's order (unassigned first, then those dropped by the threshold).
+        Two-stage (`low_score_threshold`): the confident detections first; then the others, only
+        with the tracks still unmatched; those never start tracks."""
         n, t = len(dets), len(self.tracks)
-        if n == 0 or t == 0:
-            return np.zeros((0, 2), np.int64), np.arange(n)
+        low = self.config.low_score_threshold
+        confident = np.arange(n) if low is None else np.flatnonzero(dets.scores >= low)
+        if t == 0:
+            return np.zeros((0, 2), np.int64), confident
         aff = self.affinity(dets.boxes)
+        if low is None:
+            return self._match(aff)
+        weak = np.flatnonzero(dets.scores < low)
+        pairs, unmatched = self._match(aff[confident])
+        pairs[:, 0] = confident[pairs[:, 0]]
+        free = np.setdiff1d(np.arange(t), pairs[:, 1])
+        if len(weak) and len(free):
+            second, _ = self._match(aff[np.ix_(weak, free)])
+            second = np.stack([weak[second[:, 0]], free[second[:, 1]]], axis=1)
+            pairs = np.concatenate([pairs, second])
+        return pairs, confident[unmatched]
+
+    def _match(self, aff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (detection row, track column) of an affinity matrix and the unmatched rows."""
+        n = aff.shape[0]
+        if n == 0 or aff.shape[1] == 0:
+            return np.zeros((0, 2), np.int64), np.arange(n)
         thr = self.config.threshold
         reference = self.config.mode == "reference"
         if self.config.algorithm == "hungar":
@@ -311,21 +470,34 @@ class Tracker:
 
     # -- filter update, birth, output ------------------------------------------------------
     def _correct(self, matches: np.ndarray, det_meas: np.ndarray, dets: FrameDetections) -> None:
-        t = self.tracks
+        t, cfg = self.tracks, self.config
         d_idx, t_idx = matches[:, 0], matches[:, 1]
-        kalman.update(t["x"], self.P, np.ascontiguousarray(t_idx), np.ascontiguousarray(det_meas[d_idx]), self._R)
+        kalman.update(
+            t["x"],
+            self.P,
+            np.ascontiguousarray(t_idx),
+            np.ascontiguousarray(det_meas[d_idx]),
+            self._R,
+            self._turn_detection,
+        )
         t["time_since_update"][t_idx] = 0
         t["hits"][t_idx] += 1
+        t["confirmed"][t_idx] |= t["hits"][t_idx] >= cfg.min_hits
         t["score"][t_idx] = dets.scores[d_idx]
+        if cfg.score_mode == "confidence":
+            evidence = _softplus(t["confidence"][t_idx]) + _softplus(dets.scores[d_idx])
+            t["confidence"][t_idx] = _softplus_inverse(evidence)
         t["extras"][t_idx] = dets.extras[d_idx]
 
     def _birth(self, meas: np.ndarray, scores: np.ndarray, extras: np.ndarray) -> None:
-        k = len(meas)
+        k, cfg = len(meas), self.config
         born = np.zeros(k, self.tracks.dtype)
         born["x"][:, :MEAS_DIM] = meas
         born["id"] = [next(self.id_source) for _ in range(k)]
         born["hits"] = 1
+        born["confirmed"] = (cfg.min_hits <= 1) | (cfg.birth_score is not None and scores >= cfg.birth_score)
         born["score"] = scores
+        born["confidence"] = scores
         born["extras"] = extras
         n = len(self.tracks)
         tracks, P = np.empty(n + k, self.tracks.dtype), np.empty((n + k, STATE_DIM, STATE_DIM))
@@ -336,26 +508,39 @@ class Tracker:
     def _output_and_prune(self) -> TrackSet:
         t, cfg = self.tracks, self.config
         since_update = t["time_since_update"]
-        shown = (since_update < cfg.max_age) & ((t["hits"] >= cfg.min_hits) | (self.frame_count <= cfg.min_hits))
+        shown = (since_update < cfg.max_age) & (t["confirmed"] | (self.frame_count <= cfg.min_hits))
+        if not cfg.output_coasted:
+            shown &= since_update == 0
         out = t[np.flatnonzero(shown)[::-1]]
         x = out["x"]
-        scores = (
-            out["score"] - cfg.coast_score_penalty * out["time_since_update"] if cfg.mode == "default" else out["score"]
-        )
+        if cfg.score_mode == "confidence":
+            scores = out["confidence"]
+        else:
+            scores = out["score"] - cfg.coast_score_penalty * out["time_since_update"]
         result = TrackSet(
             out["id"],
-            kalman.boxes_from_states(x),
+            self._state_boxes(x),
             x[:, 7:],
             scores,
             out["extras"],
             out["hits"],
             out["time_since_update"],
             out["age"],
+            x[:, 3].copy() if cfg.kitti_heading else None,
         )
         alive = since_update < cfg.max_age
         if not alive.all():
             self.tracks, self.P = t[alive], self.P[alive]
         return result
+
+
+# ego (x forward, y left, z up) <- KITTI camera (x right, y down, z forward): the reference mode's
+# arithmetic runs in camera axes, as AB3DMOT's does
+_EGO_FROM_CAM = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+def _homogeneous(points: np.ndarray) -> np.ndarray:
+    return np.hstack((points, np.ones((points.shape[0], 1))))
 
 
 def _greedy(aff: np.ndarray) -> np.ndarray:
@@ -389,9 +574,12 @@ class StreamTracker:
         extra_dim: int = 0,
         reference_body_from_ego: np.ndarray | None = None,
         first_id: int = 1,
+        reference_ego_from_body: np.ndarray | None = None,
     ):
         ids = itertools.count(first_id)
-        self.trackers = {c.category: Tracker(c, ids, extra_dim, reference_body_from_ego) for c in configs}
+        self.trackers = {
+            c.category: Tracker(c, ids, extra_dim, reference_body_from_ego, reference_ego_from_body) for c in configs
+        }
 
     def update(self, detections: dict[str, FrameDetections], ego_pose: np.ndarray | None = None) -> dict[str, TrackSet]:
         """Advance every category one frame (categories without detections get none)."""
