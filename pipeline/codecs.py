@@ -225,6 +225,7 @@ class Detections(Message):
         "classes": Names(),
         "bbox2d": Array("float64", ("N", 4), optional=True),
         "alpha": Array("float64", ("N",), optional=True),
+        "kitti_ry": Array("float64", ("N",), optional=True),
     }
     header: Header
     boxes: np.ndarray
@@ -232,6 +233,7 @@ class Detections(Message):
     classes: list
     bbox2d: np.ndarray | None = None
     alpha: np.ndarray | None = None
+    kitti_ry: np.ndarray | None = None
 
 
 @dataclass
@@ -248,6 +250,7 @@ class Tracks(Message):
         "time_since_update": Array("int64", ("N",)),
         "bbox2d": Array("float64", ("N", 4), optional=True),
         "alpha": Array("float64", ("N",), optional=True),
+        "kitti_ry": Array("float64", ("N",), optional=True),
     }
     header: Header
     ids: np.ndarray
@@ -259,6 +262,7 @@ class Tracks(Message):
     time_since_update: np.ndarray
     bbox2d: np.ndarray | None = None
     alpha: np.ndarray | None = None
+    kitti_ry: np.ndarray | None = None
 
 
 @dataclass
@@ -295,12 +299,14 @@ class EgoPose(Message):
         "valid": Value((bool,)),
         "quality": Value((int, float)),
         "body_from_ego": Array("float64", (4, 4), optional=True),
+        "ego_from_body": Array("float64", (4, 4), optional=True),
     }
     header: Header
     matrix: np.ndarray
     valid: bool = True
     quality: float = 1.0
     body_from_ego: np.ndarray | None = None
+    ego_from_body: np.ndarray | None = None
 
 
 @dataclass

@@ -1,39 +1,40 @@
-"""Compare KITTI tracking result files row for row, up to a consistent renumbering of ids."""
+"""Compare KITTI tracking result files exactly: text field by field, up to a consistent
+renumbering of track ids."""
 
 from __future__ import annotations
 
 from collections import defaultdict
-
-import numpy as np
-
-from pipeline.formats.kitti import TrackingTable, read_tracking_file
+from pathlib import Path
 
 
-def _rows(table: TrackingTable) -> np.ndarray:
-    return np.concatenate([table.hwl, table.xyz, table.ry[:, None]], axis=1)
+def _rows(path) -> list[list[str]]:
+    return [line.split() for line in Path(path).read_text().splitlines() if line.strip()]
 
 
-def compare_results(ours_path, ref_path, tol: float = 1e-3) -> dict:
-    """Return counts: rows in each, rows matched, id-mapping conflicts. A row matches a reference
-    row of the same frame and type whose box (h w l x y z, ry mod 2 pi) is within `tol`."""
-    ours, ref = read_tracking_file(ours_path, results=True), read_tracking_file(ref_path, results=True)
-    by_key = defaultdict(list)
-    for i in range(len(ref)):
-        by_key[(int(ref.frame[i]), ref.obj_type[i])].append(i)
-    ob, rb = _rows(ours), _rows(ref)
-    used = np.zeros(len(ref), bool)
-    mapping, reverse, conflicts, matched = {}, {}, 0, 0
-    for i in range(len(ours)):
-        for j in by_key.get((int(ours.frame[i]), ours.obj_type[i]), []):
-            if used[j]:
-                continue
-            d = np.abs(ob[i] - rb[j])
-            d[6] = abs((ob[i, 6] - rb[j, 6] + np.pi) % (2 * np.pi) - np.pi)
-            if d.max() <= tol:
-                used[j] = True
-                matched += 1
-                a, b = int(ours.track_id[i]), int(ref.track_id[j])
-                if mapping.setdefault(a, b) != b or reverse.setdefault(b, a) != a:
-                    conflicts += 1
-                break
-    return {"ours": len(ours), "reference": len(ref), "matched": matched, "id_conflicts": conflicts}
+def compare_results(ours_path, ref_path) -> dict:
+    """Return counts: rows in each, rows matched, id-mapping conflicts, and the first of our rows
+    without an identical reference row. A row matches a reference row whose fields other than the
+    track id (field 2) are the same text (the same frame, type, boxes, angles and score as written)."""
+    ours, ref = _rows(ours_path), _rows(ref_path)
+    by_text = defaultdict(list)
+    for j, fields in enumerate(ref):
+        by_text[tuple(fields[:1] + fields[2:])].append(j)
+    used = [False] * len(ref)
+    mapping, reverse, conflicts, matched, unmatched = {}, {}, 0, 0, None
+    for fields in ours:
+        j = next((j for j in by_text.get(tuple(fields[:1] + fields[2:]), []) if not used[j]), None)
+        if j is None:
+            unmatched = unmatched or " ".join(fields)
+            continue
+        used[j] = True
+        matched += 1
+        a, b = fields[1], ref[j][1]
+        if mapping.setdefault(a, b) != b or reverse.setdefault(b, a) != a:
+            conflicts += 1
+    return {
+        "ours": len(ours),
+        "reference": len(ref),
+        "matched": matched,
+        "id_conflicts": conflicts,
+        "first_unmatched": unmatched,
+    }

@@ -1,4 +1,6 @@
-"""Reference mode reproduces the original AB3DMOT outputs in ../shared/kitti/reference row for row."""
+"""Reference mode reproduces the original AB3DMOT outputs in ../shared/kitti/reference exactly: the same
+rows, text field by field (ids up to renumbering), including the rows where the original writes a
+new track's ry outside [-pi, pi] (0000 frame 101: -3.307500)."""
 
 import pytest
 from reference_compare import compare_results

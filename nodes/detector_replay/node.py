@@ -127,6 +127,7 @@ class Replay:
                     node.header(codecs.EgoPose, seq, f, stamp),
                     matrix=frames.poses.matrices[f],
                     body_from_ego=frames.poses.body_from_ego,
+                    ego_from_body=frames.poses.ego_from_body,
                 )
                 node.publish(bus.pose_key(seq, cfg.poses), pose)
             if frames.velodyne is not None:
@@ -147,6 +148,7 @@ class Replay:
                     dets.classes,
                     bbox2d=dets.bbox2d,
                     alpha=dets.alpha,
+                    kitti_ry=dets.kitti_ry,
                 ),
             )
             node.maybe_publish_health()

@@ -20,16 +20,20 @@ EXTRA_DIM = 5  # alpha, x1, y1, x2, y2
 
 def split_by_class(dets, categories: list[str]) -> dict[str, FrameDetections]:
     """Per category, the rows of `dets` of that class (in their order). Missing alpha / bbox2d
-    are carried as zeros."""
+    are carried as zeros; `kitti_ry` (the KITTI headings as written, which the reference mode
+    filters) when the frame has it."""
     classes = np.asarray(dets.classes, dtype=object)
     n = len(classes)
     alpha = dets.alpha if dets.alpha is not None else np.zeros(n)
     bbox2d = dets.bbox2d if dets.bbox2d is not None else np.zeros((n, 4))
+    kitti_ry = getattr(dets, "kitti_ry", None)
     extras = np.concatenate([np.reshape(alpha, (n, 1)), np.reshape(bbox2d, (n, 4))], axis=1)
     out = {}
     for category in categories:
         rows = classes == category
-        out[category] = FrameDetections(dets.boxes[rows], dets.scores[rows], extras[rows])
+        out[category] = FrameDetections(
+            dets.boxes[rows], dets.scores[rows], extras[rows], None if kitti_ry is None else kitti_ry[rows]
+        )
     return out
 
 
@@ -37,6 +41,7 @@ def tracks_message(header: codecs.Header, outputs: dict[str, TrackSet], categori
     """One frame's tracks of every category as a mot3d.tracks message."""
     sets = [outputs[c] for c in categories]
     extras = np.concatenate([s.extras for s in sets])
+    with_ry = all(s.kitti_ry is not None for s in sets)
     return codecs.Tracks(
         header=header,
         ids=np.concatenate([s.ids for s in sets]),
@@ -48,4 +53,5 @@ def tracks_message(header: codecs.Header, outputs: dict[str, TrackSet], categori
         time_since_update=np.concatenate([s.time_since_update for s in sets]),
         alpha=extras[:, 0],
         bbox2d=extras[:, 1:5],
+        kitti_ry=np.concatenate([s.kitti_ry for s in sets]) if with_ry else None,
     )

@@ -209,8 +209,13 @@ class TrackerNode:
         matrix = self.ego_matrix(state, pose)
         if state.tracker is None:
             body = pose.body_from_ego if pose is not None else None
+            back = pose.ego_from_body if pose is not None else None
             state.tracker = StreamTracker(
-                self.configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=self.first_id
+                self.configs,
+                extra_dim=EXTRA_DIM,
+                reference_body_from_ego=body,
+                first_id=self.first_id,
+                reference_ego_from_body=back,
             )
         per_category = split_by_class(dets, self.categories)
         ignored = len(dets.classes) - sum(len(d) for d in per_category.values())

@@ -1,7 +1,7 @@
 """Offline tracking of KITTI-layout sequences, the tracker's offline glue: load a sequence's
 detections (and ego poses), run the core frame by frame through the same per-frame conversion as
 the node (`nodes/tracker/frames.py`), and write the KITTI tracking result rows. Used by
-`mot3d track` and `mot3d bench track`."""
+`mot3d track`, `mot3d tune` and `mot3d bench track`."""
 
 from __future__ import annotations
 
@@ -30,13 +30,25 @@ def load_sequence(
     return SequenceInput(seq, n_frames, frames, read_ego_poses(layout, seq, ego, n_frames))
 
 
+def sequence_configs(categories: list[str], mode: str, configs: dict | None = None) -> list[TrackerConfig]:
+    """Each category's config: from `configs` (category -> TrackerConfig) or the shipped one."""
+    configs = configs or {}
+    return [configs.get(c) or TrackerConfig.for_category(c, mode=mode) for c in categories]
+
+
 def track_sequence(
-    inp: SequenceInput, categories: list[str], mode: str, first_id: int = 1
+    inp: SequenceInput, categories: list[str], mode: str, first_id: int = 1, configs: dict | None = None
 ) -> tuple[list[codecs.Tracks], float]:
-    """Run the tracker on every frame; return each frame's tracks message and the loop's seconds."""
-    configs = [TrackerConfig.for_category(c, mode=mode) for c in categories]
-    body = inp.ego.body_from_ego if inp.ego is not None else None
-    tracker = StreamTracker(configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=first_id)
+    """Run the tracker on every frame; return each frame's tracks message and the loop's seconds.
+    `configs` (category -> TrackerConfig) overrides the shipped settings of `mode`."""
+    body, back = (inp.ego.body_from_ego, inp.ego.ego_from_body) if inp.ego is not None else (None, None)
+    tracker = StreamTracker(
+        sequence_configs(categories, mode, configs),
+        extra_dim=EXTRA_DIM,
+        reference_body_from_ego=body,
+        first_id=first_id,
+        reference_ego_from_body=back,
+    )
     outputs = []
     start = time.perf_counter()
     for f in range(inp.n_frames):

@@ -112,6 +112,7 @@ class DetectionFrame:
     classes: list[str]
     alpha: np.ndarray  # (N,) observation angle, as in the file
     bbox2d: np.ndarray  # (N, 4) x1 y1 x2 y2 in pixels
+    kitti_ry: np.ndarray | None = None  # (N,) KITTI heading, as in the file (boxes hold it wrapped, as a yaw)
 
 
 def read_detection_frames(
@@ -147,6 +148,7 @@ def read_detection_frames(
                 classes=[c for c, _, _, i in rows for _ in range(len(i))],
                 alpha=np.concatenate([t.alpha[i] for _, t, _, i in rows]),
                 bbox2d=np.concatenate([t.bbox2d[i] for _, t, _, i in rows]),
+                kitti_ry=np.concatenate([t.ry[i] for _, t, _, i in rows]),
             )
         )
     return frames
@@ -158,6 +160,7 @@ class EgoPoses:
 
     matrices: np.ndarray  # (n_frames, 4, 4) world (= ego_0) <- ego_k
     body_from_ego: np.ndarray  # AB3DMOT's IMU frame <- ego, for the reference tracker's compensation
+    ego_from_body: np.ndarray | None = None  # ... and its way back (not exactly the inverse)
 
 
 def read_ego_poses(layout: KittiLayout, seq: str, source: str, n_frames: int) -> EgoPoses | None:
@@ -170,5 +173,9 @@ def read_ego_poses(layout: KittiLayout, seq: str, source: str, n_frames: int) ->
     cam_poses = kitti.read_poses(pose_path)
     if len(cam_poses) < n_frames:
         raise InputError(f"{len(cam_poses)} poses for a sequence of {n_frames} frames", str(pose_path))
-    body = kitti.reference_body_from_ego(kitti.read_calib(layout.calib_path(seq)))
-    return EgoPoses(kitti.camera_poses_to_ego(cam_poses[:n_frames]), body)
+    calib = kitti.read_calib(layout.calib_path(seq))
+    return EgoPoses(
+        kitti.camera_poses_to_ego(cam_poses[:n_frames]),
+        kitti.reference_body_from_ego(calib),
+        kitti.reference_ego_from_body(calib),
+    )

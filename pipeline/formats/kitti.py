@@ -452,10 +452,32 @@ def ego_from_velo(calib: Calib) -> np.ndarray:
     return _cam_to_ego_h() @ calib.cam_from_velo
 
 
+def _rigid_inverse_by_transpose(m: np.ndarray) -> np.ndarray:
+    """[R | t]^-1 taken as [R^T | -R^T t], as AB3DMOT's calibration code does (exact only for an
+    orthonormal R; KITTI's calibration rotations are orthonormal to about 1e-7)."""
+    out = np.eye(4)
+    out[:3, :3] = m[:3, :3].T
+    out[:3, 3] = np.dot(-m[:3, :3].T, m[:3, 3])
+    return out
+
+
 def reference_body_from_ego(calib: Calib) -> np.ndarray:
-    """IMU <- ego: the frame in which AB3DMOT computes its ego compensation (`C^-1` of the
-    reference description, composed with the camera-to-ego axis change)."""
-    return np.linalg.inv(calib.cam_from_imu) @ _cam_to_ego_h().T
+    """IMU <- ego as AB3DMOT maps a track centre to the IMU frame for its ego compensation
+    (`calib.rect_to_imu`: the inverse of R0_rect, then Tr_velo_to_cam and Tr_imu_to_velo inverted
+    by transposing their rotations), composed with the camera-to-ego axis change. Not exactly the
+    inverse of `reference_ego_from_body`: the original's two maps differ by about 1e-7."""
+    rect_to_ref = np.eye(4)
+    rect_to_ref[:3, :3] = np.linalg.inv(calib.R0_rect[:3, :3])
+    rect_to_imu = (
+        _rigid_inverse_by_transpose(calib.Tr_imu_to_velo) @ _rigid_inverse_by_transpose(calib.Tr_velo_to_cam)
+    ) @ rect_to_ref
+    return rect_to_imu @ _cam_to_ego_h().T
+
+
+def reference_ego_from_body(calib: Calib) -> np.ndarray:
+    """Ego <- IMU as AB3DMOT maps a track centre back (`calib.imu_to_rect`: C = R0_rect
+    Tr_velo_to_cam Tr_imu_to_velo), composed with the camera-to-ego axis change."""
+    return _cam_to_ego_h() @ calib.cam_from_imu
 
 
 def frame_rows(frame: np.ndarray, n_frames: int) -> list[np.ndarray]:
@@ -468,7 +490,8 @@ def frame_rows(frame: np.ndarray, n_frames: int) -> list[np.ndarray]:
 def format_tracks_text(frames) -> str:
     """KITTI tracking result rows of a stream's tracks, from `(frame, tracks)` pairs in frame order;
     `tracks` has the fields of a mot3d.tracks message (ids, classes, boxes in the ego frame,
-    alpha, bbox2d, scores). The one place tracks become result rows (`mot3d track` and `mot3d run`)."""
+    alpha, bbox2d, scores; `kitti_ry`, when given, is written as the heading instead of the
+    boxes' yaw converted). The one place tracks become result rows (`mot3d track` and `mot3d run`)."""
     parts = [(f, t) for f, t in frames if len(t.ids)]
     if not parts:
         return ""
@@ -478,6 +501,10 @@ def format_tracks_text(frames) -> str:
     alpha = np.concatenate([t.alpha for _, t in parts])
     bbox2d = np.concatenate([t.bbox2d for _, t in parts])
     hwl, xyz, ry = ego_to_kitti_boxes(np.concatenate([t.boxes for _, t in parts]))
+    if any(getattr(t, "kitti_ry", None) is not None for _, t in parts):
+        ry = np.concatenate(
+            [t.kitti_ry if t.kitti_ry is not None else ego_to_kitti_boxes(t.boxes)[2] for _, t in parts]
+        )
     return format_tracking_rows(
         frame, ids, classes, alpha, bbox2d, hwl, xyz, ry, np.concatenate([t.scores for _, t in parts])
     )
