@@ -17,6 +17,10 @@ API (what the online evaluator node calls)::
   sequence must come in increasing order; sequences may interleave. `gt` holds all ground-truth
   rows of the frame (DontCare regions included), `results` all tracker rows (every category).
   `add_sequence(seq, n_frames, gt, results)` adds frames 0..n_frames-1 at once (offline).
+* `prepare_sequence(seq, n_frames, gt, results)` does `add_sequence`'s per-frame work (overlaps,
+  pairs, ignore tests) without adding; `add_prepared(p)` adds it to any evaluator of the same
+  config and categories, so the same tracks can be evaluated in several pools of sequences (model
+  selection by cross-validation) at the cost of the passes only.
 * `metrics()` returns the evaluation of exactly the frames added so far, identical to an offline
   evaluation of those frames (track mean scores are means over those frames). It costs one set of
   passes over the accumulated arrays: the per-frame IoU matrices, pair graphs and DontCare tests
@@ -31,7 +35,7 @@ that recall; a final pass at the best-MOTA threshold gives the reported CLEAR MO
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -68,6 +72,17 @@ class _ClassBatch:
     pair_gt: np.ndarray  # allowed pairs (IoU >= threshold) and their cost 1 - IoU
     pair_res: np.ndarray
     pair_cost: np.ndarray
+
+
+@dataclass
+class PreparedSequence:
+    """One sequence's per-class rows and allowed pairs (IncrementalEvaluator.prepare_sequence)."""
+
+    seq: str
+    n_frames: int
+    config: EvalConfig
+    categories: tuple
+    batches: dict  # class -> _ClassBatch, frames counted from the sequence's first
 
 
 class _ClassData:
@@ -148,19 +163,39 @@ class IncrementalEvaluator:
 
     def add_sequence(self, seq: str, n_frames: int, gt: Objects, results: Objects) -> None:
         """Frames 0..n_frames-1 of a sequence not added before (rows sorted by frame)."""
-        if seq in self._next_frame:
-            raise InputError(f"sequence {seq} was already added")
+        self.add_prepared(self.prepare_sequence(seq, n_frames, gt, results))
+
+    def prepare_sequence(self, seq: str, n_frames: int, gt: Objects, results: Objects) -> PreparedSequence:
+        """`add_sequence`'s work for one sequence, not added yet (see `add_prepared`)."""
         for name, objs in (("ground truth", gt), ("results", results)):
             if len(objs) and (objs.frame.max() >= n_frames or objs.frame.min() < 0):
                 raise InputError(f"sequence {seq}: {name} has frame {int(objs.frame.max())} outside 0..{n_frames - 1}")
-        self._add(seq, range(n_frames), gt, results)
-        self._next_frame[seq] = n_frames
+        batches = self._batches(seq, range(n_frames), gt, results, 0)
+        return PreparedSequence(seq, n_frames, self.config, tuple(self.categories), batches)
+
+    def add_prepared(self, prepared: PreparedSequence) -> None:
+        """Add a sequence prepared by an evaluator of the same config and categories."""
+        if prepared.config != self.config or prepared.categories != tuple(self.categories):
+            raise ValueError("a prepared sequence can only be added to an evaluator of the same config and categories")
+        if prepared.seq in self._next_frame:
+            raise InputError(f"sequence {prepared.seq} was already added")
+        for c, batch in prepared.batches.items():
+            self._data[c].add(replace(batch, gt_frame=batch.gt_frame + self.n_frames))
+        self.n_frames += prepared.n_frames
+        self._next_frame[prepared.seq] = prepared.n_frames
         if self.config.seqmap_extra_frame:
             self.n_frames += 1
 
     def _add(self, seq: str, frames, gt: Objects, results: Objects) -> None:
+        offset = self.n_frames - (frames[0] if len(frames) else 0)
+        for c, batch in self._batches(seq, frames, gt, results, offset).items():
+            self._data[c].add(batch)
+        self.n_frames += len(frames)
+
+    def _batches(self, seq: str, frames, gt: Objects, results: Objects, frame_offset: int) -> dict:
+        """Per class, the rows and allowed pairs of whole frames (ground-truth frames + frame_offset)."""
         cfg = self.config
-        frame_offset = self.n_frames - (frames[0] if len(frames) else 0)
+        batches = {}
         gt, results = _by_frame(gt), _by_frame(results)
         gt_type, res_type = _type_codes(gt.obj_type), _type_codes(results.obj_type)
         dontcare = gt.select(gt_type == KITTI_TYPES.index(DONTCARE))
@@ -185,21 +220,19 @@ class IncrementalEvaluator:
                 | np.isin(gt_type[in_gt], _codes(spec.neighbours))
             )
             res_ignorable = np.isin(res_type[in_res], _codes(spec.neighbours)) | small[in_res] | covered[in_res]
-            self._data[c].add(
-                _ClassBatch(
-                    seq=seq,
-                    gt_frame=gt.frame[in_gt] + frame_offset,
-                    gt_id=gt.track_id[in_gt],
-                    gt_ignored=gt_ignored,
-                    res_id=results.track_id[in_res],
-                    res_score=results.score[in_res],
-                    res_ignorable=res_ignorable,
-                    pair_gt=gt_local[iou_gt[keep]],
-                    pair_res=res_local[iou_res[keep]],
-                    pair_cost=cost[keep],
-                )
+            batches[c] = _ClassBatch(
+                seq=seq,
+                gt_frame=gt.frame[in_gt] + frame_offset,
+                gt_id=gt.track_id[in_gt],
+                gt_ignored=gt_ignored,
+                res_id=results.track_id[in_res],
+                res_score=results.score[in_res],
+                res_ignorable=res_ignorable,
+                pair_gt=gt_local[iou_gt[keep]],
+                pair_res=res_local[iou_res[keep]],
+                pair_cost=cost[keep],
             )
-        self.n_frames += len(frames)
+        return batches
 
     def metrics(self) -> Evaluation:
         out = Evaluation()
