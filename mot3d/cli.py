@@ -7,11 +7,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mot3d.commands import bench, demo, launch, monitor, node, record, replay, run, synth, track
+from mot3d.commands import bench, demo, launch, monitor, node, record, replay, run, synth, track, tune
 from mot3d.commands import eval as eval_command
 from pipeline.errors import InputError
 
-COMMANDS = (synth, track, eval_command, bench, demo, record, replay, monitor, launch, run, node)
+COMMANDS = (synth, track, eval_command, tune, bench, demo, record, replay, monitor, launch, run, node)
 
 
 def build_parser() -> argparse.ArgumentParser:
