@@ -1,9 +1,11 @@
 """The tracking core on small hand-made scenes (ego frame: x forward, y left, z up)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from nodes.tracker.core import FrameDetections, StreamTracker, Tracker, TrackerConfig
+from nodes.tracker.core import POINTRCNN_SETTINGS, FrameDetections, StreamTracker, Tracker, TrackerConfig
 
 
 def box(x, y, yaw=0.0, z=0.8, l=4.0, w=1.8, h=1.6):
@@ -15,13 +17,18 @@ def dets(*boxes, scores=None):
     return FrameDetections(b, np.ones(len(b)) if scores is None else np.asarray(scores, float))
 
 
+def ab3dmot(category, **overrides):
+    """AB3DMOT's settings of a class (default mode unless `mode` is given), not the shipped defaults."""
+    return replace(POINTRCNN_SETTINGS[category], **overrides)
+
+
 def point_config(algorithm, mode):
     """Distance affinity (gate 2 m) so that the association cases are easy to construct."""
     return TrackerConfig("Cyclist", "dist_3d", algorithm, -2.0, min_hits=1, max_age=3, mode=mode)
 
 
 def test_constant_velocity_object_keeps_its_id_and_velocity_converges():
-    tracker = Tracker(TrackerConfig.for_category("Car"))
+    tracker = Tracker(ab3dmot("Car"))
     ids = set()
     for k in range(30):
         out = tracker.update(dets(box(5.0 + 0.5 * k, 2.0, yaw=0.0)))
@@ -33,7 +40,7 @@ def test_constant_velocity_object_keeps_its_id_and_velocity_converges():
 
 
 def test_min_hits_and_max_age_life_cycle():
-    tracker = Tracker(TrackerConfig.for_category("Car"))  # min_hits 3, max_age 2
+    tracker = Tracker(ab3dmot("Car"))  # min_hits 3, max_age 2
     a, b = box(10, 0), box(10, 8)
     shown = []
     for k in range(8):
@@ -50,7 +57,7 @@ def test_min_hits_and_max_age_life_cycle():
 
 
 def test_orientation_correction_ignores_flipped_detections():
-    tracker = Tracker(TrackerConfig.for_category("Car"))
+    tracker = Tracker(ab3dmot("Car"))
     for k in range(5):
         tracker.update(dets(box(10 + k, 0, yaw=0.3)))
     out = tracker.update(dets(box(15, 0, yaw=0.3 + np.pi - 0.02)))  # detector flipped the heading
@@ -107,7 +114,7 @@ def test_default_mode_ego_compensation_keeps_static_objects_static():
     world_car = np.array([30.0, 10.0, 0.8])
     results = {}
     for use_poses in (True, False):
-        tracker = Tracker(TrackerConfig.for_category("Car"))
+        tracker = Tracker(ab3dmot("Car"))
         ids = set()
         for k in range(25):
             pose = yaw_pose(1.2 * k, 0.02 * k * k, 0.04 * k)
@@ -127,7 +134,7 @@ def test_reference_centre_only_compensation_equals_exact_for_planar_yaw():
     reference's centre transform equals the exact one."""
     outs = {}
     for mode in ("reference", "default"):
-        tracker = Tracker(TrackerConfig.for_category("Car", mode=mode))
+        tracker = Tracker(ab3dmot("Car", mode=mode))
         tracker.update(dets(box(20, 3)), yaw_pose(0, 0, 0))
         tracker.update(FrameDetections.empty(), yaw_pose(1.0, 0.2, 0.1))
         outs[mode] = tracker.tracks["x"][0, :3].copy()
@@ -135,7 +142,7 @@ def test_reference_centre_only_compensation_equals_exact_for_planar_yaw():
 
 
 def test_default_mode_rotates_the_covariance():
-    tracker = Tracker(TrackerConfig.for_category("Car"))
+    tracker = Tracker(ab3dmot("Car"))
     tracker.update(dets(box(20, 3)), np.eye(4))
     tracker.P[0, 0, 0], tracker.P[0, 1, 1] = 9.0, 1.0  # anisotropic position uncertainty
     tracker.update(FrameDetections.empty(), yaw_pose(0, 0, np.pi / 2))
@@ -147,7 +154,7 @@ def test_default_mode_rotates_the_covariance():
 
 
 def test_stream_tracker_ids_are_unique_across_categories():
-    tracker = StreamTracker([TrackerConfig.for_category(c) for c in ("Car", "Pedestrian")])
+    tracker = StreamTracker([ab3dmot(c) for c in ("Car", "Pedestrian")])
     out = tracker.update(
         {"Car": dets(box(10, 0)), "Pedestrian": dets(box(5, 2, l=0.8, w=0.6, h=1.7), box(6, -2, l=0.8, w=0.6, h=1.7))}
     )
@@ -157,7 +164,7 @@ def test_stream_tracker_ids_are_unique_across_categories():
 
 
 def test_bad_detection_arrays_are_rejected():
-    tracker = Tracker(TrackerConfig.for_category("Car"))
+    tracker = Tracker(ab3dmot("Car"))
     with pytest.raises(ValueError, match=r"boxes \(N, 7\)"):
         tracker.update(FrameDetections(np.zeros((2, 6)), np.zeros(2)))
 
@@ -165,7 +172,8 @@ def test_bad_detection_arrays_are_rejected():
 def test_coasted_tracks_score_lower_in_default_mode_only():
     scores = {}
     for mode in ("reference", "default"):
-        tracker = Tracker(TrackerConfig.for_category("Pedestrian", mode=mode))  # max_age 4, penalty 2 per frame
+        penalty = 2.0 if mode == "default" else 0.0
+        tracker = Tracker(ab3dmot("Pedestrian", mode=mode, coast_score_penalty=penalty))  # max_age 4
         tracker.update(dets(box(5, 2, l=0.8, w=0.6, h=1.7), scores=[3.0]))
         scores[mode] = [float(tracker.update(FrameDetections.empty()).scores[0]) for _ in range(3)]
     assert scores["reference"] == [3.0, 3.0, 3.0]  # AB3DMOT repeats the last detection's score
@@ -177,7 +185,7 @@ def test_two_stage_association_low_scores_only_continue_tracks():
     Two-stage: the first continues track 1, the second is dropped; one stage: it starts track 2."""
     counts = {}
     for low in (None, 0.0):
-        tracker = Tracker(TrackerConfig.for_category("Car", low_score_threshold=low, min_hits=1))
+        tracker = Tracker(ab3dmot("Car", low_score_threshold=low, min_hits=1))
         tracker.update(dets(box(10, 0), scores=[5.0]))
         out = tracker.update(dets(box(10.2, 0), box(30, 10), scores=[-0.5, -0.5]))
         counts[low] = (len(tracker.tracks), out.time_since_update[out.ids == 1].tolist())
@@ -187,14 +195,14 @@ def test_two_stage_association_low_scores_only_continue_tracks():
 def test_two_stage_confident_detection_is_matched_first():
     """Two detections on one track: the confident one updates it (stage 1) even though the weak one
     overlaps more; the weak one is left over and dropped."""
-    tracker = Tracker(TrackerConfig.for_category("Car", low_score_threshold=0.0, min_hits=1))
+    tracker = Tracker(ab3dmot("Car", low_score_threshold=0.0, min_hits=1))
     tracker.update(dets(box(10, 0), scores=[5.0]))
     out = tracker.update(dets(box(10.0, 0), box(10.6, 0), scores=[-0.5, 4.0]))
     assert len(tracker.tracks) == 1 and out.scores[0] == 4.0
 
 
 def test_confidence_rises_with_hits_and_decays_with_misses():
-    cfg = TrackerConfig.for_category("Pedestrian", score_mode="confidence", confidence_decay=1.0)
+    cfg = ab3dmot("Pedestrian", score_mode="confidence", confidence_decay=1.0)
     tracker = Tracker(cfg)
     ped = box(5, 2, l=0.8, w=0.6, h=1.7)
     assert tracker.update(dets(ped, scores=[2.0])).scores.tolist() == [2.0]
@@ -208,7 +216,7 @@ def test_confidence_rises_with_hits_and_decays_with_misses():
 
 
 def test_high_score_birth_is_confirmed_at_once():
-    tracker = Tracker(TrackerConfig.for_category("Car", birth_score=4.0))  # min_hits 3
+    tracker = Tracker(ab3dmot("Car", birth_score=4.0))  # min_hits 3
     for k in range(4):  # past the first min_hits frames
         tracker.update(dets(box(10 + k, 0), scores=[5.0]))
     out = tracker.update(dets(box(14, 0), box(20, 8), box(20, -8), scores=[5.0, 4.5, 3.5]))
@@ -217,7 +225,7 @@ def test_high_score_birth_is_confirmed_at_once():
 
 
 def test_coasted_tracks_can_be_hidden_but_live_on():
-    tracker = Tracker(TrackerConfig.for_category("Pedestrian", output_coasted=False))  # max_age 4
+    tracker = Tracker(ab3dmot("Pedestrian", output_coasted=False))  # max_age 4
     ped = box(5, 2, l=0.8, w=0.6, h=1.7)
     tracker.update(dets(ped))
     assert len(tracker.update(FrameDetections.empty())) == 0  # missed: not shown ...
@@ -225,7 +233,7 @@ def test_coasted_tracks_can_be_hidden_but_live_on():
 
 
 def test_turn_detection_keeps_the_track_heading():
-    tracker = Tracker(TrackerConfig.for_category("Car", orientation="turn_detection"))
+    tracker = Tracker(ab3dmot("Car", orientation="turn_detection"))
     for k in range(5):
         tracker.update(dets(box(10 + k, 0, yaw=0.3)))
     out = tracker.update(dets(box(15, 0, yaw=0.3 + np.pi - 0.02)))  # detector flipped the heading
@@ -235,7 +243,7 @@ def test_turn_detection_keeps_the_track_heading():
 def test_noise_diagonals_set_the_filter():
     """Measurement variance 1e6 on position: a second detection 1 m away moves the track by the gain
     P/(P + R) = 10 011/(10 011 + 10^6) of it (P: 10 + 10 000 velocity + 1 process after one predict)."""
-    cfg = TrackerConfig.for_category(
+    cfg = ab3dmot(
         "Car",
         min_hits=1,
         measurement_noise_diag=(1e6, 1e6, 1e6, 1, 1, 1, 1),

@@ -123,17 +123,21 @@ class TrackerConfig:
         return [name for name, value in off.items() if getattr(self, name) != value]
 
     @classmethod
-    def for_category(cls, category: str, mode: Mode = "default", **overrides) -> TrackerConfig:
-        """AB3DMOT's settings tuned for PointRCNN detections on KITTI (the coast penalty tuned on
-        the KITTI train split; the reference mode has none)."""
+    def for_category(
+        cls, category: str, mode: Mode = "default", compensated: bool = False, **overrides
+    ) -> TrackerConfig:
+        """The settings for PointRCNN detections: AB3DMOT's in the reference mode; in the default
+        mode AB3DMOT's with the improvements `mot3d tune` selected for the class, with or without ego
+        poses (`compensated`: the tracker gets them, so it sees the objects' own motion)."""
         try:
             base = POINTRCNN_SETTINGS[category]
         except KeyError:
             raise ValueError(
                 f"no tracker settings for category '{category}' (known: {', '.join(POINTRCNN_SETTINGS)})"
             ) from None
-        reference = dict(_AB3DMOT_BEHAVIOUR, kitti_heading=True) if mode == "reference" else {}
-        return replace(base, **{**reference, "mode": mode, **overrides})
+        if mode == "reference":
+            return replace(base, **{"kitti_heading": True, "mode": mode, **overrides})
+        return replace(base, **{**DEFAULT_MODE_SETTINGS[category, bool(compensated)], "mode": mode, **overrides})
 
 
 _AB3DMOT_BEHAVIOUR = dict(
@@ -150,12 +154,25 @@ _AB3DMOT_BEHAVIOUR = dict(
 )
 
 
+# AB3DMOT's settings for PointRCNN on KITTI (the reference mode's; the default mode's starting point)
 POINTRCNN_SETTINGS = {
-    "Car": TrackerConfig("Car", "giou_3d", "hungar", -0.2, min_hits=3, max_age=2, coast_score_penalty=1.0),
-    "Pedestrian": TrackerConfig(
-        "Pedestrian", "giou_3d", "greedy", -0.4, min_hits=1, max_age=4, coast_score_penalty=2.0
-    ),
-    "Cyclist": TrackerConfig("Cyclist", "dist_3d", "hungar", -2.0, min_hits=3, max_age=4, coast_score_penalty=2.0),
+    "Car": TrackerConfig("Car", "giou_3d", "hungar", -0.2, min_hits=3, max_age=2),
+    "Pedestrian": TrackerConfig("Pedestrian", "giou_3d", "greedy", -0.4, min_hits=1, max_age=4),
+    "Cyclist": TrackerConfig("Cyclist", "dist_3d", "hungar", -2.0, min_hits=3, max_age=4),
+}
+
+# The default mode's changes to them per (class, with ego poses): what `mot3d tune --data
+# ../shared/kitti` (cross-validation by sequence, mot3d/tuning.py) selects on the whole KITTI train
+# split, without ego poses (`--ego none`) and with them (`--ego orbslam3`). Every other improvement
+# (two-stage association, birth score, hiding coasted tracks, orientation handling, Kalman noise
+# from the labels) did not win there and stays off. The README has the cross-validated figures.
+DEFAULT_MODE_SETTINGS = {
+    ("Car", False): dict(min_hits=1, score_mode="confidence", confidence_decay=0.5),
+    ("Car", True): dict(min_hits=1, score_mode="confidence", confidence_decay=8.0),
+    ("Pedestrian", False): dict(metric="giou_bev", threshold=-0.2, max_age=6, coast_score_penalty=2.0),
+    ("Pedestrian", True): dict(threshold=-0.6, coast_score_penalty=2.0),
+    ("Cyclist", False): dict(score_mode="confidence", confidence_decay=8.0),
+    ("Cyclist", True): dict(score_mode="confidence", confidence_decay=8.0),
 }
 
 

@@ -69,7 +69,9 @@ class TrackerNode:
         self.config = config
         self.node = node
         self.categories = parse_categories(config.categories)
-        self.configs = [TrackerConfig.for_category(c, mode=config.mode) for c in self.categories]
+        self.configs = [
+            TrackerConfig.for_category(c, mode=config.mode, compensated=config.ego != "none") for c in self.categories
+        ]
         self.streams: dict[str, StreamState] = {}
         self.expected_streams: set[str] | None = None
         self.first_id = 1 + node.restarts * IDS_PER_RESTART

@@ -30,10 +30,13 @@ def load_sequence(
     return SequenceInput(seq, n_frames, frames, read_ego_poses(layout, seq, ego, n_frames))
 
 
-def sequence_configs(categories: list[str], mode: str, configs: dict | None = None) -> list[TrackerConfig]:
-    """Each category's config: from `configs` (category -> TrackerConfig) or the shipped one."""
+def sequence_configs(
+    categories: list[str], mode: str, compensated: bool, configs: dict | None = None
+) -> list[TrackerConfig]:
+    """Each category's config: from `configs` (category -> TrackerConfig) or the shipped one
+    (`compensated`: the tracker gets ego poses)."""
     configs = configs or {}
-    return [configs.get(c) or TrackerConfig.for_category(c, mode=mode) for c in categories]
+    return [configs.get(c) or TrackerConfig.for_category(c, mode=mode, compensated=compensated) for c in categories]
 
 
 def track_sequence(
@@ -43,7 +46,7 @@ def track_sequence(
     `configs` (category -> TrackerConfig) overrides the shipped settings of `mode`."""
     body, back = (inp.ego.body_from_ego, inp.ego.ego_from_body) if inp.ego is not None else (None, None)
     tracker = StreamTracker(
-        sequence_configs(categories, mode, configs),
+        sequence_configs(categories, mode, inp.ego is not None, configs),
         extra_dim=EXTRA_DIM,
         reference_body_from_ego=body,
         first_id=first_id,
