@@ -375,17 +375,8 @@ class Tracker:
         if self.config.mode == "reference":
             self._compensate_ego_reference(pose)
             return
-        x = self.tracks["x"]
         delta = np.linalg.solve(pose, self._last_pose)  # ego_{k-1} -> ego_k
-        R, tr = delta[:3, :3], delta[:3, 3]
-        x[:, :3] = x[:, :3] @ R.T + tr
-        x[:, 7:] = x[:, 7:] @ R.T
-        heading = np.stack([np.cos(x[:, 3]), np.sin(x[:, 3]), np.zeros(len(x))], axis=1) @ R.T
-        x[:, 3] = np.arctan2(heading[:, 1], heading[:, 0])
-        J = np.eye(STATE_DIM)
-        J[:3, :3] = R
-        J[7:, 7:] = R
-        self.P = J @ self.P @ J.T
+        kalman.move_states(self.tracks["x"], self.P, delta)
 
     def _compensate_ego_reference(self, pose: np.ndarray) -> None:
         """AB3DMOT's compensation, in its own arithmetic (KITTI camera axes): IMU poses

@@ -100,6 +100,39 @@ def update(x, P, rows, z, R, turn_detection=False):
 
 
 @njit(cache=True)
+def move_states(x, P, delta):
+    """Express every track in a new frame, in place: `delta` (4x4 rigid, new <- old) applied to
+    position, velocity and heading, and P <- J P J^T with J rotating the position and velocity."""
+    R = delta[:3, :3]
+    for t in range(x.shape[0]):
+        p0, p1, p2 = x[t, 0], x[t, 1], x[t, 2]
+        v0, v1, v2 = x[t, 7], x[t, 8], x[t, 9]
+        for i in range(3):
+            x[t, i] = R[i, 0] * p0 + R[i, 1] * p1 + R[i, 2] * p2 + delta[i, 3]
+            x[t, 7 + i] = R[i, 0] * v0 + R[i, 1] * v1 + R[i, 2] * v2
+        c, s = math.cos(x[t, 3]), math.sin(x[t, 3])
+        x[t, 3] = math.atan2(R[1, 0] * c + R[1, 1] * s, R[0, 0] * c + R[0, 1] * s)
+        p = P[t]
+        tmp = np.empty((STATE_DIM, STATE_DIM))
+        for blk in (0, 7):  # rows: J P
+            for j in range(STATE_DIM):
+                a0, a1, a2 = p[blk, j], p[blk + 1, j], p[blk + 2, j]
+                for i in range(3):
+                    tmp[blk + i, j] = R[i, 0] * a0 + R[i, 1] * a1 + R[i, 2] * a2
+        for i in range(3, 7):
+            for j in range(STATE_DIM):
+                tmp[i, j] = p[i, j]
+        for blk in (0, 7):  # columns: (J P) J^T
+            for i in range(STATE_DIM):
+                a0, a1, a2 = tmp[i, blk], tmp[i, blk + 1], tmp[i, blk + 2]
+                for j in range(3):
+                    tmp[i, blk + j] = R[j, 0] * a0 + R[j, 1] * a1 + R[j, 2] * a2
+        for i in range(STATE_DIM):
+            for j in range(STATE_DIM):
+                p[i, j] = tmp[i, j]
+
+
+@njit(cache=True)
 def boxes_from_states(x):
     """State rows `x y z_bottom yaw l w h ...` -> box rows `x y z l w h yaw` (z = centre)."""
     out = np.empty((x.shape[0], 7))
