@@ -242,7 +242,7 @@ class _Workers:
                     f"evaluated, {last_line - start:.0f} s"
                 )
             try:
-                kind, n = _STATE["queue"].get(timeout=0.2) if self.pool is not None else _STATE["queue"].get()
+                kind, n = _STATE["queue"].get(timeout=0.2) if self.pool is not None else _STATE["queue"].get_nowait()
             except queue_module.Empty:
                 if all(p.ready() for p in pending):
                     break
@@ -254,8 +254,6 @@ class _Workers:
                 progress.update(task, candidates=candidates)
             else:
                 progress.advance(task, n)
-            if self.pool is None and _STATE["queue"].empty():
-                break
         for p in pending:
             p.get()  # re-raises a worker's exception
 
