@@ -20,6 +20,7 @@ from mot3d.commands import (
     run,
     synth,
     track,
+    tune,
     viz,
 )
 from mot3d.commands import eval as eval_command
@@ -29,6 +30,7 @@ COMMANDS = (
     synth,
     track,
     eval_command,
+    tune,
     viz,
     bench,
     demo,

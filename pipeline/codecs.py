@@ -283,6 +283,7 @@ class Detections(Message):
     classes: list = wire(Names())
     bbox2d: np.ndarray | None = wire(Array("float64", ("N", 4), optional=True))
     alpha: np.ndarray | None = wire(Array("float64", ("N",), optional=True))
+    kitti_ry: np.ndarray | None = wire(Array("float64", ("N",), optional=True))
 
 
 @message
@@ -301,6 +302,7 @@ class Tracks(Message):
     time_since_update: np.ndarray = wire(Array("int64", ("N",)))
     bbox2d: np.ndarray | None = wire(Array("float64", ("N", 4), optional=True))
     alpha: np.ndarray | None = wire(Array("float64", ("N",), optional=True))
+    kitti_ry: np.ndarray | None = wire(Array("float64", ("N",), optional=True))
 
 
 @message
@@ -337,6 +339,7 @@ class EgoPose(Message):
     valid: bool = wire(Value((bool,)), default=True)
     quality: float = wire(Value((int, float)), default=1.0)
     body_from_ego: np.ndarray | None = wire(Array("float64", (4, 4), optional=True))
+    ego_from_body: np.ndarray | None = wire(Array("float64", (4, 4), optional=True))
 
 
 @message

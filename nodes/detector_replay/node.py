@@ -228,6 +228,7 @@ class Replay(bus.NodeLogic):
                 node.header(codecs.EgoPose, seq, f, stamp),
                 matrix=frames.poses.matrices[f],
                 body_from_ego=frames.poses.body_from_ego,
+                ego_from_body=frames.poses.ego_from_body,
             )
             node.publish(bus.pose_key(seq, cfg.poses), pose)
         if scan is not None:
@@ -246,6 +247,7 @@ class Replay(bus.NodeLogic):
                     dets.classes,
                     bbox2d=dets.bbox2d,
                     alpha=dets.alpha,
+                    kitti_ry=dets.kitti_ry,
                 ),
             )
         node.publish(

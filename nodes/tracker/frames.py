@@ -20,8 +20,10 @@ EXTRA_DIM = 5  # alpha, x1, y1, x2, y2
 
 def split_by_class(dets, categories: list[str]) -> dict[str, FrameDetections]:
     """Per category, the rows of `dets` of that class (in their order). Missing alpha / bbox2d
-    are carried as zeros. The rows are gathered once, grouped by category (a stable sort), and
-    each category gets contiguous slices of them: a few numpy calls per frame, not per category."""
+    are carried as zeros; `kitti_ry` (the KITTI headings as written, which the reference mode
+    filters) when the frame has it. The rows are gathered once, grouped by category (a stable
+    sort), and each category gets contiguous slices of them: a few numpy calls per frame, not per
+    category."""
     classes = dets.classes
     n = len(classes)
     index = {c: k for k, c in enumerate(categories)}
@@ -34,9 +36,12 @@ def split_by_class(dets, categories: list[str]) -> dict[str, FrameDetections]:
     if dets.bbox2d is not None:
         extras[:, 1:] = dets.bbox2d
     boxes, scores, extras = dets.boxes[order], dets.scores[order], extras[order]
+    kitti_ry = getattr(dets, "kitti_ry", None)
+    kitti_ry = None if kitti_ry is None else np.asarray(kitti_ry)[order]
     out, start = {}, 0
     for category, end in zip(categories, ends):
-        out[category] = FrameDetections(boxes[start:end], scores[start:end], extras[start:end])
+        ry = None if kitti_ry is None else kitti_ry[start:end]
+        out[category] = FrameDetections(boxes[start:end], scores[start:end], extras[start:end], ry)
         start = end
     return out
 
@@ -45,6 +50,7 @@ def tracks_message(header: codecs.Header, outputs: dict[str, TrackSet], categori
     """One frame's tracks of every category as a mot3d.tracks message."""
     sets = [outputs[c] for c in categories]
     extras = np.concatenate([s.extras for s in sets])
+    with_ry = all(s.kitti_ry is not None for s in sets)
     return codecs.Tracks(
         header=header,
         ids=np.concatenate([s.ids for s in sets]),
@@ -56,4 +62,5 @@ def tracks_message(header: codecs.Header, outputs: dict[str, TrackSet], categori
         time_since_update=np.concatenate([s.time_since_update for s in sets]),
         alpha=extras[:, 0],
         bbox2d=extras[:, 1:5],
+        kitti_ry=np.concatenate([s.kitti_ry for s in sets]) if with_ry else None,
     )

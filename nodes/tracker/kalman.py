@@ -38,6 +38,19 @@ def correct_orientation(theta_pre: float, theta_obs: float) -> tuple:
 
 
 @njit(cache=True)
+def flip_detection(theta_pre: float, theta_obs: float) -> tuple:
+    """Turn the detection's yaw by pi and/or 2 pi to within 90 deg of the track's yaw; the track
+    keeps its heading (a detector's half-turn flip is treated as an error of the detection)."""
+    pre, obs = wrap(theta_pre), wrap(theta_obs)
+    diff = abs(obs - pre)
+    if math.pi / 2.0 < diff < math.pi * 3.0 / 2.0:
+        obs = wrap(obs + math.pi)
+    if abs(obs - pre) >= math.pi * 3.0 / 2.0:
+        obs = obs + 2.0 * math.pi if pre > 0 else obs - 2.0 * math.pi
+    return pre, obs
+
+
+@njit(cache=True)
 def predict(x, P, Q):
     """x <- F x, P <- F P F^T + Q for the constant-velocity F, in place, yaw wrapped."""
     n = x.shape[0]
@@ -59,55 +72,64 @@ def predict(x, P, Q):
 
 
 @njit(cache=True)
-def update(x, P, rows, z, R):
+def update(x, P, rows, z, R, turn_detection=False):
     """Kalman update of tracks `rows` with measurements `z` (one row each), in place, with
-    AB3DMOT's orientation correction before and the yaw wrapped after. H = [I 0] (the measurement
-    is the state's first MEAS_DIM entries), so H P = P[:MEAS_DIM] and the products are written out
-    over the blocks that are not zero: no temporary matrices, only the inverse of S is a call."""
-    K = np.empty((STATE_DIM, MEAS_DIM))
-    A = np.empty((STATE_DIM, STATE_DIM))
-    KR = np.empty((STATE_DIM, MEAS_DIM))
-    y = np.empty(MEAS_DIM)
+    AB3DMOT's orientation correction before (or, `turn_detection`, `flip_detection`) and the yaw
+    wrapped after."""
+    eye = np.eye(STATE_DIM)
     for m in range(rows.shape[0]):
         t = rows[m]
-        pre, obs = correct_orientation(x[t, 3], z[m, 3])
+        if turn_detection:
+            pre, obs = flip_detection(x[t, 3], z[m, 3])
+        else:
+            pre, obs = correct_orientation(x[t, 3], z[m, 3])
         x[t, 3] = pre
-        p = P[t]
+        p = np.ascontiguousarray(P[t])
         S = p[:MEAS_DIM, :MEAS_DIM] + R
-        SI = np.linalg.inv(S)
-        for i in range(STATE_DIM):  # K = P H^T S^-1
-            for j in range(MEAS_DIM):
-                acc = 0.0
-                for k in range(MEAS_DIM):
-                    acc += p[i, k] * SI[k, j]
-                K[i, j] = acc
+        PHt = np.ascontiguousarray(p[:, :MEAS_DIM])
+        K = PHt @ np.linalg.inv(S)
+        y = np.empty(MEAS_DIM)
         for k in range(MEAS_DIM):
             y[k] = z[m, k] - x[t, k]
         y[3] = obs - x[t, 3]
-        for i in range(STATE_DIM):  # x += K y
-            acc = 0.0
-            for k in range(MEAS_DIM):
-                acc += K[i, k] * y[k]
-            x[t, i] += acc
-        for i in range(STATE_DIM):  # A = (I - K H) P
-            for j in range(STATE_DIM):
-                acc = p[i, j]
-                for k in range(MEAS_DIM):
-                    acc -= K[i, k] * p[k, j]
-                A[i, j] = acc
-        for i in range(STATE_DIM):  # K R
-            for j in range(MEAS_DIM):
-                acc = 0.0
-                for k in range(MEAS_DIM):
-                    acc += K[i, k] * R[k, j]
-                KR[i, j] = acc
-        for i in range(STATE_DIM):  # P = A (I - K H)^T + K R K^T
-            for j in range(STATE_DIM):
-                acc = A[i, j]
-                for k in range(MEAS_DIM):
-                    acc += (KR[i, k] - A[i, k]) * K[j, k]
-                p[i, j] = acc
+        x[t] += K @ y
+        I_KH = eye.copy()
+        I_KH[:, :MEAS_DIM] -= K
+        P[t] = I_KH @ p @ I_KH.T + K @ R @ K.T
         x[t, 3] = wrap(x[t, 3])
+
+
+@njit(cache=True)
+def move_states(x, P, delta):
+    """Express every track in a new frame, in place: `delta` (4x4 rigid, new <- old) applied to
+    position, velocity and heading, and P <- J P J^T with J rotating the position and velocity."""
+    R = delta[:3, :3]
+    for t in range(x.shape[0]):
+        p0, p1, p2 = x[t, 0], x[t, 1], x[t, 2]
+        v0, v1, v2 = x[t, 7], x[t, 8], x[t, 9]
+        for i in range(3):
+            x[t, i] = R[i, 0] * p0 + R[i, 1] * p1 + R[i, 2] * p2 + delta[i, 3]
+            x[t, 7 + i] = R[i, 0] * v0 + R[i, 1] * v1 + R[i, 2] * v2
+        c, s = math.cos(x[t, 3]), math.sin(x[t, 3])
+        x[t, 3] = math.atan2(R[1, 0] * c + R[1, 1] * s, R[0, 0] * c + R[0, 1] * s)
+        p = P[t]
+        tmp = np.empty((STATE_DIM, STATE_DIM))
+        for blk in (0, 7):  # rows: J P
+            for j in range(STATE_DIM):
+                a0, a1, a2 = p[blk, j], p[blk + 1, j], p[blk + 2, j]
+                for i in range(3):
+                    tmp[blk + i, j] = R[i, 0] * a0 + R[i, 1] * a1 + R[i, 2] * a2
+        for i in range(3, 7):
+            for j in range(STATE_DIM):
+                tmp[i, j] = p[i, j]
+        for blk in (0, 7):  # columns: (J P) J^T
+            for i in range(STATE_DIM):
+                a0, a1, a2 = tmp[i, blk], tmp[i, blk + 1], tmp[i, blk + 2]
+                for j in range(3):
+                    tmp[i, blk + j] = R[j, 0] * a0 + R[j, 1] * a1 + R[j, 2] * a2
+        for i in range(STATE_DIM):
+            for j in range(STATE_DIM):
+                p[i, j] = tmp[i, j]
 
 
 @njit(cache=True)

@@ -104,7 +104,9 @@ class TrackerNode(bus.NodeLogic):
         self.config = config
         self.node = node
         self.categories = parse_categories(config.categories)
-        self.configs = [TrackerConfig.for_category(c, mode=config.mode) for c in self.categories]
+        self.configs = [
+            TrackerConfig.for_category(c, mode=config.mode, compensated=config.ego != "none") for c in self.categories
+        ]
         self.streams: dict[str, TrackedStream] = {}
         self.expected_streams: set[str] | None = None
         self.first_id = 1 + node.restarts * IDS_PER_RESTART
@@ -324,8 +326,13 @@ class TrackerNode(bus.NodeLogic):
             if dets.header.frame > 0 and self.node.restarts:
                 self.node.count("frames_missed", dets.header.frame)
                 log.warning("stream %s: frames 0-%d lost; ids from %d", state.name, dets.header.frame - 1, first_id)
+            back = pose.ego_from_body if pose is not None else None
             state.tracker = StreamTracker(
-                self.configs, extra_dim=EXTRA_DIM, reference_body_from_ego=body, first_id=first_id
+                self.configs,
+                extra_dim=EXTRA_DIM,
+                reference_body_from_ego=body,
+                first_id=first_id,
+                reference_ego_from_body=back,
             )
         per_category = split_by_class(dets, self.categories)
         ignored = len(dets.classes) - sum(len(d) for d in per_category.values())
