@@ -513,6 +513,8 @@ def image_from_ego(calib: Calib) -> np.ndarray:
     """The 3x4 projection of ego-frame points to the left colour image's homogeneous pixels:
     `P2 @ ego_to_camera` (boxes are in the rectified camera's axes, so R0_rect is not involved)."""
     return calib.P2 @ _cam_to_ego_h().T
+
+
 def _rigid_inverse_by_transpose(m: np.ndarray) -> np.ndarray:
     """[R | t]^-1 taken as [R^T | -R^T t], as AB3DMOT's calibration code does (exact only for an
     orthonormal R; KITTI's calibration rotations are orthonormal to about 1e-7)."""
