@@ -267,10 +267,7 @@ class Tracker:
         self.extra_dim = extra_dim
         body = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
         back = np.linalg.inv(body) if reference_ego_from_body is None else np.asarray(reference_ego_from_body, float)
-        # in KITTI camera axes, as AB3DMOT computes: camera -> IMU, IMU -> camera, its inverse
-        self._ref_cam_to_body = body @ _EGO_FROM_CAM
-        self._ref_body_to_cam = _EGO_FROM_CAM.T @ back
-        self._ref_cam_from_body_inv = np.linalg.inv(self._ref_body_to_cam)
+        self._set_reference_frames(body, back)
         self.frame_count = 0
         self.tracks = np.zeros(0, _track_dtype(extra_dim))
         self.P = np.zeros((0, STATE_DIM, STATE_DIM))
@@ -308,6 +305,7 @@ class Tracker:
             "P": self.P,
             "last_pose": self._last_pose,
             "body_from_ego": self.body_from_ego,
+            "ego_from_body": self.ego_from_body,
         }
 
     def restore(self, state: dict) -> None:
@@ -316,7 +314,17 @@ class Tracker:
         self.tracks = np.asarray(state["tracks"], dtype=self.tracks.dtype).copy()
         self.P = np.asarray(state["P"], dtype=float).reshape(len(self.tracks), STATE_DIM, STATE_DIM).copy()
         self._last_pose = None if state["last_pose"] is None else np.asarray(state["last_pose"], float).copy()
-        self.body_from_ego = np.asarray(state["body_from_ego"], float).copy()
+        body = np.asarray(state["body_from_ego"], float).copy()
+        back = np.linalg.inv(body) if state.get("ego_from_body") is None else np.asarray(state["ego_from_body"], float)
+        self._set_reference_frames(body, back.copy())
+
+    def _set_reference_frames(self, body: np.ndarray, back: np.ndarray) -> None:
+        """The reference mode's ego compensation frames, in KITTI camera axes as AB3DMOT computes
+        them: camera -> IMU, IMU -> camera, its inverse."""
+        self.body_from_ego, self.ego_from_body = body, back
+        self._ref_cam_to_body = body @ _EGO_FROM_CAM
+        self._ref_body_to_cam = _EGO_FROM_CAM.T @ back
+        self._ref_cam_from_body_inv = np.linalg.inv(self._ref_body_to_cam)
 
     # -- per frame -------------------------------------------------------------------------
     def update(self, detections: FrameDetections, ego_pose: np.ndarray | None = None) -> TrackSet:

@@ -58,6 +58,7 @@ def encode(state, configs: list[TrackerConfig], extra_dim: int) -> bytes:
                     "P": _array(t["P"]),
                     "last_pose": _array(t["last_pose"]),
                     "body_from_ego": _array(t["body_from_ego"]),
+                    "ego_from_body": _array(t["ego_from_body"]),
                 }
                 for category, t in ((c, tr.state()) for c, tr in state.tracker.trackers.items())
             },
@@ -113,6 +114,7 @@ def decode(payload: bytes, configs: list[TrackerConfig], extra_dim: int) -> dict
                         "P": _from_array(t["P"]),
                         "last_pose": _from_array(t["last_pose"]),
                         "body_from_ego": _from_array(t["body_from_ego"]),
+                        "ego_from_body": _from_array(t.get("ego_from_body")),
                     }
                 )
         return {
