@@ -18,7 +18,8 @@ SEQ, FRAMES = "0017", 145
 @pytest.fixture(scope="module")
 def tracked(kitti_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("viz")
-    assert mot3d(["track", "--data", str(kitti_root), "--seqs", SEQ, "--out", str(out)]) == 0
+    # the reference tracker: its 0017 pedestrians have an id switch to draw (the default tracker has none)
+    assert mot3d(["track", "--data", str(kitti_root), "--seqs", SEQ, "--mode", "reference", "--out", str(out)]) == 0
     return out / "data_0"
 
 
