@@ -10,7 +10,7 @@ import threading
 import time
 from pathlib import Path
 
-from mot3d.commands.run import VIEWER_PORT
+from mot3d.commands.run import add_viewer_argument
 from mot3d.monitor_view import MonitorSnapshot
 
 SYNTH_STAMP = ".mot3d-synth.json"
@@ -43,15 +43,7 @@ def add_parser(sub) -> None:
         choices=["default", "corridor"],
         help="default: the town drive; corridor: one long wall beside empty space, where LiDAR odometry degenerates",
     )
-    p.add_argument(
-        "--viewer",
-        nargs="?",
-        type=int,
-        const=VIEWER_PORT,
-        default=None,
-        metavar="PORT",
-        help=f"also serve a live Foxglove view on ws://127.0.0.1:PORT (default port {VIEWER_PORT}); the address is printed",
-    )
+    add_viewer_argument(p, "also serve a live Foxglove view on ws://127.0.0.1:PORT; the address is printed")
     p.set_defaults(func=run)
 
 

@@ -87,6 +87,15 @@ def add_parser(sub) -> None:
         metavar="FILE",
         help="the recorder also writes a Foxglove-native MCAP copy (the live viewer's channels) to FILE",
     )
+    add_viewer_argument(p, "add the viewer node: a live Foxglove WebSocket on ws://127.0.0.1:PORT")
+    p.add_argument(
+        "--quiet", action="store_true", help="do not echo the node logs (they are still written to OUT/logs/)"
+    )
+    p.set_defaults(func=run)
+
+
+def add_viewer_argument(p, help: str) -> None:
+    """`--viewer [PORT]`, as `mot3d run` and `mot3d demo` take it."""
     p.add_argument(
         "--viewer",
         nargs="?",
@@ -94,12 +103,8 @@ def add_parser(sub) -> None:
         const=VIEWER_PORT,
         default=None,
         metavar="PORT",
-        help=f"add the viewer node: a live Foxglove WebSocket on ws://127.0.0.1:PORT (default port {VIEWER_PORT})",
+        help=f"{help} (default port {VIEWER_PORT})",
     )
-    p.add_argument(
-        "--quiet", action="store_true", help="do not echo the node logs (they are still written to OUT/logs/)"
-    )
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:
