@@ -7,18 +7,20 @@ import functools
 import os
 import time
 
-_INPUTS: list = []  # sequences loaded before the worker processes fork
 
-
-def _track_one(index: int, categories: list[str], mode: str) -> tuple[str, str, int, int, float]:
+def _track_one(sequence: tuple[str, int], data: str, detector: str, categories: list[str], ego: str, mode: str):
+    """Load, track and format one sequence (in a worker process: the workers import the tracker
+    and read their sequences in parallel, so the parent never pays for either)."""
     import numpy as np
 
-    from nodes.tracker.offline import results_text, track_sequence
+    from nodes.tracker.offline import load_sequence, results_text, track_sequence
+    from pipeline.formats.dataset import KittiLayout
 
-    inp = _INPUTS[index]
+    seq, n_frames = sequence
+    inp = load_sequence(KittiLayout(data), seq, detector, categories, ego, n_frames)
     outputs, seconds = track_sequence(inp, categories, mode)
     ids = np.concatenate([t.ids for t in outputs]) if outputs else np.zeros(0, np.int64)
-    return inp.seq, results_text(outputs), len(ids), len(np.unique(ids)), seconds
+    return seq, n_frames, results_text(outputs), len(ids), len(np.unique(ids)), seconds
 
 
 def add_parser(sub) -> None:
@@ -67,7 +69,6 @@ def run(args) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from nodes.tracker.offline import load_sequence
     from pipeline.formats import kitti
     from pipeline.formats.dataset import KittiLayout, parse_categories
     from pipeline.formats.text import check_output_file, check_output_folder
@@ -83,24 +84,21 @@ def run(args) -> int:
     for seq in seqs:
         check_output_file(out_dir / f"{seq}.txt", "--out")
     counts = layout.frame_counts()
-    inputs = [
-        load_sequence(layout, s, args.detector, categories, args.ego, counts.get(s) or layout.count_frames(s))
-        for s in seqs
-    ]
-
-    _INPUTS[:] = inputs
-    work = functools.partial(_track_one, categories=categories, mode=args.mode)
+    frames_of = {s: counts.get(s) or layout.count_frames(s) for s in seqs}
+    work = functools.partial(
+        _track_one, data=args.data, detector=args.detector, categories=categories, ego=args.ego, mode=args.mode
+    )
     texts, tracks, rows, loop_seconds = {}, 0, 0, 0.0
     columns = (TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TextColumn("frames"), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=True) as progress, _pool(args.jobs, len(inputs)) as pool:
-        task = progress.add_task("track", total=sum(i.n_frames for i in inputs))
-        largest_first = sorted(range(len(inputs)), key=lambda i: -inputs[i].n_frames)
+    with Progress(*columns, console=console, transient=True) as progress, _pool(args.jobs, len(seqs)) as pool:
+        task = progress.add_task("track", total=sum(frames_of.values()))
+        largest_first = sorted(frames_of.items(), key=lambda item: -item[1])
         results = pool.imap_unordered(work, largest_first) if pool else map(work, largest_first)
-        for seq, text, n_rows, n_tracks, seconds in results:
+        for seq, n_frames, text, n_rows, n_tracks, seconds in results:
             texts[seq] = text
             rows, tracks, loop_seconds = rows + n_rows, tracks + n_tracks, loop_seconds + seconds
-            progress.advance(task, next(i.n_frames for i in inputs if i.seq == seq))
-    frames = sum(i.n_frames for i in inputs)
+            progress.advance(task, n_frames)
+    frames = sum(frames_of.values())
 
     for seq, text in sorted(texts.items()):
         kitti.write_text_atomic(out_dir / f"{seq}.txt", text)
@@ -118,7 +116,7 @@ def run(args) -> int:
 
 @contextlib.contextmanager
 def _pool(jobs: int, n_tasks: int):
-    """A fork-based process pool (workers inherit the loaded inputs), or None for one job."""
+    """A fork-based process pool, or None for one job."""
     if jobs <= 1 or n_tasks <= 1:
         yield None
         return

@@ -35,7 +35,7 @@ from typing import Literal
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from nodes.tracker import kalman
+from nodes.tracker import kalman, steps
 from nodes.tracker.kalman import MEAS_DIM, STATE_DIM
 from pipeline import geometry
 
@@ -233,15 +233,6 @@ def _track_dtype(extra_dim: int) -> np.dtype:
     )
 
 
-def _softplus(x: np.ndarray) -> np.ndarray:
-    return np.logaddexp(0.0, x)
-
-
-def _softplus_inverse(y: np.ndarray) -> np.ndarray:
-    """x with softplus(x) = y > 0 (y + log(1 - exp(-y)), exact for large y)."""
-    return y + np.log(-np.expm1(-y))
-
-
 def _diagonal(values, default: np.ndarray) -> np.ndarray:
     return default if values is None else np.diag(np.asarray(values, float))
 
@@ -346,9 +337,6 @@ class Tracker:
                 self._birth(det_meas[births], dets.scores[births], dets.extras[births])
         if not len(self.tracks):
             return self._no_tracks
-        if self.config.score_mode == "confidence":
-            t = self.tracks
-            t["confidence"][t["time_since_update"] > 0] -= self.config.confidence_decay
         return self._output_and_prune()
 
     def _checked(self, d: FrameDetections) -> FrameDetections:
@@ -395,9 +383,7 @@ class Tracker:
 
     def _predict(self) -> None:
         t = self.tracks
-        kalman.predict(t["x"], self.P, self._Q)
-        t["time_since_update"] += 1
-        t["age"] += 1
+        steps.predict(t["x"], self.P, self._Q, t["time_since_update"], t["age"])
 
     def _compensate_ego(self, pose: np.ndarray) -> None:
         if self.config.mode == "reference":
@@ -491,39 +477,26 @@ class Tracker:
         thr = self.config.threshold
         reference = self.config.mode == "reference"
         if self.config.algorithm == "hungar":
-            cost = -aff if reference else np.where(aff >= thr, -aff.astype(float), _FORBIDDEN)
+            cost = -aff if reference else np.where(aff >= thr, -aff, _FORBIDDEN)
             rows, cols = linear_sum_assignment(cost)
-            pairs = np.stack([rows, cols], axis=1)
         elif self.config.algorithm == "greedy":
-            pairs = _greedy(aff if reference else np.where(aff >= thr, aff, -np.inf))
+            gated = aff if reference else np.where(aff >= thr, aff, -np.inf)
+            flat = gated.reshape(-1)
+            rows, cols = steps.greedy_pairs(flat, np.argsort(-flat), n, aff.shape[1])
         else:
             raise ValueError(f"unknown association algorithm '{self.config.algorithm}'")
-        assigned = np.zeros(n, bool)
-        assigned[pairs[:, 0]] = True
-        keep = aff[pairs[:, 0], pairs[:, 1]] >= thr
-        unmatched = np.concatenate([np.flatnonzero(~assigned), pairs[~keep, 0]])
-        return pairs[keep], unmatched
+        return steps.split_assignment(
+            aff, rows.astype(np.int64, copy=False), cols.astype(np.int64, copy=False), aff.dtype.type(thr)
+        )
 
     # -- filter update, birth, output ------------------------------------------------------
     def _correct(self, matches: np.ndarray, det_meas: np.ndarray, dets: FrameDetections) -> None:
         t, cfg = self.tracks, self.config
-        d_idx, t_idx = matches[:, 0], matches[:, 1]
-        kalman.update(
-            t["x"],
-            self.P,
-            np.ascontiguousarray(t_idx),
-            np.ascontiguousarray(det_meas[d_idx]),
-            self._R,
-            self._turn_detection,
-        )
-        t["time_since_update"][t_idx] = 0
-        t["hits"][t_idx] += 1
-        t["confirmed"][t_idx] |= t["hits"][t_idx] >= cfg.min_hits
-        t["score"][t_idx] = dets.scores[d_idx]
-        if cfg.score_mode == "confidence":
-            evidence = _softplus(t["confidence"][t_idx]) + _softplus(dets.scores[d_idx])
-            t["confidence"][t_idx] = _softplus_inverse(evidence)
-        t["extras"][t_idx] = dets.extras[d_idx]
+        steps.correct(
+            t["x"], self.P, t["time_since_update"], t["hits"], t["confirmed"], t["score"], t["confidence"],
+            t["extras"], matches, det_meas, dets.scores, dets.extras, self._R, self._turn_detection, cfg.min_hits,
+            cfg.score_mode == "confidence",
+        )  # fmt: skip
 
     def _birth(self, meas: np.ndarray, scores: np.ndarray, extras: np.ndarray) -> None:
         k, cfg = len(meas), self.config
@@ -543,11 +516,12 @@ class Tracker:
 
     def _output_and_prune(self) -> TrackSet:
         t, cfg = self.tracks, self.config
-        since_update = t["time_since_update"]
-        shown = (since_update < cfg.max_age) & (t["confirmed"] | (self.frame_count <= cfg.min_hits))
-        if not cfg.output_coasted:
-            shown &= since_update == 0
-        out = t[np.flatnonzero(shown)[::-1]]
+        decay = cfg.confidence_decay if cfg.score_mode == "confidence" else 0.0
+        early = self.frame_count <= cfg.min_hits
+        shown, alive = steps.decay_and_select(
+            t["time_since_update"], t["confirmed"], t["confidence"], decay, early, cfg.max_age, cfg.output_coasted
+        )
+        out = t[shown]
         x = out["x"]
         if cfg.score_mode == "confidence":
             scores = out["confidence"]
@@ -564,9 +538,9 @@ class Tracker:
             out["age"],
             x[:, 3].copy() if cfg.kitti_heading else None,
         )
-        alive = since_update < cfg.max_age
-        if not alive.all():
-            self.tracks, self.P = t[alive], self.P[alive]
+        if alive < len(t):
+            keep = t["time_since_update"] < cfg.max_age
+            self.tracks, self.P = t[keep], self.P[keep]
         return result
 
 
@@ -577,27 +551,6 @@ _EGO_FROM_CAM = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.
 
 def _homogeneous(points: np.ndarray) -> np.ndarray:
     return np.hstack((points, np.ones((points.shape[0], 1))))
-
-
-def _greedy(aff: np.ndarray) -> np.ndarray:
-    """AB3DMOT's greedy matching: pairs in order of decreasing affinity, each detection and
-    track used once. Pairs with affinity -inf (gated) are never taken."""
-    n, t = aff.shape
-    order = np.argsort(-aff.reshape(-1))
-    det_used = np.zeros(n, bool)
-    trk_used = np.zeros(t, bool)
-    pairs = []
-    flat = aff.reshape(-1)
-    for k in order:
-        if flat[k] == -np.inf:
-            break
-        d, j = divmod(int(k), t)
-        if not det_used[d] and not trk_used[j]:
-            det_used[d] = trk_used[j] = True
-            pairs.append((d, j))
-            if len(pairs) == min(n, t):
-                break
-    return np.array(pairs, np.int64).reshape(-1, 2)
 
 
 class IdCounter:

@@ -392,8 +392,9 @@ class TrackerNode(bus.NodeLogic):
 
 
 def warm_up(configs: list[TrackerConfig]) -> None:
-    """Run the core once on made-up frames, so its compiled geometry is loaded before the first
-    real frame (which would otherwise wait for it)."""
+    """Run the core once on made-up frames, so its compiled steps are loaded before the first real
+    frame (which would otherwise wait for them): with several tracks, then one (a one-row table
+    is a contiguous array to numba, another compiled variant), then none; with an ego pose."""
     boxes = np.array(
         [
             [10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0],
@@ -401,10 +402,13 @@ def warm_up(configs: list[TrackerConfig]) -> None:
             [30.0, 5.0, 0.0, 1.0, 0.6, 1.7, 1.0],
         ]
     )
-    tracker = StreamTracker(configs, extra_dim=EXTRA_DIM)
-    for shift in range(4):
-        dets = FrameDetections(boxes + [0.3 * shift, 0, 0, 0, 0, 0, 0], np.ones(3), np.zeros((3, EXTRA_DIM)))
-        tracker.update({c.category: dets for c in configs}, None)
+    for rows in (3, 1):
+        tracker = StreamTracker(configs, extra_dim=EXTRA_DIM)
+        for shift in range(4):
+            moved = boxes[:rows] + [0.3 * shift, 0, 0, 0, 0, 0, 0]
+            dets = FrameDetections(moved, np.ones(rows), np.zeros((rows, EXTRA_DIM)))
+            tracker.update({c.category: dets for c in configs}, np.eye(4))
+        tracker.update({}, np.eye(4))
 
 
 def run(config: TrackerNodeConfig) -> int:

@@ -1,0 +1,129 @@
+"""Compiled per-frame bookkeeping of the tracker core (nodes/tracker/core.py).
+
+Why: a frame of one category is a few dozen small array operations (split the assignment into
+pairs and leftovers, update the matched filters and their counters, choose what to output,
+forget the dead). As numpy calls each costs a microsecond or more of Python overhead, which at a
+few boxes per frame is most of the tracker's time; here each step is one compiled call over the
+track table's columns (views of its record array). The arithmetic is the one the core had in
+numpy, operation for operation, so the tracks are the same to the bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from nodes.tracker import kalman
+
+
+@njit(cache=True)
+def predict(x, P, Q, time_since_update, age):
+    """Every track one frame ahead (`kalman.predict`), one more frame since its update, one older."""
+    kalman.predict(x, P, Q)
+    for t in range(x.shape[0]):
+        time_since_update[t] += 1
+        age[t] += 1
+
+
+@njit(cache=True)
+def split_assignment(aff, rows, cols, threshold):
+    """An assignment's pairs (detection, track) whose affinity reaches `threshold` (same dtype as
+    `aff`, so the comparison is the one numpy makes), and the detections left over: first those
+    not assigned (ascending), then those whose pair fell below the threshold (in pair order)."""
+    n = aff.shape[0]
+    assigned = np.zeros(n, np.bool_)
+    keep = np.zeros(rows.shape[0], np.bool_)
+    n_keep = 0
+    for k in range(rows.shape[0]):
+        assigned[rows[k]] = True
+        if aff[rows[k], cols[k]] >= threshold:
+            keep[k] = True
+            n_keep += 1
+    pairs = np.empty((n_keep, 2), np.int64)
+    unmatched = np.empty(n - n_keep, np.int64)
+    m = u = 0
+    for i in range(n):
+        if not assigned[i]:
+            unmatched[u] = i
+            u += 1
+    for k in range(rows.shape[0]):
+        if keep[k]:
+            pairs[m, 0], pairs[m, 1] = rows[k], cols[k]
+            m += 1
+        else:
+            unmatched[u] = rows[k]
+            u += 1
+    return pairs, unmatched
+
+
+@njit(cache=True)
+def greedy_pairs(flat, order, n, t):
+    """AB3DMOT's greedy matching of an (n, t) affinity matrix (flattened, `order` its entries by
+    decreasing affinity): pairs in that order, each detection and track used once; gated entries
+    (-inf) are never taken."""
+    det_used = np.zeros(n, np.bool_)
+    trk_used = np.zeros(t, np.bool_)
+    rows = np.empty(min(n, t), np.int64)
+    cols = np.empty(min(n, t), np.int64)
+    m = 0
+    for k in order:
+        if m == min(n, t) or flat[k] == -np.inf:
+            break
+        d, j = k // t, k % t
+        if not det_used[d] and not trk_used[j]:
+            det_used[d] = trk_used[j] = True
+            rows[m], cols[m] = d, j
+            m += 1
+    return rows[:m], cols[:m]
+
+
+@njit(cache=True)
+def _softplus(v):
+    return np.logaddexp(0.0, v)
+
+
+@njit(cache=True)
+def correct(
+    x, P, time_since_update, hits, confirmed, score, confidence, extras,
+    pairs, det_meas, det_scores, det_extras, R, turn_detection, min_hits, fuse_confidence,
+):  # fmt: skip
+    """The matched tracks' filters updated with their detections (`kalman.update`), and their
+    counters, last score, confidence (log-odds, fused with the detection's score as independent
+    evidence when `fuse_confidence`) and extras taken from the detection."""
+    rows = np.ascontiguousarray(pairs[:, 1])
+    meas = np.empty((pairs.shape[0], det_meas.shape[1]))
+    for m in range(pairs.shape[0]):
+        meas[m] = det_meas[pairs[m, 0]]
+    kalman.update(x, P, rows, meas, R, turn_detection)
+    for m in range(pairs.shape[0]):
+        d, t = pairs[m, 0], pairs[m, 1]
+        time_since_update[t] = 0
+        hits[t] += 1
+        confirmed[t] |= hits[t] >= min_hits
+        score[t] = det_scores[d]
+        if fuse_confidence:
+            evidence = _softplus(confidence[t]) + _softplus(det_scores[d])
+            confidence[t] = evidence + math.log(-math.expm1(-evidence))
+        extras[t] = det_extras[d]
+
+
+@njit(cache=True)
+def decay_and_select(time_since_update, confirmed, confidence, decay, early, max_age, coasted):
+    """Lower the confidence of the tracks not updated this frame by `decay`; return the tracks to
+    output, newest first (alive, confirmed or `early` (the first frames), updated this frame unless
+    `coasted`), and the number alive (younger than `max_age` frames since their update)."""
+    n = time_since_update.shape[0]
+    shown = np.empty(n, np.int64)
+    k = alive = 0
+    for t in range(n - 1, -1, -1):
+        since = time_since_update[t]
+        if since > 0:
+            confidence[t] -= decay
+        if since < max_age:
+            alive += 1
+            if (confirmed[t] or early) and (coasted or since == 0):
+                shown[k] = t
+                k += 1
+    return shown[:k], alive
