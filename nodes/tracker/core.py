@@ -27,8 +27,6 @@ Online: `update()` sees one frame and returns that frame's tracks; nothing looks
 
 from __future__ import annotations
 
-import itertools
-from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -46,6 +44,7 @@ ScoreMode = Literal["detection", "confidence"]
 Orientation = Literal["turn_track", "turn_detection"]
 
 _FORBIDDEN = 1e6  # cost of a gated pair in the default mode's assignment
+_NO_PAIRS, _NO_ROWS, _NO_MEASUREMENTS = np.zeros((0, 2), np.int64), np.zeros(0, np.int64), np.zeros((0, MEAS_DIM))
 
 
 @dataclass(frozen=True)
@@ -216,21 +215,20 @@ class TrackSet:
         return len(self.ids)
 
 
-def _track_dtype(extra_dim: int) -> np.dtype:
-    """One record per live track; kept in creation order. Covariances are kept beside it."""
-    return np.dtype(
-        [
-            ("x", np.float64, STATE_DIM),
-            ("id", np.int64),
-            ("hits", np.int64),
-            ("time_since_update", np.int64),
-            ("age", np.int64),
-            ("confirmed", np.bool_),
-            ("score", np.float64),  # the last detection's score
-            ("confidence", np.float64),  # log-odds (score_mode "confidence")
-            ("extras", np.float64, (extra_dim,)),
-        ]
-    )
+# One record per live track, kept in creation order; covariances and the detections' extras are
+# kept beside it (a record of one fixed layout: the compiled steps see one type for every tracker).
+TRACK_DTYPE = np.dtype(
+    [
+        ("x", np.float64, STATE_DIM),
+        ("id", np.int64),
+        ("hits", np.int64),
+        ("time_since_update", np.int64),
+        ("age", np.int64),
+        ("confirmed", np.bool_),
+        ("score", np.float64),  # the last detection's score
+        ("confidence", np.float64),  # log-odds (score_mode "confidence")
+    ]
+)
 
 
 def _diagonal(values, default: np.ndarray) -> np.ndarray:
@@ -248,20 +246,21 @@ class Tracker:
     def __init__(
         self,
         config: TrackerConfig,
-        id_source: Iterator[int] | None = None,
+        ids: IdCounter | None = None,
         extra_dim: int = 0,
         reference_body_from_ego: np.ndarray | None = None,
         reference_ego_from_body: np.ndarray | None = None,
     ):
         self.config = config
-        self.id_source = id_source if id_source is not None else itertools.count(1)
+        self.ids = ids if ids is not None else IdCounter()
         self.extra_dim = extra_dim
         body = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
         back = np.linalg.inv(body) if reference_ego_from_body is None else np.asarray(reference_ego_from_body, float)
         self._set_reference_frames(body, back)
         self.frame_count = 0
-        self.tracks = np.zeros(0, _track_dtype(extra_dim))
+        self.tracks = np.zeros(0, TRACK_DTYPE)
         self.P = np.zeros((0, STATE_DIM, STATE_DIM))
+        self.extras = np.zeros((0, extra_dim))
         self._last_pose: np.ndarray | None = None
         self._F = np.eye(STATE_DIM)
         self._F[:3, 7:] = np.eye(3)
@@ -279,7 +278,7 @@ class Tracker:
             np.zeros((0, 7)),
             np.zeros((0, 3)),
             e["score"],
-            e["extras"],
+            np.zeros((0, extra_dim)),
             e["hits"],
             e["time_since_update"],
             e["age"],
@@ -294,6 +293,7 @@ class Tracker:
             "frame_count": self.frame_count,
             "tracks": self.tracks,
             "P": self.P,
+            "extras": self.extras,
             "last_pose": self._last_pose,
             "body_from_ego": self.body_from_ego,
             "ego_from_body": self.ego_from_body,
@@ -304,6 +304,7 @@ class Tracker:
         self.frame_count = int(state["frame_count"])
         self.tracks = np.asarray(state["tracks"], dtype=self.tracks.dtype).copy()
         self.P = np.asarray(state["P"], dtype=float).reshape(len(self.tracks), STATE_DIM, STATE_DIM).copy()
+        self.extras = np.asarray(state["extras"], dtype=float).reshape(len(self.tracks), self.extra_dim).copy()
         self._last_pose = None if state["last_pose"] is None else np.asarray(state["last_pose"], float).copy()
         body = np.asarray(state["body_from_ego"], float).copy()
         back = np.linalg.inv(body) if state.get("ego_from_body") is None else np.asarray(state["ego_from_body"], float)
@@ -331,13 +332,11 @@ class Tracker:
         if len(dets):
             det_meas = self._measurements(dets)
             matches, births = self._associate(dets)
-            if len(matches):
-                self._correct(matches, det_meas, dets)
-            if len(births):
-                self._birth(det_meas[births], dets.scores[births], dets.extras[births])
-        if not len(self.tracks):
+        else:
+            det_meas, matches, births = _NO_MEASUREMENTS, _NO_PAIRS, _NO_ROWS
+        if not len(self.tracks) and not len(births):
             return self._no_tracks
-        return self._output_and_prune()
+        return self._advance(matches, births, det_meas, dets)
 
     def _checked(self, d: FrameDetections) -> FrameDetections:
         boxes, scores, extras = d.boxes, d.scores, d.extras
@@ -490,58 +489,54 @@ class Tracker:
         )
 
     # -- filter update, birth, output ------------------------------------------------------
-    def _correct(self, matches: np.ndarray, det_meas: np.ndarray, dets: FrameDetections) -> None:
-        t, cfg = self.tracks, self.config
-        steps.correct(
-            t["x"], self.P, t["time_since_update"], t["hits"], t["confirmed"], t["score"], t["confidence"],
-            t["extras"], matches, det_meas, dets.scores, dets.extras, self._R, self._turn_detection, cfg.min_hits,
+    def _advance(
+        self, matches: np.ndarray, births: np.ndarray, det_meas: np.ndarray, dets: FrameDetections
+    ) -> TrackSet:
+        """Correct, give birth, decay, choose the output and prune (`steps.advance`, one call)."""
+        cfg = self.config
+        first_id = self.ids.next_id
+        self.ids.next_id += len(births)
+        rules = (
+            self._turn_detection,
+            cfg.min_hits,
             cfg.score_mode == "confidence",
-        )  # fmt: skip
-
-    def _birth(self, meas: np.ndarray, scores: np.ndarray, extras: np.ndarray) -> None:
-        k, cfg = len(meas), self.config
-        born = np.zeros(k, self.tracks.dtype)
-        born["x"][:, :MEAS_DIM] = meas
-        born["id"] = [next(self.id_source) for _ in range(k)]
-        born["hits"] = 1
-        born["confirmed"] = (cfg.min_hits <= 1) | (cfg.birth_score is not None and scores >= cfg.birth_score)
-        born["score"] = scores
-        born["confidence"] = scores
-        born["extras"] = extras
-        n = len(self.tracks)
-        tracks, P = np.empty(n + k, self.tracks.dtype), np.empty((n + k, STATE_DIM, STATE_DIM))
-        tracks[:n], tracks[n:] = self.tracks, born
-        P[:n], P[n:] = self.P, self._P0
-        self.tracks, self.P = tracks, P
-
-    def _output_and_prune(self) -> TrackSet:
-        t, cfg = self.tracks, self.config
-        decay = cfg.confidence_decay if cfg.score_mode == "confidence" else 0.0
-        early = self.frame_count <= cfg.min_hits
-        shown, alive = steps.decay_and_select(
-            t["time_since_update"], t["confirmed"], t["confidence"], decay, early, cfg.max_age, cfg.output_coasted
+            cfg.min_hits <= 1,
+            np.nan if cfg.birth_score is None else float(cfg.birth_score),
+            cfg.confidence_decay if cfg.score_mode == "confidence" else 0.0,
+            self.frame_count <= cfg.min_hits,
+            cfg.max_age,
+            cfg.output_coasted,
         )
-        out = t[shown]
+        out, out_extras, self.tracks, self.P, self.extras = steps.advance(
+            self.tracks,
+            self.P,
+            self.extras,
+            matches,
+            births,
+            det_meas,
+            dets.scores,
+            dets.extras,
+            self._R,
+            self._P0,
+            first_id,
+            rules,
+        )
         x = out["x"]
         if cfg.score_mode == "confidence":
             scores = out["confidence"]
         else:
             scores = out["score"] - cfg.coast_score_penalty * out["time_since_update"]
-        result = TrackSet(
+        return TrackSet(
             out["id"],
             self._state_boxes(x),
             x[:, 7:],
             scores,
-            out["extras"],
+            out_extras,
             out["hits"],
             out["time_since_update"],
             out["age"],
             x[:, 3].copy() if cfg.kitti_heading else None,
         )
-        if alive < len(t):
-            keep = t["time_since_update"] < cfg.max_age
-            self.tracks, self.P = t[keep], self.P[keep]
-        return result
 
 
 # ego (x forward, y left, z up) <- KITTI camera (x right, y down, z forward): the reference mode's
@@ -558,13 +553,6 @@ class IdCounter:
 
     def __init__(self, first_id: int = 1):
         self.next_id = first_id
-
-    def __iter__(self) -> IdCounter:
-        return self
-
-    def __next__(self) -> int:
-        self.next_id += 1
-        return self.next_id - 1
 
 
 class StreamTracker:

@@ -8,7 +8,7 @@ history): the same ids, the same filters, so the same tracks as without the rest
 
 Format (msgpack map, version FORMAT): the stream's bookkeeping (last frame tracked, frames
 tracked, active source, ended), the ego-pose chain, and per category the core's `Tracker.state()`
-(tracks as the raw bytes of its record array, covariances, last pose) with the shared next id.
+(tracks as the raw bytes of its record array, covariances, extras, last pose) with the shared next id.
 Arrays are little-endian float64 bytes with a shape; the track records are read back with the
 restoring tracker's own record type, so a snapshot is only restored by a tracker of the same
 categories, mode and extras (checked: else `SnapshotError`, and the stream starts afresh).
@@ -23,7 +23,7 @@ import numpy as np
 from nodes.tracker.core import StreamTracker, TrackerConfig
 from nodes.tracker.ego import EgoPoseChain
 
-FORMAT = 1
+FORMAT = 2  # 2: the tracks' extras beside their records
 
 
 class SnapshotError(ValueError):
@@ -56,6 +56,7 @@ def encode(state, configs: list[TrackerConfig], extra_dim: int) -> bytes:
                     "rows": len(t["tracks"]),
                     "tracks": t["tracks"].tobytes(),
                     "P": _array(t["P"]),
+                    "extras": _array(t["extras"]),
                     "last_pose": _array(t["last_pose"]),
                     "body_from_ego": _array(t["body_from_ego"]),
                     "ego_from_body": _array(t["ego_from_body"]),
@@ -112,6 +113,7 @@ def decode(payload: bytes, configs: list[TrackerConfig], extra_dim: int) -> dict
                         "frame_count": t["frame_count"],
                         "tracks": tracks,
                         "P": _from_array(t["P"]),
+                        "extras": _from_array(t["extras"]),
                         "last_pose": _from_array(t["last_pose"]),
                         "body_from_ego": _from_array(t["body_from_ego"]),
                         "ego_from_body": _from_array(t.get("ego_from_body")),

@@ -110,20 +110,96 @@ def correct(
 
 
 @njit(cache=True)
-def decay_and_select(time_since_update, confirmed, confidence, decay, early, max_age, coasted):
+def append_births(tracks, P, extras, meas, scores, det_extras, first_id, confirm_at_birth, birth_score, P0):
+    """The track table, covariances and extras with one new track per measurement row appended:
+    state the measurement (velocity 0), one hit, ids from `first_id` on, score and confidence the
+    detection's score, its extras; confirmed when `confirm_at_birth` or its score reaches
+    `birth_score` (NaN: never)."""
+    n, k = tracks.shape[0], meas.shape[0]
+    out = np.empty(n + k, tracks.dtype)
+    out_P = np.empty((n + k, P.shape[1], P.shape[2]))
+    out_extras = np.empty((n + k, extras.shape[1]))
+    out[:n] = tracks
+    out_P[:n] = P
+    out_extras[:n] = extras
+    for i in range(k):
+        r = out[n + i]
+        r["x"][:] = 0.0
+        r["x"][: meas.shape[1]] = meas[i]
+        r["id"] = first_id + i
+        r["hits"] = 1
+        r["time_since_update"] = 0
+        r["age"] = 0
+        r["confirmed"] = confirm_at_birth or scores[i] >= birth_score
+        r["score"] = scores[i]
+        r["confidence"] = scores[i]
+        out_extras[n + i] = det_extras[i]
+        out_P[n + i] = P0
+    return out, out_P, out_extras
+
+
+@njit(cache=True)
+def output_and_prune(tracks, P, extras, decay, early, max_age, coasted):
     """Lower the confidence of the tracks not updated this frame by `decay`; return the tracks to
-    output, newest first (alive, confirmed or `early` (the first frames), updated this frame unless
-    `coasted`), and the number alive (younger than `max_age` frames since their update)."""
-    n = time_since_update.shape[0]
+    output and their extras, newest first (alive, confirmed or `early` (the first frames), updated
+    this frame unless `coasted`), and the table, covariances and extras of those alive (younger
+    than `max_age` frames since their update)."""
+    n = tracks.shape[0]
     shown = np.empty(n, np.int64)
-    k = alive = 0
-    for t in range(n - 1, -1, -1):
-        since = time_since_update[t]
+    alive = np.empty(n, np.int64)
+    k = a = 0
+    for t in range(n):
+        since = tracks[t]["time_since_update"]
         if since > 0:
-            confidence[t] -= decay
+            tracks[t]["confidence"] -= decay
         if since < max_age:
-            alive += 1
-            if (confirmed[t] or early) and (coasted or since == 0):
-                shown[k] = t
-                k += 1
-    return shown[:k], alive
+            alive[a] = t
+            a += 1
+    for t in range(n - 1, -1, -1):
+        since = tracks[t]["time_since_update"]
+        if since < max_age and (tracks[t]["confirmed"] or early) and (coasted or since == 0):
+            shown[k] = t
+            k += 1
+    out = np.empty(k, tracks.dtype)
+    out_extras = np.empty((k, extras.shape[1]))
+    for i in range(k):
+        out[i] = tracks[shown[i]]
+        out_extras[i] = extras[shown[i]]
+    if a == n:
+        return out, out_extras, tracks, P, extras
+    kept = np.empty(a, tracks.dtype)
+    kept_P = np.empty((a, P.shape[1], P.shape[2]))
+    kept_extras = np.empty((a, extras.shape[1]))
+    for i in range(a):
+        kept[i] = tracks[alive[i]]
+        kept_P[i] = P[alive[i]]
+        kept_extras[i] = extras[alive[i]]
+    return out, out_extras, kept, kept_P, kept_extras
+
+
+@njit(cache=True)
+def advance(tracks, P, extras, pairs, births, det_meas, det_scores, det_extras, R, P0, first_id, rules):
+    """The rest of a frame after the association, in AB3DMOT's order: the matched tracks corrected
+    (`correct`), a track born for each of `births` (detection rows; ids from `first_id`), the
+    confidence decayed, the output chosen and the dead forgotten (`output_and_prune`). `rules`:
+    (turn_detection, min_hits, fuse_confidence, confirm_at_birth, birth_score, decay, early,
+    max_age, output_coasted). Returns (output tracks newest first, their extras, table, covariances,
+    extras)."""
+    turn_detection, min_hits, fuse_confidence, confirm_at_birth, birth_score, decay, early, max_age, coasted = rules
+    if pairs.shape[0]:
+        correct(
+            tracks["x"], P, tracks["time_since_update"], tracks["hits"], tracks["confirmed"], tracks["score"],
+            tracks["confidence"], extras, pairs, det_meas, det_scores, det_extras, R, turn_detection,
+            min_hits, fuse_confidence,
+        )  # fmt: skip
+    if births.shape[0]:
+        k = births.shape[0]
+        meas = np.empty((k, det_meas.shape[1]))
+        scores = np.empty(k)
+        born_extras = np.empty((k, det_extras.shape[1]))
+        for i in range(k):
+            meas[i], scores[i], born_extras[i] = det_meas[births[i]], det_scores[births[i]], det_extras[births[i]]
+        tracks, P, extras = append_births(
+            tracks, P, extras, meas, scores, born_extras, first_id, confirm_at_birth, birth_score, P0
+        )
+    return output_and_prune(tracks, P, extras, decay, early, max_age, coasted)
