@@ -10,6 +10,8 @@ configured order, as `mot3d track` writes them)."""
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 from nodes.tracker.core import FrameDetections, TrackSet
@@ -21,25 +23,28 @@ EXTRA_DIM = 5  # alpha, x1, y1, x2, y2
 def split_by_class(dets, categories: list[str]) -> dict[str, FrameDetections]:
     """Per category, the rows of `dets` of that class (in their order). Missing alpha / bbox2d
     are carried as zeros; `kitti_ry` (the KITTI headings as written, which the reference mode
-    filters) when the frame has it. The rows are gathered once, grouped by category (a stable
-    sort), and each category gets contiguous slices of them: a few numpy calls per frame, not per
-    category."""
+    filters) when the frame has it. Rows are grouped by category with a stable sort (none when
+    they come grouped already, as a data set's replay sends them), and each category gets
+    contiguous slices of them: a few numpy calls per frame, not per category."""
     classes = dets.classes
     n = len(classes)
-    index = {c: k for k, c in enumerate(categories)}
-    keys = [index.get(c, len(categories)) for c in classes]  # other classes sort last
-    order = np.argsort(keys, kind="stable")
-    ends = np.cumsum(np.bincount(keys, minlength=len(categories) + 1)).tolist() if n else [0] * len(categories)
-    extras = np.zeros((n, EXTRA_DIM))
-    if dets.alpha is not None:
-        extras[:, 0] = dets.alpha
-    if dets.bbox2d is not None:
-        extras[:, 1:] = dets.bbox2d
-    boxes, scores, extras = dets.boxes[order], dets.scores[order], extras[order]
+    other = len(categories)  # other classes sort last
+    keys = [categories.index(c) if c in categories else other for c in classes]
+    extras = np.empty((n, EXTRA_DIM))
+    extras[:, 0] = 0.0 if dets.alpha is None else dets.alpha
+    extras[:, 1:] = 0.0 if dets.bbox2d is None else dets.bbox2d
     kitti_ry = getattr(dets, "kitti_ry", None)
-    kitti_ry = None if kitti_ry is None else np.asarray(kitti_ry)[order]
+    kitti_ry = None if kitti_ry is None else np.array(kitti_ry, float)
+    if any(a > b for a, b in zip(keys, keys[1:])):
+        order = np.argsort(keys, kind="stable")
+        boxes, scores, extras = dets.boxes[order], dets.scores[order], extras[order]
+        kitti_ry = None if kitti_ry is None else kitti_ry[order]
+        keys.sort()
+    else:  # copies all the same: a message's arrays are read-only views of its payload
+        boxes, scores = np.array(dets.boxes, float), np.array(dets.scores, float)
     out, start = {}, 0
-    for category, end in zip(categories, ends):
+    for k, category in enumerate(categories):
+        end = bisect.bisect_right(keys, k, start)
         ry = None if kitti_ry is None else kitti_ry[start:end]
         out[category] = FrameDetections(boxes[start:end], scores[start:end], extras[start:end], ry)
         start = end
