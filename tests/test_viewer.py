@@ -2,10 +2,11 @@
 
 `mot3d run --viewer PORT` is started as a user starts it, and two WebSocket clients of our own
 (the `websockets` package, subprotocol foxglove.sdk.v1) connect: one reads and decodes everything
-with the schemas the server advertises, the other subscribes to every channel and then never reads
-again. The same run without a viewer is the baseline: a stalled client must not change the tracks,
-the metrics, the sequence numbers or the pace. The run's recording is then exported to a
-Foxglove-native MCAP file, and every message of it decoded with the schema its channel names."""
+with the schemas the server advertises, the other subscribes to every channel and, once a point
+cloud reached it, never reads again. The same run without a viewer is the baseline: a stalled
+client must not change the tracks, the metrics, the sequence numbers or the pace. The run's
+recording is then exported to a Foxglove-native MCAP file, and every message of it decoded with
+the schema its channel names."""
 
 from __future__ import annotations
 
@@ -32,6 +33,8 @@ FRAMES = 20
 RATE = 10.0  # the sensor's rate: the live view's use
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01  # opcode of a binary message frame: u8 opcode, u32 subscription id, u64 log time, payload
+UNKNOWN_CHANNEL = "Unknown channel ID: "  # foxglove-sdk's status refusing a subscription (FoxgloveClient)
+RESUBSCRIBE_LIMIT, RESUBSCRIBE_AFTER_S = 5, 0.1  # FoxgloveClient: the server registers the channel soon after
 
 
 def mot3d(*args, timeout=150):
@@ -50,8 +53,17 @@ def free_port() -> int:
 
 class FoxgloveClient(threading.Thread):
     """A Foxglove WebSocket client: subscribes to every channel as it is advertised and keeps the
-    binary messages (topic, log time, payload). `stall=True`: once it subscribed to the point
-    clouds it stops reading (websockets then stops reading the socket: max_queue=1) until released."""
+    binary messages (topic, log time, payload). `stall=True`: once a point cloud reached it (its
+    subscription took) it stops reading (websockets then stops reading the socket: max_queue=1)
+    until released.
+
+    foxglove-sdk 0.30.3 queues a channel's advertisement before it registers the channel for the
+    client (ConnectedClient::advertise_channels), so a subscription sent the moment the
+    advertisement arrives is sometimes refused with the status "Unknown channel ID: N" (measured:
+    6 of 300 such subscriptions; in this module's run, once 6 refusals in a row within 2 ms); the
+    channel then never reaches the client. On that status the client subscribes again
+    RESUBSCRIBE_AFTER_S later, at most RESUBSCRIBE_LIMIT times per channel, and fails if still
+    refused."""
 
     def __init__(self, port: int, stall: bool = False, timeout: float = 90.0):
         super().__init__(daemon=True)
@@ -59,6 +71,7 @@ class FoxgloveClient(threading.Thread):
         self.server_info = None
         self.channels: dict[int, dict] = {}
         self.messages: list[tuple[str, int, bytes]] = []
+        self.refused: Counter[int] = Counter()  # refused subscriptions per channel id
         self.stalled = threading.Event()
         self.release = threading.Event()
         self.error: BaseException | None = None
@@ -97,7 +110,7 @@ class FoxgloveClient(threading.Thread):
                     self.messages.append(
                         (self.channels[sub]["topic"], int.from_bytes(frame[5:13], "little"), frame[13:])
                     )
-                if self.stall and any(c["topic"] == "/0000/points" for c in self.channels.values()):
+                if self.stall and self.messages and self.messages[-1][0] == "/0000/points":
                     self.stalled.set()
                     while not self.release.is_set() and time.monotonic() < deadline:
                         await asyncio.sleep(0.05)
@@ -111,8 +124,18 @@ class FoxgloveClient(threading.Thread):
         elif message["op"] == "advertise":
             new = [c for c in message["channels"] if c["id"] not in self.channels]
             self.channels.update({c["id"]: c for c in new})
-            subscriptions = [{"id": c["id"], "channelId": c["id"]} for c in new]  # subscription id = channel id
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+            await self._subscribe(ws, [c["id"] for c in new])
+        elif message["op"] == "status" and message["message"].startswith(UNKNOWN_CHANNEL):
+            channel_id = int(message["message"][len(UNKNOWN_CHANNEL) :])
+            self.refused[channel_id] += 1
+            if self.refused[channel_id] > RESUBSCRIBE_LIMIT:
+                raise RuntimeError(f"the server refused {RESUBSCRIBE_LIMIT + 1} subscriptions to channel {channel_id}")
+            await asyncio.sleep(RESUBSCRIBE_AFTER_S)
+            await self._subscribe(ws, [channel_id])
+
+    async def _subscribe(self, ws, channel_ids: list[int]) -> None:
+        subscriptions = [{"id": i, "channelId": i} for i in channel_ids]  # subscription id = channel id
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
 
     def decoded(self, topic: str) -> list:
         channel = next(c for c in self.channels.values() if c["topic"] == topic)
