@@ -6,11 +6,17 @@ test run them with `ip netns exec`). Each prints JSON lines on stdout.
                                               as NAME (a valid certificate), publish N detections on STREAM
     python -m mot3d.benchmarks.host_probes watch ENDPOINT CERTS SECONDS
                                               as the monitor: one line per change of the live nodes
+
+They start with the hosts' launchers, so the router they probe may not listen yet: `no-cert` tries
+once the router accepts TCP connections (a router not yet up refuses everyone, which proves
+nothing), `inject` and `watch` retry their session while the router is not up; each waits at most
+STARTUP_WAIT_S and says so when that ran out.
 """
 
 from __future__ import annotations
 
 import json
+import socket
 import sys
 import time
 
@@ -18,6 +24,8 @@ import numpy as np
 
 from pipeline import bus, codecs, security
 from pipeline.roles import MONITOR
+
+STARTUP_WAIT_S = 60.0  # for the router to come up, then for the node a probe waits for
 
 
 def _open(endpoint: str, extra: dict) -> tuple[object | None, str]:
@@ -27,9 +35,29 @@ def _open(endpoint: str, extra: dict) -> tuple[object | None, str]:
         return None, str(exc).split(" at ")[0]
 
 
+def _listening(endpoint: str, timeout: float) -> float | None:
+    """Seconds until something accepted a TCP connection on the endpoint's address, None if
+    nothing did within `timeout` s."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    started = time.monotonic()
+    while True:
+        try:
+            with socket.create_connection((host, int(port)), timeout=1.0):
+                return time.monotonic() - started
+        except OSError:  # refused (nobody listens yet) or timed out
+            if time.monotonic() - started > timeout:
+                return None
+            time.sleep(0.2)
+
+
 def no_certificate(endpoint: str, ca: str) -> dict:
-    """A TLS client with the right CA but no certificate of its own, then plain TCP."""
-    out = {}
+    """Once the router listens: a TLS client with the right CA but no certificate of its own, then
+    plain TCP, each tried once."""
+    waited = _listening(endpoint, STARTUP_WAIT_S)
+    if waited is None:
+        untried = f"not tried: nothing listened on {endpoint} within {STARTUP_WAIT_S:.0f} s"
+        return {"tls_without_certificate": untried, "plain_tcp": untried}
+    out = {"router_listening_after_s": round(waited, 2)}
     session, error = _open(endpoint, {"transport/link/tls/root_ca_certificate": ca})
     out["tls_without_certificate"] = "connected" if session else f"refused ({error})"
     if session:
@@ -46,14 +74,17 @@ def inject(endpoint: str, certs: str, name: str, stream: str, n: int, wait_for: 
     """As `name` (its valid certificate), once `wait_for` is alive, publish `n` detections (one
     box each) on mot/<stream>/detections/pointrcnn: what a stolen or misused tracker certificate
     would try. The access control must drop them."""
-    session, error = _open(endpoint, security.tls_settings(certs, name, listen=False))
-    if session is None:
-        return {"connected": False, "error": error}
+    from mot3d.commands.monitor import connect
+
+    deadline = time.monotonic() + STARTUP_WAIT_S
+    try:  # the router may still be starting
+        session = connect(endpoint, STARTUP_WAIT_S, security.tls_settings(certs, name, listen=False))
+    except ConnectionError as exc:  # the router never let it in: was it up at all?
+        return {"connected": False, "error": str(exc), "router_listening": _listening(endpoint, 1.0) is not None}
     try:
-        deadline = time.monotonic() + 60
         while not list(session.liveliness().get(f"{bus.ALIVE_PREFIX}/{wait_for}", timeout=1.0)):
             if time.monotonic() > deadline:
-                return {"connected": True, "error": f"{wait_for} never came up"}
+                return {"connected": True, "error": f"{wait_for} not alive within {STARTUP_WAIT_S:.0f} s"}
             time.sleep(0.05)
         publisher = bus.Publisher(session, bus.detections_key(stream, "pointrcnn"), reliable=True)
         box = np.array([[10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0]])
@@ -77,7 +108,7 @@ def watch(endpoint: str, certs: str, seconds: float) -> None:
     from mot3d.monitor_view import MonitorState
 
     try:  # the router may still be starting
-        session = connect(endpoint, 60, security.tls_settings(certs, MONITOR, listen=False))
+        session = connect(endpoint, STARTUP_WAIT_S, security.tls_settings(certs, MONITOR, listen=False))
     except ConnectionError as exc:
         print(json.dumps({"error": str(exc)}), flush=True)
         return

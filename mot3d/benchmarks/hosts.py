@@ -122,7 +122,8 @@ def run_hosts(data: str, seqs: list[str], out: Path, rate: float = 20.0, lease: 
         result.check(
             "client without a certificate",
             probe.get("tls_without_certificate", "").startswith("refused"),
-            f"TLS: {probe.get('tls_without_certificate')}; plain TCP: {probe.get('plain_tcp')}",
+            f"TLS: {probe.get('tls_without_certificate')}; plain TCP: {probe.get('plain_tcp')}"
+            f" (the router listened after {probe.get('router_listening_after_s')} s)",
             echo,
         )
         injected = _probe(ns, "perception", ["inject", endpoint, str(certs), "tracker", seqs[0], "20"])
