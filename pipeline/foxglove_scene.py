@@ -38,12 +38,7 @@ from typing import Any
 import numpy as np
 
 from pipeline import codecs
-
-TRAIL_FRAMES = 10  # frames of a track's trail
-ARROW_FRAMES = 10  # the velocity arrow shows the motion over this many frames (1 s for KITTI's 10 Hz)
-GROUNDTRUTH_COLOR = (0.85, 0.85, 0.85, 0.25)
-DETECTION_COLOR = (1.0, 0.85, 0.1, 0.35)
-TRACK_ALPHA = 0.55
+from pipeline.scene_style import ARROW_FRAMES, DETECTION_COLOR, GROUNDTRUTH_COLOR, TRACK_ALPHA, TRAIL_FRAMES
 
 # JSON Schemas of the JSON channels (Foxglove shows and plots their fields)
 METRICS_JSON_SCHEMA = {

@@ -9,9 +9,12 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mot3d.commands.run import add_viewer_argument
-from mot3d.monitor_view import MonitorSnapshot
+
+if TYPE_CHECKING:  # the monitor's state loads the codecs (numpy): not when the parser is built
+    from mot3d.monitor_view import MonitorSnapshot
 
 SYNTH_STAMP = ".mot3d-synth.json"
 DEMO_FRAMES = 200  # 20 s of the drive (the straight, the 90-degree turn, the crosswalk): `make demo` well under 2 min

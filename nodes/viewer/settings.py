@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pipeline.config import NodeSettings, setting
-from pipeline.foxglove_scene import TRAIL_FRAMES
+from pipeline.scene_style import TRAIL_FRAMES
 
 
 @dataclass(frozen=True, kw_only=True)
