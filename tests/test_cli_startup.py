@@ -1,0 +1,45 @@
+"""`mot3d` starts cheaply: importing the command line and building its parser (every command's
+options, what `mot3d --help` and each command do first) loads none of the project's dependencies
+(numpy, zenoh, foxglove-sdk, scipy, numba, matplotlib, ...); a command imports them in its `run`
+(mot3d/cli.py). Measured with -X importtime, median of 11: `import mot3d.cli` took 0.24 s while
+the viewer's settings pulled numpy and the codecs in, 0.11 s without."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from importlib.metadata import packages_distributions, requires
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+LOADED_BY_THE_PARSER = "import json, sys, mot3d.cli; mot3d.cli.build_parser(); print(json.dumps(sorted(sys.modules)))"
+
+
+def _distribution(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()  # PEP 503: PyYAML == pyyaml, kiss_icp == kiss-icp
+
+
+def dependency_modules() -> dict[str, str]:
+    """Top-level module -> distribution, for each of mot3d's installed dependencies (not its extras)."""
+    wanted = {_distribution(re.match(r"[A-Za-z0-9._-]+", r).group()) for r in requires("mot3d") if "extra ==" not in r}
+    return {
+        module: dist
+        for module, dists in packages_distributions().items()
+        for dist in dists
+        if _distribution(dist) in wanted
+    }
+
+
+def test_building_the_command_line_loads_none_of_the_dependencies():
+    dependencies = dependency_modules()
+    assert {"numpy", "zenoh", "foxglove", "scipy", "numba", "matplotlib"} <= set(dependencies)
+    done = subprocess.run(
+        [sys.executable, "-c", LOADED_BY_THE_PARSER], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    loaded = json.loads(done.stdout)
+    assert "mot3d.commands.run" in loaded and "nodes.viewer.settings" in loaded  # the parser was built
+    heavy = sorted({m.split(".")[0] for m in loaded} & set(dependencies))
+    assert heavy == [], {m: dependencies[m] for m in heavy}
