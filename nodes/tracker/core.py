@@ -31,7 +31,6 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from nodes.tracker import kalman, steps
 from nodes.tracker.kalman import MEAS_DIM, STATE_DIM
@@ -43,7 +42,6 @@ Mode = Literal["default", "reference"]
 ScoreMode = Literal["detection", "confidence"]
 Orientation = Literal["turn_track", "turn_detection"]
 
-_FORBIDDEN = 1e6  # cost of a gated pair in the default mode's assignment
 _NO_PAIRS, _NO_ROWS, _NO_MEASUREMENTS = np.zeros((0, 2), np.int64), np.zeros(0, np.int64), np.zeros((0, MEAS_DIM))
 
 
@@ -473,20 +471,11 @@ class Tracker:
         n = aff.shape[0]
         if n == 0 or aff.shape[1] == 0:
             return np.zeros((0, 2), np.int64), np.arange(n)
-        thr = self.config.threshold
-        reference = self.config.mode == "reference"
-        if self.config.algorithm == "hungar":
-            cost = -aff if reference else np.where(aff >= thr, -aff, _FORBIDDEN)
-            rows, cols = linear_sum_assignment(cost)
-        elif self.config.algorithm == "greedy":
-            gated = aff if reference else np.where(aff >= thr, aff, -np.inf)
-            flat = gated.reshape(-1)
-            rows, cols = steps.greedy_pairs(flat, np.argsort(-flat), n, aff.shape[1])
-        else:
-            raise ValueError(f"unknown association algorithm '{self.config.algorithm}'")
-        return steps.split_assignment(
-            aff, rows.astype(np.int64, copy=False), cols.astype(np.int64, copy=False), aff.dtype.type(thr)
-        )
+        algorithm = self.config.algorithm
+        if algorithm not in ("hungar", "greedy"):
+            raise ValueError(f"unknown association algorithm '{algorithm}'")
+        threshold = aff.dtype.type(self.config.threshold)  # compared in the affinity's precision
+        return steps.associate(aff, threshold, algorithm == "greedy", self.config.mode != "reference")
 
     # -- filter update, birth, output ------------------------------------------------------
     def _advance(

@@ -16,6 +16,9 @@ import numpy as np
 from numba import njit
 
 from nodes.tracker import kalman
+from nodes.tracker.assignment import min_cost_assignment
+
+FORBIDDEN = 1e6  # cost of a gated pair in the default mode's assignment
 
 
 @njit(cache=True)
@@ -59,17 +62,21 @@ def split_assignment(aff, rows, cols, threshold):
 
 
 @njit(cache=True)
-def greedy_pairs(flat, order, n, t):
-    """AB3DMOT's greedy matching of an (n, t) affinity matrix (flattened, `order` its entries by
-    decreasing affinity): pairs in that order, each detection and track used once; gated entries
-    (-inf) are never taken."""
+def greedy_pairs(aff, threshold, gated):
+    """AB3DMOT's greedy matching: pairs in order of decreasing affinity (equal affinities in row
+    order), each detection and track used once; with `gated`, never a pair below `threshold`."""
+    n, t = aff.shape
+    flat = aff.ravel()
+    keys = np.empty(n * t)
+    for k in range(n * t):
+        keys[k] = -flat[k] if not gated or flat[k] >= threshold else np.inf
     det_used = np.zeros(n, np.bool_)
     trk_used = np.zeros(t, np.bool_)
     rows = np.empty(min(n, t), np.int64)
     cols = np.empty(min(n, t), np.int64)
     m = 0
-    for k in order:
-        if m == min(n, t) or flat[k] == -np.inf:
+    for k in np.argsort(keys, kind="mergesort"):
+        if m == min(n, t) or keys[k] == np.inf:
             break
         d, j = k // t, k % t
         if not det_used[d] and not trk_used[j]:
@@ -77,6 +84,24 @@ def greedy_pairs(flat, order, n, t):
             rows[m], cols[m] = d, j
             m += 1
     return rows[:m], cols[:m]
+
+
+@njit(cache=True)
+def associate(aff, threshold, greedy, gated):
+    """Match the detections (rows) of an affinity matrix to the tracks (columns): greedily or by a
+    minimum-cost assignment of the negated affinities; with `gated` (the default mode) pairs below
+    `threshold` are forbidden before matching, else (AB3DMOT) dropped after it. Returns the pairs
+    that reach `threshold` and the detections left over (`split_assignment`)."""
+    if greedy:
+        rows, cols = greedy_pairs(aff, threshold, gated)
+    else:
+        n, t = aff.shape
+        cost = np.empty((n, t))
+        for i in range(n):
+            for j in range(t):
+                cost[i, j] = -aff[i, j] if not gated or aff[i, j] >= threshold else FORBIDDEN
+        rows, cols = min_cost_assignment(cost)
+    return split_assignment(aff, rows, cols, threshold)
 
 
 @njit(cache=True)
