@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from pipeline import cpu_wakeup
+
 TARGET_FPS = 1000.0  # tracking alone (issue 4)
 TARGET_FPS_WITH_EVALUATOR = 2500.0
 TARGET_P99_MS = 5.0
@@ -79,18 +81,25 @@ def add_arguments(parser) -> None:
         default=200,
         help="frames of the synthetic scenario for the LiDAR path, at --rate (default: 200; 0 skips it)",
     )
+    cpu_wakeup.add_argument(parser, "for the whole command (the pipeline and its baseline alike)")
     parser.add_argument(
         "--lidar-out", default=LIDAR_OUT, help=f"folder for the synthetic scenario, cached (default: {LIDAR_OUT})"
     )
 
 
 def run(args) -> int:
+    with cpu_wakeup.cpu_wakeup_latency(args.cpu_wakeup_latency_us) as request:
+        return _run(args, request)
+
+
+def _run(args, wakeup_request: str) -> int:
     from pathlib import Path
 
     from mot3d.benchmarks import echo
     from pipeline.formats.dataset import KittiLayout
 
     print_load()
+    print(f"CPU wake-up latency request (--cpu-wakeup-latency-us): {wakeup_request}", flush=True)
     data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "kitti"
     layout = KittiLayout(data)
     seqs = layout.resolve_sequences(args.seqs)

@@ -11,6 +11,7 @@ from nodes.evaluator.settings import EvaluatorNodeConfig
 from nodes.tracker.settings import TrackerNodeConfig
 from nodes.viewer.settings import ViewerConfig
 from pipeline import config as settings
+from pipeline import cpu_wakeup
 
 VIEWER_PORT = ViewerConfig().port  # `--viewer` without a port
 STAGING = ".partial"  # OUT/.partial/: the outputs while the run is on
@@ -88,6 +89,7 @@ def add_parser(sub) -> None:
         help="the recorder also writes a Foxglove-native MCAP copy (the live viewer's channels) to FILE",
     )
     add_viewer_argument(p, "add the viewer node: a live Foxglove WebSocket on ws://127.0.0.1:PORT")
+    cpu_wakeup.add_argument(p, "while the pipeline runs")
     p.add_argument(
         "--quiet", action="store_true", help="do not echo the node logs (they are still written to OUT/logs/)"
     )
@@ -166,7 +168,10 @@ def run(args) -> int:
                 flush=True,
             )
 
-    result, summary = run_and_write(options, out, echo=not args.quiet, on_start=on_start)
+    with cpu_wakeup.cpu_wakeup_latency(args.cpu_wakeup_latency_us) as request:
+        if args.cpu_wakeup_latency_us is not None:
+            print(f"mot3d run: CPU wake-up latency request {request}", flush=True)
+        result, summary = run_and_write(options, out, echo=not args.quiet, on_start=on_start)
     print(summary_line("mot3d run", summary, len(options.seqs), out))
     return exit_code(result, summary)
 
