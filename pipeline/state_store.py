@@ -1,7 +1,7 @@
 """The hub's store of node state snapshots, so that a restarted node resumes where it was.
 
 A node whose state cannot be rebuilt from its inputs alone within the publishers' caches (the
-tracker: its tracks, their ids and filters) publishes a snapshot after each step on
+tracker: its tracks, their ids and filters) publishes snapshots as it goes on
 `mot/@state/<node>/<stream>`. The store, which the launcher runs on its hub session (it outlives
 every node), keeps the last payload of each key and answers queries on `mot/@state/**` with
 them; a restarted node queries `mot/@state/<its name>/*` before it subscribes to anything. The

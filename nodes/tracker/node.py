@@ -17,11 +17,12 @@ stream the replay announced (mot/*/start/*, or the ends' stream lists) has ended
 (key-expression chunks, default `*`) it tracks only the streams they select: several trackers
 split a run's streams, each stream keeping its id and its tracks.
 
-Restarts. After each frame it publishes the stream's snapshot (nodes/tracker/snapshot.py) on
-mot/@state/<name>/<stream>, which the launcher's store keeps. A tracker the launcher restarted
-(MOT3D_RESTARTS > 0) restores its streams from them and takes the frames it missed from the
-publishers' caches (pipeline/bus.py, recovery): ids and boxes continue as if it had never
-stopped; a frame it tracked again is published again, identical. A stream it cannot continue
+Restarts. After a frame, at most every --snapshot-period s, and at a stream's end it publishes the
+stream's snapshot (nodes/tracker/snapshot.py) on mot/@state/<name>/<stream>, which the launcher's
+store keeps (a snapshot after every frame cost the tracker a fifth of its time flat out). A
+tracker the launcher restarted (MOT3D_RESTARTS > 0) restores its streams from them and takes the
+frames after them from the publishers' caches (pipeline/bus.py, recovery): ids and boxes continue
+as if it had never stopped; a frame it tracked again is published again, identical. A stream it cannot continue
 (no snapshot, and its first frame no longer cached) starts its ids at 1 + restarts * 1,000,000,
 so ids stay unique per stream, and its lost frames are counted.
 """
@@ -73,6 +74,7 @@ class TrackedStream:
     poses_reliable: bool = True  # whether the last pose was valid (to log when that changes)
     end: codecs.EndOfStream | None = None  # the upstream's end, once it arrived
     end_arrived: float = 0.0  # when (monotonic)
+    snapshot_due: float = 0.0  # when (monotonic) the next frame's snapshot is due
 
 
 class SnapshotStore:
@@ -155,6 +157,7 @@ class TrackerNode(bus.NodeLogic):
         """Publish the stream's snapshot (after its tracks: a snapshot in the store means the
         tracks before it went out)."""
         if self.snapshots is not None:
+            state.snapshot_due = time.monotonic() + self.config.snapshot_period
             self.snapshots.put(state.name, snapshot.encode(state, self.configs, EXTRA_DIM))
 
     def tick(self) -> None:
@@ -348,7 +351,8 @@ class TrackerNode(bus.NodeLogic):
             self.node.header(codecs.Tracks, h.stream, h.frame, h.stamp_ns), outputs, self.categories
         )
         self.node.publish(bus.tracks_key(h.stream), tracks)
-        self.save(state)
+        if time.monotonic() >= state.snapshot_due:
+            self.save(state)
 
     def end_stream(self, state: TrackedStream, timed_out: bool = False) -> None:
         """End a stream whose upstream end arrived: once its every frame was tracked, or after

@@ -21,6 +21,11 @@ class TrackerNodeConfig(NodeSettings):
     end_timeout: float = setting(
         10.0, "seconds to wait, after a stream's end arrived, for frames still missing before ending it without them"
     )
+    snapshot_period: float = setting(
+        0.5,
+        "s between a stream's snapshots (mot/@state/<name>/<stream>; also at its end): a restarted tracker continues "
+        "from the last one and tracks the frames after it again from the publishers' caches",
+    )
     streams: str = setting(
         "*",
         "comma-separated key-expression chunks selecting the streams to track (mot/<chunk>/...): trackers with "
