@@ -164,12 +164,13 @@ class Array:
         arr = np.ndarray(shape, np_dtype, data)  # a view of the payload's bytes: no copy
         # a finite sum means every value is finite (NaN and infinities propagate); only a sum that
         # overflowed needs the element-wise check
-        if np_dtype.kind == "f" and count and not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
+        if np_dtype.kind == "f" and count and not math.isfinite(_SUM(arr, None)) and not np.isfinite(arr).all():
             raise MessageError("non_finite", f"field '{name}' contains NaN or infinite values")
         return arr
 
 
 _ARRAY_KEYS = frozenset(("dtype", "shape", "data"))
+_SUM = np.add.reduce  # arr.sum() without its Python-level wrapper
 
 
 def _shape_text(shape) -> str:

@@ -46,7 +46,7 @@ from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.objects import Objects
 from nodes.evaluator.report import json_ready
 from nodes.evaluator.settings import EvaluatorNodeConfig
-from pipeline import bus, codecs, control, roles
+from pipeline import bus, codecs, control, geometry, roles
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
 from pipeline.liveliness import LivelinessWatch
@@ -190,6 +190,7 @@ class EvaluatorNode(bus.NodeLogic):
             self.node.subscribe(control.source_key("*", tracker), control.SourceSwitch)
         self.node.subscribe(bus.eos_key("*", self.config.eos_from), codecs.EndOfStream)
         self.input_watch = InputWatch(self.node, codecs.Tracks.SCHEMA, self.trackers, self.config.input_timeout)
+        warm_up()
 
     def stream(self, name: str) -> EvaluatedStream:
         if name not in self.streams:
@@ -423,3 +424,10 @@ def run(config: EvaluatorNodeConfig) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     return bus.node_main("evaluator", __doc__, EvaluatorNodeConfig, run, argv)
+
+
+def warm_up() -> None:
+    """Load the compiled 3D IoU before the first frame: the first compiled call of a process loads
+    numba (0.3-0.4 s), which would otherwise stall the first batch (a tenth of a flat-out run)."""
+    box = np.array([[10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0]])
+    geometry.boxes_iou3d(box, box)
