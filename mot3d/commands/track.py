@@ -7,6 +7,8 @@ import functools
 import os
 import time
 
+WORKER_TIMEOUT_S = 600.0  # one sequence's load, tracking and formatting in a worker, at most
+
 
 def _track_one(sequence: tuple[str, int], data: str, detector: str, categories: list[str], ego: str, mode: str):
     """Load, track and format one sequence (in a worker process: the workers import the tracker
@@ -93,7 +95,7 @@ def run(args) -> int:
     with Progress(*columns, console=console, transient=True) as progress, _pool(args.jobs, len(seqs)) as pool:
         task = progress.add_task("track", total=sum(frames_of.values()))
         largest_first = sorted(frames_of.items(), key=lambda item: -item[1])
-        results = pool.imap_unordered(work, largest_first) if pool else map(work, largest_first)
+        results = _results(pool.imap_unordered(work, largest_first)) if pool else map(work, largest_first)
         for seq, n_frames, text, n_rows, n_tracks, seconds in results:
             texts[seq] = text
             rows, tracks, loop_seconds = rows + n_rows, tracks + n_tracks, loop_seconds + seconds
@@ -116,11 +118,26 @@ def run(args) -> int:
 
 @contextlib.contextmanager
 def _pool(jobs: int, n_tasks: int):
-    """A fork-based process pool, or None for one job."""
+    """A process pool of fresh interpreters, or None for one job. Spawned, not forked: a fork of a
+    process with other threads (a caller's zenoh session, rich's refresh) can inherit a lock one of
+    them held, and the worker would wait on it for ever (seen: the three-host test's `mot3d track`)."""
     if jobs <= 1 or n_tasks <= 1:
         yield None
         return
     import multiprocessing
 
-    with multiprocessing.get_context("fork").Pool(min(jobs, n_tasks)) as pool:
+    with multiprocessing.get_context("spawn").Pool(min(jobs, n_tasks)) as pool:
         yield pool
+
+
+def _results(iterator):
+    """A pool's results, each within WORKER_TIMEOUT_S of the one before."""
+    import multiprocessing
+
+    while True:
+        try:
+            yield iterator.next(timeout=WORKER_TIMEOUT_S)
+        except StopIteration:
+            return
+        except multiprocessing.TimeoutError:
+            raise RuntimeError(f"mot3d track: no worker finished a sequence within {WORKER_TIMEOUT_S:.0f} s") from None
