@@ -18,6 +18,8 @@ import logging
 import os
 import struct
 
+from pipeline.errors import InputError
+
 PM_QOS_DEVICE = "/dev/cpu_dma_latency"
 log = logging.getLogger("mot3d.cpu_wakeup")
 
@@ -44,7 +46,9 @@ def cpu_wakeup_latency(max_us: int | None, device: str = PM_QOS_DEVICE):
         yield "not requested"
         return
     if max_us < 0:
-        raise ValueError(f"a CPU wake-up latency is a non-negative number of microseconds, not {max_us}")
+        raise InputError(
+            f"--cpu-wakeup-latency-us: a CPU wake-up latency is a non-negative number of microseconds, not {max_us}"
+        )
     try:
         fd = os.open(device, os.O_WRONLY)
     except OSError as exc:

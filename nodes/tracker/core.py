@@ -269,7 +269,16 @@ class Tracker:
         P0[7:, 7:] *= config.initial_velocity_covariance_factor
         self._P0 = _diagonal(config.initial_covariance_diag, P0)
         self._R = _diagonal(config.measurement_noise_diag, np.eye(MEAS_DIM) * config.measurement_noise)
-        self._turn_detection = config.orientation == "turn_detection"
+        self._rules = (  # steps.advance's constants
+            config.orientation == "turn_detection",
+            config.min_hits,
+            config.score_mode == "confidence",
+            config.min_hits <= 1,
+            np.nan if config.birth_score is None else float(config.birth_score),
+            config.confidence_decay if config.score_mode == "confidence" else 0.0,
+            config.max_age,
+            config.output_coasted,
+        )
         e = self.tracks
         self._no_tracks = TrackSet(
             e["id"],
@@ -485,17 +494,6 @@ class Tracker:
         cfg = self.config
         first_id = self.ids.next_id
         self.ids.next_id += len(births)
-        rules = (
-            self._turn_detection,
-            cfg.min_hits,
-            cfg.score_mode == "confidence",
-            cfg.min_hits <= 1,
-            np.nan if cfg.birth_score is None else float(cfg.birth_score),
-            cfg.confidence_decay if cfg.score_mode == "confidence" else 0.0,
-            self.frame_count <= cfg.min_hits,
-            cfg.max_age,
-            cfg.output_coasted,
-        )
         out, out_extras, self.tracks, self.P, self.extras = steps.advance(
             self.tracks,
             self.P,
@@ -508,7 +506,8 @@ class Tracker:
             self._R,
             self._P0,
             first_id,
-            rules,
+            self.frame_count <= cfg.min_hits,
+            self._rules,
         )
         x = out["x"]
         if cfg.score_mode == "confidence":

@@ -38,19 +38,6 @@ def correct_orientation(theta_pre: float, theta_obs: float) -> tuple:
 
 
 @njit(cache=True)
-def flip_detection(theta_pre: float, theta_obs: float) -> tuple:
-    """Turn the detection's yaw by pi and/or 2 pi to within 90 deg of the track's yaw; the track
-    keeps its heading (a detector's half-turn flip is treated as an error of the detection)."""
-    pre, obs = wrap(theta_pre), wrap(theta_obs)
-    diff = abs(obs - pre)
-    if math.pi / 2.0 < diff < math.pi * 3.0 / 2.0:
-        obs = wrap(obs + math.pi)
-    if abs(obs - pre) >= math.pi * 3.0 / 2.0:
-        obs = obs + 2.0 * math.pi if pre > 0 else obs - 2.0 * math.pi
-    return pre, obs
-
-
-@njit(cache=True)
 def predict(x, P, Q):
     """x <- F x, P <- F P F^T + Q for the constant-velocity F, in place, yaw wrapped."""
     n = x.shape[0]
@@ -74,13 +61,14 @@ def predict(x, P, Q):
 @njit(cache=True)
 def update(x, P, rows, z, R, turn_detection=False):
     """Kalman update of tracks `rows` with measurements `z` (one row each), in place, with
-    AB3DMOT's orientation correction before (or, `turn_detection`, `flip_detection`) and the yaw
-    wrapped after."""
+    AB3DMOT's orientation correction before (or, `turn_detection`, the same correction with the
+    roles swapped: the detection's yaw turned to within 90 deg of the track's, whose heading
+    stays through a detector's half-turn flips) and the yaw wrapped after."""
     eye = np.eye(STATE_DIM)
     for m in range(rows.shape[0]):
         t = rows[m]
         if turn_detection:
-            pre, obs = flip_detection(x[t, 3], z[m, 3])
+            obs, pre = correct_orientation(z[m, 3], x[t, 3])
         else:
             pre, obs = correct_orientation(x[t, 3], z[m, 3])
         x[t, 3] = pre

@@ -135,12 +135,14 @@ def correct(
 
 
 @njit(cache=True)
-def append_births(tracks, P, extras, meas, scores, det_extras, first_id, confirm_at_birth, birth_score, P0):
-    """The track table, covariances and extras with one new track per measurement row appended:
-    state the measurement (velocity 0), one hit, ids from `first_id` on, score and confidence the
-    detection's score, its extras; confirmed when `confirm_at_birth` or its score reaches
-    `birth_score` (NaN: never)."""
-    n, k = tracks.shape[0], meas.shape[0]
+def append_births(
+    tracks, P, extras, births, det_meas, det_scores, det_extras, first_id, confirm_at_birth, birth_score, P0
+):
+    """The track table, covariances and extras with a new track appended for each detection row of
+    `births`: state its measurement (velocity 0), one hit, ids from `first_id` on, score and
+    confidence the detection's score, its extras; confirmed when `confirm_at_birth` or its score
+    reaches `birth_score` (NaN: never)."""
+    n, k = tracks.shape[0], births.shape[0]
     out = np.empty(n + k, tracks.dtype)
     out_P = np.empty((n + k, P.shape[1], P.shape[2]))
     out_extras = np.empty((n + k, extras.shape[1]))
@@ -148,17 +150,18 @@ def append_births(tracks, P, extras, meas, scores, det_extras, first_id, confirm
     out_P[:n] = P
     out_extras[:n] = extras
     for i in range(k):
+        d = births[i]
         r = out[n + i]
         r["x"][:] = 0.0
-        r["x"][: meas.shape[1]] = meas[i]
+        r["x"][: det_meas.shape[1]] = det_meas[d]
         r["id"] = first_id + i
         r["hits"] = 1
         r["time_since_update"] = 0
         r["age"] = 0
-        r["confirmed"] = confirm_at_birth or scores[i] >= birth_score
-        r["score"] = scores[i]
-        r["confidence"] = scores[i]
-        out_extras[n + i] = det_extras[i]
+        r["confirmed"] = confirm_at_birth or det_scores[d] >= birth_score
+        r["score"] = det_scores[d]
+        r["confidence"] = det_scores[d]
+        out_extras[n + i] = det_extras[d]
         out_P[n + i] = P0
     return out, out_P, out_extras
 
@@ -203,14 +206,14 @@ def output_and_prune(tracks, P, extras, decay, early, max_age, coasted):
 
 
 @njit(cache=True)
-def advance(tracks, P, extras, pairs, births, det_meas, det_scores, det_extras, R, P0, first_id, rules):
+def advance(tracks, P, extras, pairs, births, det_meas, det_scores, det_extras, R, P0, first_id, early, rules):
     """The rest of a frame after the association, in AB3DMOT's order: the matched tracks corrected
     (`correct`), a track born for each of `births` (detection rows; ids from `first_id`), the
-    confidence decayed, the output chosen and the dead forgotten (`output_and_prune`). `rules`:
-    (turn_detection, min_hits, fuse_confidence, confirm_at_birth, birth_score, decay, early,
-    max_age, output_coasted). Returns (output tracks newest first, their extras, table, covariances,
-    extras)."""
-    turn_detection, min_hits, fuse_confidence, confirm_at_birth, birth_score, decay, early, max_age, coasted = rules
+    confidence decayed, the output chosen (`early`: the first frames, shown unconfirmed) and the
+    dead forgotten (`output_and_prune`). `rules`, the tracker's constants: (turn_detection,
+    min_hits, fuse_confidence, confirm_at_birth, birth_score, decay, max_age, output_coasted).
+    Returns (output tracks newest first, their extras, table, covariances, extras)."""
+    turn_detection, min_hits, fuse_confidence, confirm_at_birth, birth_score, decay, max_age, coasted = rules
     if pairs.shape[0]:
         correct(
             tracks["x"], P, tracks["time_since_update"], tracks["hits"], tracks["confirmed"], tracks["score"],
@@ -218,13 +221,7 @@ def advance(tracks, P, extras, pairs, births, det_meas, det_scores, det_extras, 
             min_hits, fuse_confidence,
         )  # fmt: skip
     if births.shape[0]:
-        k = births.shape[0]
-        meas = np.empty((k, det_meas.shape[1]))
-        scores = np.empty(k)
-        born_extras = np.empty((k, det_extras.shape[1]))
-        for i in range(k):
-            meas[i], scores[i], born_extras[i] = det_meas[births[i]], det_scores[births[i]], det_extras[births[i]]
         tracks, P, extras = append_births(
-            tracks, P, extras, meas, scores, born_extras, first_id, confirm_at_birth, birth_score, P0
+            tracks, P, extras, births, det_meas, det_scores, det_extras, first_id, confirm_at_birth, birth_score, P0
         )
     return output_and_prune(tracks, P, extras, decay, early, max_age, coasted)
