@@ -253,18 +253,27 @@ class Publisher:
         message.header = message.header.with_seq(self.seq)
         start = time.time_ns() if self.trace is not None else 0
         payload = codecs.encode(message)
+        self._send(message.SCHEMA, payload, message.header.stamp_ns, start)
+        return payload
+
+    def put_prepared(self, prepared: codecs.Prepared, stamp_ns: int) -> None:
+        """Publish a message encoded beforehand (codecs.prepare), stamped `stamp_ns` now: only
+        the stamp and the sequence number are written (traced as an encode of ~0)."""
+        start = time.time_ns() if self.trace is not None else 0
+        self._send(prepared.schema, prepared.stamped(stamp_ns, self.seq), stamp_ns, start)
+
+    def _send(self, schema: str, payload: bytes | bytearray, stamp_ns: int, start: int) -> None:
         encoded = time.time_ns() if self.trace is not None else 0
         if self.cache is not None:
-            self.cache.add(payload)
+            self.cache.add(bytes(payload))
         if self._source is None:
             self._publisher.put(payload)
         else:
             pid, source_info = self._source
             self._publisher.put(payload, source_info=source_info(pid, self.seq))
         if self.trace is not None:
-            self.trace.published(message.SCHEMA, message.header.stamp_ns, start, encoded, time.time_ns())
+            self.trace.published(schema, stamp_ns, start, encoded, time.time_ns())
         self.seq += 1
-        return payload
 
     def undeclare(self) -> None:
         self._publisher.undeclare()
@@ -436,16 +445,25 @@ class BusNode:
         )
 
     def publish(self, key: str, message: codecs.Message, reliable: bool = True, latest: bool = False) -> None:
+        self._publisher(key, message.SCHEMA, reliable, latest).put(message)
+        self.published[message.SCHEMA] = self.published.get(message.SCHEMA, 0) + 1
+
+    def publish_prepared(self, key: str, prepared: codecs.Prepared, stamp_ns: int) -> None:
+        """Publish a message encoded beforehand (codecs.prepare), reliably, stamped `stamp_ns`."""
+        self._publisher(key, prepared.schema, True, False).put_prepared(prepared, stamp_ns)
+        self.published[prepared.schema] = self.published.get(prepared.schema, 0) + 1
+
+    def _publisher(self, key: str, schema: str, reliable: bool, latest: bool) -> Publisher:
+        """The key's publisher, declared with its first message."""
         publisher = self._publishers.get(key)
         if publisher is None:
-            cache = message.SCHEMA in CACHED_SCHEMAS
+            cache = schema in CACHED_SCHEMAS
             publisher = self._publishers[key] = Publisher(self.session, key, reliable, latest, self.trace, cache)
             if publisher.cache is not None:
                 if self._cache_queryable is None:
                     self._cache_queryable = recovery.CacheQueryable(self.session, self.name)
                 self._cache_queryable.caches.append(publisher.cache)
-        publisher.put(message)
-        self.published[message.SCHEMA] = self.published.get(message.SCHEMA, 0) + 1
+        return publisher
 
     # -- subscribing -----------------------------------------------------------------------
     def subscribe(self, key_expr: str, cls: type, reliable: bool = True) -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import struct
 from dataclasses import dataclass, field, fields
 from functools import cache
 from pathlib import Path
@@ -464,6 +465,50 @@ def to_obj(message: Message, views: bool = False) -> dict:
 
 def encode(message: Message) -> bytes:
     return msgpack.packb(to_obj(message, views=True), use_bin_type=True)
+
+
+# What `prepare` packs in place of header.stamp_ns and header.seq: never a value a header holds, and
+# as uint64 (0xcf, then 0xff bytes) a pattern no UTF-8 string of the header can contain.
+_STAMP_PLACEHOLDER = (1 << 64) - 2
+_SEQ_PLACEHOLDER = (1 << 64) - 3
+
+
+@dataclass
+class Prepared:
+    """A message encoded before it is published: a producer that has a frame's data before the
+    frame's time (a replay, a driver assembling a scan) encodes it then, and at the frame's time
+    only its header's stamp_ns and seq are written into the payload, in place, as msgpack uint64
+    (0xcf: any decoder reads an integer of any width). Published once (`pipeline.bus.Publisher`)."""
+
+    schema: str
+    payload: bytearray
+    stamp_at: int  # offsets of the two 8-byte big-endian values in `payload`
+    seq_at: int
+
+    def stamped(self, stamp_ns: int, seq: int) -> bytearray:
+        struct.pack_into(">Q", self.payload, self.stamp_at, stamp_ns)
+        struct.pack_into(">Q", self.payload, self.seq_at, seq)
+        return self.payload
+
+
+def prepare(message: Message) -> Prepared:
+    """`message` encoded as `encode` does, its header's stamp_ns and seq left to `Prepared.stamped`."""
+    obj = to_obj(message, views=True)
+    obj["header"].update(stamp_ns=_STAMP_PLACEHOLDER, seq=_SEQ_PLACEHOLDER)
+    payload = bytearray(msgpack.packb(obj, use_bin_type=True))
+    head = len(msgpack.packb(obj["header"])) + 16  # the header is packed first, after the map's and its key's bytes
+    return Prepared(
+        message.SCHEMA,
+        payload,
+        _value_at(payload, _STAMP_PLACEHOLDER, head),
+        _value_at(payload, _SEQ_PLACEHOLDER, head),
+    )
+
+
+def _value_at(payload: bytearray, placeholder: int, head: int) -> int:
+    at = payload.find(b"\xcf" + placeholder.to_bytes(8, "big"), 0, head)
+    assert at > 0, "a prepared header holds its placeholders"
+    return at + 1
 
 
 def _decode_header(obj) -> Header:

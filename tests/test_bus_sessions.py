@@ -61,6 +61,32 @@ def test_typed_messages_arrive_in_order_with_sequence_numbers(hub):
     consumer.close()
 
 
+def test_prepared_messages_go_out_with_their_stamp_and_the_publishers_sequence_numbers(hub):
+    """A message encoded ahead (codecs.prepare) and published at its time: the consumer decodes
+    it with that stamp, and prepared and plain messages on one key share one sequence (no gap)."""
+    consumer = bus.BusNode("consumer", hub)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    key = bus.detections_key("0000", "pointrcnn")
+    prepared = [codecs.prepare(detections(producer, "0000", f)) for f in range(20)]
+    stamps = []
+    for f in range(20):
+        if f % 5 == 4:
+            producer.publish(key, detections(producer, "0000", f))
+            continue
+        stamps.append(time.time_ns())
+        producer.publish_prepared(key, prepared[f], stamps[-1])
+    got = receive_all(consumer, 20)
+    assert [r.message.header.frame for r in got] == list(range(20))
+    assert [r.message.header.seq for r in got] == list(range(20))
+    assert [r.message.header.stamp_ns for r in got if r.message.header.frame % 5 != 4] == stamps
+    np.testing.assert_array_equal(got[7].message.boxes[:, :3], np.full((2, 3), 7.0))
+    assert consumer.gaps == {} and consumer.rejected == {} and producer.published == {"mot3d.detections": 20}
+    producer.close()
+    consumer.close()
+
+
 def test_traced_nodes_report_every_hop_of_every_message_in_their_final_health(hub):
     consumer = bus.BusNode("consumer", hub, trace=True)
     consumer.subscribe("mot/*/detections/*", codecs.Detections)

@@ -142,6 +142,21 @@ def test_round_trip_of_every_golden_message_through_the_codec():
         assert codecs.to_obj(again) == codecs.to_obj(message)
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_a_prepared_message_is_the_message_with_its_stamp_and_seq_written_in(name):
+    """codecs.prepare encodes ahead; stamped() writes header.stamp_ns and header.seq (as uint64)
+    in place: the payload decodes to the message with those two values, and validates."""
+    message = codecs.decode_any((EXAMPLES / f"{name}.msgpack").read_bytes())
+    prepared = codecs.prepare(message)
+    for stamp_ns, seq in ((1_765_432_100_123_456_789, 0), (0, 2**63 - 1), (5, 87)):
+        payload = bytes(prepared.stamped(stamp_ns, seq))
+        again = codecs.decode_any(payload)
+        assert (again.header.stamp_ns, again.header.seq) == (stamp_ns, seq)
+        message.header.stamp_ns, message.header.seq = stamp_ns, seq
+        assert codecs.to_obj(again) == codecs.to_obj(message)
+        codecs.validate_against_schema(codecs.unpack(payload))
+
+
 def test_booleans_are_not_numbers():
     obj = golden_obj("ego_pose")
     obj["quality"] = True
