@@ -32,6 +32,11 @@ class RecordingBus:
         codecs.validate_against_schema(codecs.unpack(codecs.encode(message)))
         self.messages.append((key, message))
 
+    def publish_prepared(self, key, prepared, stamp_ns) -> None:
+        payload = bytes(prepared.stamped(stamp_ns, len(self.messages)))
+        codecs.validate_against_schema(codecs.unpack(payload))
+        self.messages.append((key, codecs.decode_any(payload)))
+
 
 def clouds(scene_name: str, frames: int, stream: str, with_times: bool = True):
     scene = build_scene(SCENES[scene_name](duration=frames / 10.0 + 1.5), seed=0)

@@ -15,9 +15,12 @@ reject frames beyond a stream's end, streams not of the run and false ends; afte
 stays until the --linger-for nodes (default: the --wait-for ones) have left. With --rate 0 it
 goes as fast as the slowest reliable subscriber lets it. Ground truth carries the camera
 projection of DIR/calib/<s>.txt when there is one (the evaluator projects tracks without 2D
-boxes with it). A frame's messages all carry its publish time and go out in the order the
-tracker needs them (pose, scan — read from disk before the frame's time — detections), the
-ground truth, which only the evaluator takes, last.
+boxes with it). A frame's messages are read and encoded before the frame's time (a scan is
+complete when it is published); at that time only their header's stamp, the frame's publish time,
+and sequence number are written into them (codecs.Prepared), and they go out in the order the
+tracker needs them (pose, scan, detections). The ground truth, which only the evaluator takes,
+follows half a frame period later (GROUNDTRUTH_AFTER), with the same stamp: the evaluator decodes
+it while the pipeline is idle, not while the tracker works on the frame.
 """
 
 from __future__ import annotations
@@ -44,6 +47,10 @@ from pipeline.formats.dataset import (
 from pipeline.formats.velodyne import read_scan
 
 log = logging.getLogger("mot3d.detector_replay")
+# A frame's ground truth goes out this many frame periods after its other messages, stamped like them:
+# nothing waits for it in real time, and sent with them it made the evaluator decode it while the
+# tracker worked on the frame, on the same two cores (the tracks' latency rose by a third).
+GROUNDTRUTH_AFTER = 0.5
 
 
 @dataclass
@@ -176,12 +183,12 @@ class Replay(bus.NodeLogic):
     def publish_sequence(self, frames: SequenceFrames, streams: list[str]) -> None:
         start = time.monotonic()
         for f in range(frames.n_frames):
-            scan = self.scan_of(frames, f)  # before the frame's time: a scan is complete when it is published
-            if self.config.rate > 0:
-                delay = start + f / self.config.rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            self.publish_frame(frames, f, scan, time.time_ns())
+            *sensor, groundtruth = self.prepare_frame(frames, f)  # before the frame's time
+            self.wait_until(start, f)
+            stamp = time.time_ns()
+            self.publish_frame(sensor, stamp)
+            self.wait_until(start, f + GROUNDTRUTH_AFTER)
+            self.publish_frame([groundtruth], stamp)
         self.publish_end(frames, streams)
         seconds = time.monotonic() - start
         log.info(
@@ -194,23 +201,28 @@ class Replay(bus.NodeLogic):
 
     def publish_interleaved(self) -> None:
         """--interleave: frame f of every sequence at time f / rate; each sequence's end after its last frame."""
-        start, rate = time.monotonic(), self.config.rate
+        start = time.monotonic()
         by_name = {frames.seq: frames for frames in self.sequences}
         for f in range(max(frames.n_frames for frames in self.sequences)):
-            scans = [self.scan_of(frames, f) if f < frames.n_frames else None for frames in self.sequences]
-            if rate > 0:
-                delay = start + f / rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+            messages = [self.prepare_frame(frames, f) for frames in self.sequences if f < frames.n_frames]
+            self.wait_until(start, f)
             stamp = time.time_ns()
-            for frames, scan in zip(self.sequences, scans):
-                if f < frames.n_frames:
-                    self.publish_frame(frames, f, scan, stamp)
+            for frame_messages in messages:
+                self.publish_frame(frame_messages[:-1], stamp)
+            self.wait_until(start, f + GROUNDTRUTH_AFTER)
+            self.publish_frame([frame_messages[-1] for frame_messages in messages], stamp)
             for seq in self.streams:
                 if by_name[seq].n_frames == f + 1:
                     self.publish_end(by_name[seq], self.streams)
         seconds = time.monotonic() - start
         log.info("published %d sequences interleaved in %.2f s", len(self.sequences), seconds)
+
+    def wait_until(self, start: float, frames: float) -> None:
+        """Sleep until `frames` frame periods after `start` (monotonic; not at all with --rate 0)."""
+        if self.config.rate > 0:
+            delay = start + frames / self.config.rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
 
     @staticmethod
     def scan_of(frames: SequenceFrames, f: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -219,42 +231,48 @@ class Replay(bus.NodeLogic):
         path = frames.velodyne / f"{f:06d}.bin"
         return read_scan(path) if path.is_file() else None
 
-    def publish_frame(self, frames: SequenceFrames, f: int, scan, stamp: int) -> None:
-        """Frame f's messages, stamped `stamp`: what the tracker waits for first (pose, scan,
-        detections), the ground truth, which only the evaluator takes, last."""
+    def prepare_frame(self, frames: SequenceFrames, f: int) -> list[tuple[str, codecs.Prepared]]:
+        """Frame f's messages, read and encoded before the frame's time (codecs.prepare: at that
+        time only their stamp and sequence number are written), in the order they go out: what the
+        tracker waits for first (pose, scan, detections), the ground truth, which only the
+        evaluator takes, last."""
         node, cfg, seq = self.node, self.config, frames.seq
+        out = []
         if frames.poses is not None:
             pose = codecs.EgoPose(
-                node.header(codecs.EgoPose, seq, f, stamp),
+                node.header(codecs.EgoPose, seq, f, 0),
                 matrix=frames.poses.matrices[f],
                 body_from_ego=frames.poses.body_from_ego,
                 ego_from_body=frames.poses.ego_from_body,
             )
-            node.publish(bus.pose_key(seq, cfg.poses), pose)
+            out.append((bus.pose_key(seq, cfg.poses), codecs.prepare(pose)))
+        scan = self.scan_of(frames, f)
         if scan is not None:
             cloud = codecs.PointCloud(
-                node.header(codecs.PointCloud, seq, f, stamp, "velodyne"), *scan, frames.ego_from_velo
+                node.header(codecs.PointCloud, seq, f, 0, "velodyne"), *scan, frames.ego_from_velo
             )
-            node.publish(bus.points_key(seq), cloud)
+            out.append((bus.points_key(seq), codecs.prepare(cloud)))
         if frames.detections is not None:
             dets = frames.detections[f]
-            node.publish(
-                bus.detections_key(seq, cfg.detector),
-                codecs.Detections(
-                    node.header(codecs.Detections, seq, f, stamp, source=cfg.detector),
-                    dets.boxes,
-                    dets.scores,
-                    dets.classes,
-                    bbox2d=dets.bbox2d,
-                    alpha=dets.alpha,
-                    kitti_ry=dets.kitti_ry,
-                ),
+            detections = codecs.Detections(
+                node.header(codecs.Detections, seq, f, 0, source=cfg.detector),
+                dets.boxes,
+                dets.scores,
+                dets.classes,
+                bbox2d=dets.bbox2d,
+                alpha=dets.alpha,
+                kitti_ry=dets.kitti_ry,
             )
-        node.publish(
-            bus.groundtruth_key(seq),
-            codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, stamp), **frames.groundtruth[f]),
-        )
-        node.maybe_publish_health()
+            out.append((bus.detections_key(seq, cfg.detector), codecs.prepare(detections)))
+        groundtruth = codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, 0), **frames.groundtruth[f])
+        out.append((bus.groundtruth_key(seq), codecs.prepare(groundtruth)))
+        return out
+
+    def publish_frame(self, messages: list[tuple[str, codecs.Prepared]], stamp: int) -> None:
+        """A frame's prepared messages, stamped `stamp` (its publish time)."""
+        for key, prepared in messages:
+            self.node.publish_prepared(key, prepared, stamp)
+        self.node.maybe_publish_health()
 
     def publish_end(self, frames: SequenceFrames, streams: list[str]) -> None:
         node = self.node
