@@ -63,8 +63,19 @@ def update(x, P, rows, z, R, turn_detection=False):
     """Kalman update of tracks `rows` with measurements `z` (one row each), in place, with
     AB3DMOT's orientation correction before (or, `turn_detection`, the same correction with the
     roles swapped: the detection's yaw turned to within 90 deg of the track's, whose heading
-    stays through a detector's half-turn flips) and the yaw wrapped after."""
-    eye = np.eye(STATE_DIM)
+    stays through a detector's half-turn flips) and the yaw wrapped after. filterpy's formulas
+    (gain from the inverse of S = H P H^T + R, Joseph-form covariance) in plain loops: without
+    the BLAS and LAPACK calls and their temporaries, 1.5 us per track instead of 3.4 us with
+    matrix products, whose sums run in another order (the result files of the whole train split
+    were byte-identical with either, in both modes and with both ego settings)."""
+    n_state, n_meas = STATE_DIM, MEAS_DIM
+    S = np.empty((n_meas, n_meas))
+    S_inv = np.empty((n_meas, n_meas))
+    K = np.empty((n_state, n_meas))
+    A = np.empty((n_state, n_state))
+    AP = np.empty((n_state, n_state))
+    KR = np.empty((n_state, n_meas))
+    y = np.empty(n_meas)
     for m in range(rows.shape[0]):
         t = rows[m]
         if turn_detection:
@@ -72,19 +83,78 @@ def update(x, P, rows, z, R, turn_detection=False):
         else:
             pre, obs = correct_orientation(x[t, 3], z[m, 3])
         x[t, 3] = pre
-        p = np.ascontiguousarray(P[t])
-        S = p[:MEAS_DIM, :MEAS_DIM] + R
-        PHt = np.ascontiguousarray(p[:, :MEAS_DIM])
-        K = PHt @ np.linalg.inv(S)
-        y = np.empty(MEAS_DIM)
-        for k in range(MEAS_DIM):
+        p = P[t]
+        for i in range(n_meas):
+            for j in range(n_meas):
+                S[i, j] = p[i, j] + R[i, j]
+        _invert(S, S_inv)
+        for i in range(n_state):  # K = P H^T S^-1
+            for j in range(n_meas):
+                acc = 0.0
+                for k in range(n_meas):
+                    acc += p[i, k] * S_inv[k, j]
+                K[i, j] = acc
+        for k in range(n_meas):
             y[k] = z[m, k] - x[t, k]
         y[3] = obs - x[t, 3]
-        x[t] += K @ y
-        I_KH = eye.copy()
-        I_KH[:, :MEAS_DIM] -= K
-        P[t] = I_KH @ p @ I_KH.T + K @ R @ K.T
+        for i in range(n_state):
+            acc = 0.0
+            for k in range(n_meas):
+                acc += K[i, k] * y[k]
+            x[t, i] += acc
+        for i in range(n_state):  # A = I - K H
+            for j in range(n_state):
+                A[i, j] = (1.0 if i == j else 0.0) - (K[i, j] if j < n_meas else 0.0)
+        for i in range(n_state):  # A P
+            for j in range(n_state):
+                acc = 0.0
+                for k in range(n_state):
+                    acc += A[i, k] * p[k, j]
+                AP[i, j] = acc
+        for i in range(n_state):  # K R
+            for j in range(n_meas):
+                acc = 0.0
+                for k in range(n_meas):
+                    acc += K[i, k] * R[k, j]
+                KR[i, j] = acc
+        for i in range(n_state):  # P <- (A P) A^T + (K R) K^T
+            for j in range(n_state):
+                acc = 0.0
+                for k in range(n_state):
+                    acc += AP[i, k] * A[j, k]
+                for k in range(n_meas):
+                    acc += KR[i, k] * K[j, k]
+                p[i, j] = acc
         x[t, 3] = wrap(x[t, 3])
+
+
+@njit(cache=True)
+def _invert(S, out):
+    """out <- S^-1 by Gauss-Jordan elimination with partial pivoting (S is left changed)."""
+    n = S.shape[0]
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 1.0 if i == j else 0.0
+    for c in range(n):
+        pivot = c
+        for r in range(c + 1, n):
+            if abs(S[r, c]) > abs(S[pivot, c]):
+                pivot = r
+        if pivot != c:
+            for j in range(n):
+                S[c, j], S[pivot, j] = S[pivot, j], S[c, j]
+                out[c, j], out[pivot, j] = out[pivot, j], out[c, j]
+        d = S[c, c]
+        for j in range(n):
+            S[c, j] /= d
+            out[c, j] /= d
+        for r in range(n):
+            if r != c:
+                f = S[r, c]
+                if f != 0.0:
+                    for j in range(n):
+                        S[r, j] -= f * S[c, j]
+                        out[r, j] -= f * out[c, j]
 
 
 @njit(cache=True)

@@ -5,7 +5,8 @@ pairs and leftovers, update the matched filters and their counters, choose what 
 forget the dead). As numpy calls each costs a microsecond or more of Python overhead, which at a
 few boxes per frame is most of the tracker's time; here each step is one compiled call over the
 track table's columns (views of its record array). The arithmetic is the one the core had in
-numpy, operation for operation, so the tracks are the same to the bit.
+numpy, operation for operation, but for the Kalman update's sums (nodes/tracker/kalman.py): the
+result files are the same, byte for byte.
 """
 
 from __future__ import annotations
