@@ -88,12 +88,7 @@ def update(x, P, rows, z, R, turn_detection=False):
             for j in range(n_meas):
                 S[i, j] = p[i, j] + R[i, j]
         _invert(S, S_inv)
-        for i in range(n_state):  # K = P H^T S^-1
-            for j in range(n_meas):
-                acc = 0.0
-                for k in range(n_meas):
-                    acc += p[i, k] * S_inv[k, j]
-                K[i, j] = acc
+        _product(p, S_inv, K, n_meas)  # K = P H^T S^-1
         for k in range(n_meas):
             y[k] = z[m, k] - x[t, k]
         y[3] = obs - x[t, 3]
@@ -105,18 +100,8 @@ def update(x, P, rows, z, R, turn_detection=False):
         for i in range(n_state):  # A = I - K H
             for j in range(n_state):
                 A[i, j] = (1.0 if i == j else 0.0) - (K[i, j] if j < n_meas else 0.0)
-        for i in range(n_state):  # A P
-            for j in range(n_state):
-                acc = 0.0
-                for k in range(n_state):
-                    acc += A[i, k] * p[k, j]
-                AP[i, j] = acc
-        for i in range(n_state):  # K R
-            for j in range(n_meas):
-                acc = 0.0
-                for k in range(n_meas):
-                    acc += K[i, k] * R[k, j]
-                KR[i, j] = acc
+        _product(A, p, AP, n_state)
+        _product(K, R, KR, n_meas)
         for i in range(n_state):  # P <- (A P) A^T + (K R) K^T
             for j in range(n_state):
                 acc = 0.0
@@ -126,6 +111,17 @@ def update(x, P, rows, z, R, turn_detection=False):
                     acc += KR[i, k] * K[j, k]
                 p[i, j] = acc
         x[t, 3] = wrap(x[t, 3])
+
+
+@njit(cache=True)
+def _product(a, b, out, inner):
+    """out <- a[:, :inner] @ b[:inner, :], each entry summed in order k = 0, 1, ..."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            acc = 0.0
+            for k in range(inner):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
 
 
 @njit(cache=True)
