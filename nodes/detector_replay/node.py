@@ -19,8 +19,8 @@ boxes with it). A frame's messages are read and encoded before the frame's time 
 complete when it is published); at that time only their header's stamp, the frame's publish time,
 and sequence number are written into them (codecs.Prepared), and they go out in the order the
 tracker needs them (pose, scan, detections). The ground truth, which only the evaluator takes,
-follows half a frame period later (GROUNDTRUTH_AFTER), with the same stamp: the evaluator decodes
-it while the pipeline is idle, not while the tracker works on the frame.
+follows 0.8 of a frame period later (GROUNDTRUTH_AFTER; at once with --rate 0), with the same
+stamp: the evaluator decodes it while the pipeline is idle, not while the frame is being tracked.
 """
 
 from __future__ import annotations
@@ -49,8 +49,11 @@ from pipeline.formats.velodyne import read_scan
 log = logging.getLogger("mot3d.detector_replay")
 # A frame's ground truth goes out this many frame periods after its other messages, stamped like them:
 # nothing waits for it in real time, and sent with them it made the evaluator decode it while the
-# tracker worked on the frame, on the same two cores (the tracks' latency rose by a third).
-GROUNDTRUTH_AFTER = 0.5
+# tracker worked on the frame, on the same two cores. Late in the period, after the frame's tracks
+# (the LiDAR path's come 55-65 ms after the frame's time at 10 Hz, behind the ego_motion update)
+# and before the next frame: at 0.8, with the evaluator, tracks p50 2.30-2.42 ms and LiDAR 9.2-9.6 ms
+# over the update, against 2.78-2.95 and 10.5-11.2 ms at 0.5 (alternating runs).
+GROUNDTRUTH_AFTER = 0.8
 
 
 @dataclass
