@@ -464,7 +464,11 @@ def to_obj(message: Message, views: bool = False) -> dict:
 
 
 def encode(message: Message) -> bytes:
-    return msgpack.packb(to_obj(message, views=True), use_bin_type=True)
+    return _pack(to_obj(message, views=True))
+
+
+def _pack(obj: dict) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
 
 
 # What `prepare` packs in place of header.stamp_ns and header.seq: never a value a header holds, and
@@ -495,20 +499,17 @@ def prepare(message: Message) -> Prepared:
     """`message` encoded as `encode` does, its header's stamp_ns and seq left to `Prepared.stamped`."""
     obj = to_obj(message, views=True)
     obj["header"].update(stamp_ns=_STAMP_PLACEHOLDER, seq=_SEQ_PLACEHOLDER)
-    payload = bytearray(msgpack.packb(obj, use_bin_type=True))
-    head = len(msgpack.packb(obj["header"])) + 16  # the header is packed first, after the map's and its key's bytes
+    payload = bytearray(_pack(obj))
     return Prepared(
-        message.SCHEMA,
-        payload,
-        _value_at(payload, _STAMP_PLACEHOLDER, head),
-        _value_at(payload, _SEQ_PLACEHOLDER, head),
+        message.SCHEMA, payload, _value_at(payload, _STAMP_PLACEHOLDER), _value_at(payload, _SEQ_PLACEHOLDER)
     )
 
 
-def _value_at(payload: bytearray, placeholder: int, head: int) -> int:
-    at = payload.find(b"\xcf" + placeholder.to_bytes(8, "big"), 0, head)
-    assert at > 0, "a prepared header holds its placeholders"
-    return at + 1
+def _value_at(payload: bytearray, placeholder: int) -> int:
+    """Where the placeholder's value is: its first occurrence, in the header, which is packed first
+    (before it only map and string prefixes, UTF-8 strings, which never hold 0xff, and the header's
+    other integers, far below the 2^64 - 256 that 0xcf and seven 0xff bytes would take)."""
+    return payload.index(b"\xcf" + placeholder.to_bytes(8, "big")) + 1
 
 
 def _decode_header(obj) -> Header:

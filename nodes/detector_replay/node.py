@@ -186,12 +186,7 @@ class Replay(bus.NodeLogic):
     def publish_sequence(self, frames: SequenceFrames, streams: list[str]) -> None:
         start = time.monotonic()
         for f in range(frames.n_frames):
-            *sensor, groundtruth = self.prepare_frame(frames, f)  # before the frame's time
-            self.wait_until(start, f)
-            stamp = time.time_ns()
-            self.publish_frame(sensor, stamp)
-            self.wait_until(start, f + GROUNDTRUTH_AFTER)
-            self.publish_frame([groundtruth], stamp)
+            self.publish_frames(start, f, [self.prepare_frame(frames, f)])
         self.publish_end(frames, streams)
         seconds = time.monotonic() - start
         log.info(
@@ -207,18 +202,22 @@ class Replay(bus.NodeLogic):
         start = time.monotonic()
         by_name = {frames.seq: frames for frames in self.sequences}
         for f in range(max(frames.n_frames for frames in self.sequences)):
-            messages = [self.prepare_frame(frames, f) for frames in self.sequences if f < frames.n_frames]
-            self.wait_until(start, f)
-            stamp = time.time_ns()
-            for frame_messages in messages:
-                self.publish_frame(frame_messages[:-1], stamp)
-            self.wait_until(start, f + GROUNDTRUTH_AFTER)
-            self.publish_frame([frame_messages[-1] for frame_messages in messages], stamp)
+            self.publish_frames(start, f, [self.prepare_frame(s, f) for s in self.sequences if f < s.n_frames])
             for seq in self.streams:
                 if by_name[seq].n_frames == f + 1:
                     self.publish_end(by_name[seq], self.streams)
         seconds = time.monotonic() - start
         log.info("published %d sequences interleaved in %.2f s", len(self.sequences), seconds)
+
+    def publish_frames(self, start: float, f: int, prepared: list[tuple[list, tuple]]) -> None:
+        """Frame f of some streams, prepared (`prepare_frame`): their sensor messages f periods
+        after `start`, stamped then, their ground truth GROUNDTRUTH_AFTER periods later."""
+        self.wait_until(start, f)
+        stamp = time.time_ns()
+        for sensor, _ in prepared:
+            self.publish_messages(sensor, stamp)
+        self.wait_until(start, f + GROUNDTRUTH_AFTER)
+        self.publish_messages([groundtruth for _, groundtruth in prepared], stamp)
 
     def wait_until(self, start: float, frames: float) -> None:
         """Sleep until `frames` frame periods after `start` (monotonic; not at all with --rate 0)."""
@@ -234,11 +233,13 @@ class Replay(bus.NodeLogic):
         path = frames.velodyne / f"{f:06d}.bin"
         return read_scan(path) if path.is_file() else None
 
-    def prepare_frame(self, frames: SequenceFrames, f: int) -> list[tuple[str, codecs.Prepared]]:
-        """Frame f's messages, read and encoded before the frame's time (codecs.prepare: at that
-        time only their stamp and sequence number are written), in the order they go out: what the
-        tracker waits for first (pose, scan, detections), the ground truth, which only the
-        evaluator takes, last."""
+    def prepare_frame(
+        self, frames: SequenceFrames, f: int
+    ) -> tuple[list[tuple[str, codecs.Prepared]], tuple[str, codecs.Prepared]]:
+        """Frame f's messages as (key, codecs.Prepared), read and encoded before the frame's time
+        (at that time only their stamp and sequence number are written): what the tracker waits
+        for, in the order it needs them (pose, scan, detections), and the ground truth, which only
+        the evaluator takes."""
         node, cfg, seq = self.node, self.config, frames.seq
         out = []
         if frames.poses is not None:
@@ -268,11 +269,10 @@ class Replay(bus.NodeLogic):
             )
             out.append((bus.detections_key(seq, cfg.detector), codecs.prepare(detections)))
         groundtruth = codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, 0), **frames.groundtruth[f])
-        out.append((bus.groundtruth_key(seq), codecs.prepare(groundtruth)))
-        return out
+        return out, (bus.groundtruth_key(seq), codecs.prepare(groundtruth))
 
-    def publish_frame(self, messages: list[tuple[str, codecs.Prepared]], stamp: int) -> None:
-        """A frame's prepared messages, stamped `stamp` (its publish time)."""
+    def publish_messages(self, messages: list[tuple[str, codecs.Prepared]], stamp: int) -> None:
+        """Prepared messages, stamped `stamp` (their frame's publish time)."""
         for key, prepared in messages:
             self.node.publish_prepared(key, prepared, stamp)
         self.node.maybe_publish_health()

@@ -260,8 +260,6 @@ class Tracker:
         self.P = np.zeros((0, STATE_DIM, STATE_DIM))
         self.extras = np.zeros((0, extra_dim))
         self._last_pose: np.ndarray | None = None
-        self._F = np.eye(STATE_DIM)
-        self._F[:3, 7:] = np.eye(3)
         Q = np.eye(STATE_DIM) * config.process_noise
         Q[7:, 7:] *= config.process_velocity_noise_factor
         self._Q = _diagonal(config.process_noise_diag, Q)
