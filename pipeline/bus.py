@@ -770,8 +770,10 @@ def run_node(node: BusNode, logic: NodeLogic) -> int:
         if logic.handle_on_arrival:
             node.handle_on_arrival(lambda received: _handle_and_tick(node, logic, received))
         logic.subscribe()
+        raise_signalled()
         node.announce()
         while not logic.done():
+            raise_signalled()
             received = node.receive(timeout=logic.receive_timeout)
             with node.handling:
                 if received is not None:
@@ -793,7 +795,7 @@ def _handle_and_tick(node: BusNode, logic: NodeLogic, received: Received) -> Non
 
 def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None) -> int:
     """Entry point of a node process: its options from its config dataclass (pipeline/config.py),
-    logging, SIGTERM handling, and `run(config)`; bad input is one error line and exit code 2."""
+    logging, SIGTERM and SIGINT handling, and `run(config)`; bad input is one error line and exit code 2."""
     import argparse
 
     from pipeline import config as settings
@@ -804,6 +806,7 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
     config = settings.from_namespace(config_cls, parser.parse_args(argv))
     setup_node_logging()
     signal.signal(signal.SIGTERM, _stop_requested)
+    signal.signal(signal.SIGINT, _interrupt_requested)
     _watch_launcher()
     try:
         return int(run(config) or 0)
@@ -833,6 +836,25 @@ def _stop_requested(signum, frame) -> None:
     _stop_signalled.set()
     exit_after(STOP_GRACE_S, 143)
     raise StopRequested()
+
+
+_interrupt_signalled = threading.Event()
+
+
+def _interrupt_requested(signum, frame) -> None:
+    """SIGINT: raise KeyboardInterrupt in the main thread, as Python's own handler does, and remember it."""
+    _interrupt_signalled.set()
+    raise KeyboardInterrupt
+
+
+def raise_signalled() -> None:
+    """Raise again the KeyboardInterrupt or StopRequested of a signal whose exception was swallowed
+    where it was raised: inside a C callback (llvmlite's, while numba compiles on a cold cache)
+    Python reports it as "Exception ignored" and goes on, and the node never stopped."""
+    if _interrupt_signalled.is_set():
+        raise KeyboardInterrupt
+    if _stop_signalled.is_set():
+        raise StopRequested()
 
 
 def exit_after(seconds: float, code: int) -> None:

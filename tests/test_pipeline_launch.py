@@ -233,3 +233,52 @@ def test_mot3d_node_runs_a_node_module(capsys):
     assert "usage: tracker" in capsys.readouterr().out
     assert mot3d(["node", "teleporter"]) == 2
     assert "unknown node 'teleporter' (known: " in capsys.readouterr().err
+
+
+SWALLOWED_SIGINT = """
+import ctypes, os, signal, sys
+from pipeline import bus
+
+class Logic(bus.NodeLogic):
+    ticks = 0
+    receive_timeout = 0.05
+
+    def subscribe(self):
+        # a C callback that runs Python code, as llvmlite's does while numba compiles: the
+        # KeyboardInterrupt raised in it is reported ("Exception ignored") and dropped
+        callback = ctypes.CFUNCTYPE(None)(lambda: os.kill(os.getpid(), signal.SIGINT))
+        callback()
+        print("subscribed after the swallowed signal", flush=True)
+
+    def tick(self):
+        self.ticks += 1
+
+    def done(self):
+        return self.ticks > 100  # 5 s of ticks: the signal should end it long before
+
+def run(config):
+    node = bus.BusNode("swallowed", config.endpoint, announce=False)
+    return bus.run_node(node, Logic())
+
+from pipeline.config import NodeSettings
+sys.exit(bus.node_main("swallowed", "a node", NodeSettings, run, ["--endpoint", sys.argv[1]]))
+"""
+
+
+@pytest.mark.pipeline
+def test_a_sigint_swallowed_where_it_was_raised_still_stops_the_node_at_its_next_step(tmp_path):
+    from pipeline import bus
+
+    endpoint = bus.free_endpoint()
+    hub = bus.open_hub(endpoint)
+    try:
+        script = tmp_path / "swallowed.py"
+        script.write_text(SWALLOWED_SIGINT)
+        done = subprocess.run(
+            [sys.executable, str(script), endpoint], cwd=REPO, capture_output=True, text=True, timeout=60
+        )
+    finally:
+        hub.close()
+    assert "Exception ignored" in done.stderr and "KeyboardInterrupt" in done.stderr, done.stderr
+    assert "subscribed after the swallowed signal" in done.stdout
+    assert "interrupted (SIGINT)" in done.stdout and done.returncode == 130, done.stdout + done.stderr
