@@ -131,7 +131,58 @@ class Array:
             "data": memoryview(arr).cast("B") if view and arr.size else arr.tobytes(),
         }
 
+    def __post_init__(self):
+        # what the well-formed case's checks compare with (decode), computed once per field
+        rest = list(self.shape[1:])
+        if not all(type(d) is int for d in rest) or len(self.shape) not in (1, 2):
+            raise ValueError(
+                f"Array shape {self.shape}: a symbolic or fixed first dimension and at most one fixed more"
+            )
+        object.__setattr__(self, "_rest", rest)
+        object.__setattr__(self, "_row_bytes", DTYPES[self.dtype].itemsize * math.prod(rest))
+        object.__setattr__(self, "_np_dtype", DTYPES[self.dtype])
+        object.__setattr__(self, "_floating", DTYPES[self.dtype].kind == "f")
+
     def decode(self, name: str, obj, rows: dict) -> np.ndarray:
+        """The field's array, a view of the payload's bytes. The well-formed case takes a few
+        operations (every message of every node comes this way); anything else goes through
+        `_checked`, which accepts exactly the same and names what is wrong."""
+        try:
+            shape, data = obj["shape"], obj["data"]
+            well_formed = (
+                type(obj) is dict
+                and len(obj) == 3
+                and obj["dtype"] == self.dtype
+                and type(shape) is list
+                and len(shape) == len(self.shape)
+                and type(data) is bytes
+                and type(n := shape[0]) is int
+                and n >= 0
+                and shape[1:] == self._rest
+                and (len(shape) == 1 or type(shape[1]) is int)
+                and len(data) == n * self._row_bytes
+            )
+        except (TypeError, KeyError, IndexError):
+            well_formed = False
+        if well_formed:
+            first = self.shape[0]
+            if first == "N":
+                known = rows.get("N")
+                if known is None:
+                    rows["N"] = (n, name)
+                well_formed = known is None or known[0] == n
+            else:
+                well_formed = first == n or type(first) is str
+        if well_formed:
+            arr = np.ndarray(shape, self._np_dtype, data)  # a view of the payload's bytes: no copy
+            # a finite sum means every value is finite (NaN and infinities propagate); only a sum
+            # that overflowed needs the element-wise check
+            if not self._floating or not n or math.isfinite(_SUM(arr, None)) or np.isfinite(arr).all():
+                return arr
+        return self._checked(name, obj, rows)
+
+    def _checked(self, name: str, obj, rows: dict) -> np.ndarray:
+        """`decode`, one check after the other: the error of a malformed field."""
         if not isinstance(obj, dict) or obj.keys() != _ARRAY_KEYS:
             raise MessageError("bad_type", f"field '{name}' must be an array map with dtype, shape and data")
         dtype, shape, data = obj["dtype"], obj["shape"], obj["data"]
@@ -172,6 +223,7 @@ class Array:
 
 _ARRAY_KEYS = frozenset(("dtype", "shape", "data"))
 _SUM = np.add.reduce  # arr.sum() without its Python-level wrapper
+_STR_TYPE = frozenset((str,))
 
 
 def _shape_text(shape) -> str:
@@ -188,7 +240,10 @@ class Names:
         return [str(v) for v in value]
 
     def decode(self, name: str, obj, rows: dict) -> list:
-        if not isinstance(obj, list) or not all(isinstance(v, str) and v for v in obj):
+        strings = isinstance(obj, list) and (
+            _STR_TYPE.issuperset(map(type, obj)) or all(isinstance(v, str) for v in obj)
+        )
+        if not strings or "" in obj:
             raise MessageError("bad_type", f"field '{name}' must be a list of non-empty strings")
         if rows.setdefault("N", (len(obj), name))[0] != len(obj):
             raise MessageError(

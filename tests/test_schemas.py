@@ -163,3 +163,62 @@ def test_booleans_are_not_numbers():
     with pytest.raises(codecs.MessageError) as err:
         codecs.from_obj(codecs.EgoPose, obj)
     assert err.value.reason == "bad_type"
+
+
+ARRAY_MUTATIONS = {
+    "well formed": lambda o: None,
+    "no rows": lambda o: o.update(shape=[0, 7], data=b""),
+    "float dimension": lambda o: o.update(shape=[2.0, 7]),
+    "float width": lambda o: o.update(shape=[2, 7.0]),
+    "boolean dimension": lambda o: o.update(shape=[True, 7], data=o["data"][:56]),
+    "negative rows": lambda o: o.update(shape=[-2, 7]),
+    "one dimension": lambda o: o.update(shape=[14]),
+    "three dimensions": lambda o: o.update(shape=[2, 7, 1]),
+    "no dimension": lambda o: o.update(shape=[]),
+    "shape a tuple": lambda o: o.update(shape=(2, 7)),
+    "shape a string": lambda o: o.update(shape="2,7"),
+    "data a string": lambda o: o.update(data="x" * 112),
+    "data a bytearray": lambda o: o.update(data=bytearray(o["data"])),
+    "short data": lambda o: o.update(data=o["data"][:-1]),
+    "other dtype": lambda o: o.update(dtype="float32"),
+    "dtype bytes": lambda o: o.update(dtype=b"float64"),
+    "no dtype": lambda o: o.pop("dtype"),
+    "extra key": lambda o: o.update(unit="m"),
+    "nan": lambda o: o.update(data=np.full((2, 7), np.nan).tobytes()),
+    "infinity": lambda o: o.update(data=np.full((2, 7), np.inf).tobytes()),
+    "sum overflows": lambda o: o.update(data=np.full((2, 7), 1e308).tobytes()),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ARRAY_MUTATIONS))
+@pytest.mark.parametrize("rows_seen", [None, 2, 3])
+def test_the_fast_array_decode_accepts_and_refuses_exactly_what_the_checked_one_does(case, rows_seen):
+    """Array.decode's well-formed case skips the field-by-field checks (Array._checked); any
+    other field goes to them: the two give the same array or the same refusal, whatever the row
+    count other fields already set."""
+    kind = codecs.Detections.FIELDS["boxes"]
+
+    def outcome(decode):
+        obj = array(np.arange(14.0).reshape(2, 7))
+        ARRAY_MUTATIONS[case](obj)
+        rows = {} if rows_seen is None else {"N": (rows_seen, "scores")}
+        try:
+            return "ok", decode("boxes", obj, rows).tolist(), rows
+        except codecs.MessageError as err:
+            return err.reason, str(err), rows
+
+    with np.errstate(over="ignore"):  # the sum of 1e308s overflows: then each value is looked at
+        fast, checked = outcome(kind.decode), outcome(kind._checked)
+    assert fast == checked
+    accepted = (case in ("well formed", "sum overflows") and rows_seen in (None, 2)) or (
+        case == "no rows" and rows_seen is None
+    )
+    assert (fast[0] == "ok") == accepted, fast
+
+
+def test_a_fixed_first_dimension_is_checked_on_the_fast_path_too():
+    kind = codecs.EgoPose.FIELDS["matrix"]
+    assert kind.decode("matrix", array(np.eye(4)), {}).tolist() == np.eye(4).tolist()
+    with pytest.raises(codecs.MessageError) as err:
+        kind.decode("matrix", array(np.eye(4)[:3]), {})
+    assert err.value.reason == "bad_shape"
