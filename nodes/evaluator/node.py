@@ -46,7 +46,7 @@ from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.objects import Objects
 from nodes.evaluator.report import json_ready
 from nodes.evaluator.settings import EvaluatorNodeConfig
-from pipeline import bus, codecs, control, geometry, roles
+from pipeline import bus, codecs, control, roles
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
 from pipeline.liveliness import LivelinessWatch
@@ -190,7 +190,7 @@ class EvaluatorNode(bus.NodeLogic):
             self.node.subscribe(control.source_key("*", tracker), control.SourceSwitch)
         self.node.subscribe(bus.eos_key("*", self.config.eos_from), codecs.EndOfStream)
         self.input_watch = InputWatch(self.node, codecs.Tracks.SCHEMA, self.trackers, self.config.input_timeout)
-        warm_up()
+        warm_up(self.eval_config, self.engine.categories)
 
     def stream(self, name: str) -> EvaluatedStream:
         if name not in self.streams:
@@ -426,8 +426,16 @@ def main(argv: list[str] | None = None) -> int:
     return bus.node_main("evaluator", __doc__, EvaluatorNodeConfig, run, argv)
 
 
-def warm_up() -> None:
-    """Load the compiled 3D IoU before the first frame: the first compiled call of a process loads
-    numba (0.3-0.4 s), which would otherwise stall the first batch (a tenth of a flat-out run)."""
-    box = np.array([[10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0]])
-    geometry.boxes_iou3d(box, box)
+def warm_up(config: EvalConfig, categories: list[str]) -> None:
+    """One evaluation of two frames of one matched box per category, before the first frame: the
+    first call of each compiled step loads numba (0.3-0.4 s) and the first metrics import the
+    assignment solver (scipy, 0.1 s); in a flat-out run of the train split they would stall the
+    first batch and the first metrics message by a fifth of the run's time."""
+    evaluator = IncrementalEvaluator(config, categories)
+    for frame in range(2):
+        boxes = np.array([[10.0 + 6 * i, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0] for i in range(len(categories))])
+        bbox2d = np.array([[100.0, 100.0, 200.0, 200.0]] * len(categories))
+        ids, names = np.arange(len(categories)), [c.capitalize() for c in categories]
+        gt = Objects.of_frame(frame, ids, names, bbox2d, boxes)
+        evaluator.add_frame("warm-up", frame, gt, Objects.of_frame(frame, ids, names, bbox2d, boxes + 0.1, score=ids))
+    evaluator.metrics()
