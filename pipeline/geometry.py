@@ -266,6 +266,52 @@ def _image_intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where((w > 0) & (h > 0), w * h, 0.0)
 
 
+# kinds of `blockwise_overlaps`: those of _pairwise_overlap, then the two of image boxes
+OVERLAP_KINDS = ("iou_bev", "giou_bev", "iou_3d", "giou_3d", "image_iou", "image_overlap_of_first")
+
+
+def blockwise_overlaps(a, b, a0, a1, b0, b1, kind: str) -> np.ndarray:
+    """For each k, the pairwise `kind` matrix of rows a[a0[k]:a1[k]] and b[b0[k]:b1[k]] (boxes
+    (N, 7) for the box kinds, image boxes (N, 4) for the image ones: the values of the functions
+    above, bit for bit), raveled row-major and concatenated in k order. One compiled call for the
+    blocks of many frames (an evaluation batch), instead of one call per frame."""
+    code = OVERLAP_KINDS.index(kind)
+    a = as_boxes(a) if code < 4 else np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 4)
+    b = as_boxes(b) if code < 4 else np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 4)
+    bounds = [np.ascontiguousarray(x, dtype=np.int64) for x in (a0, a1, b0, b1)]
+    return _blockwise_overlaps(a, b, *bounds, code)
+
+
+@njit(cache=True, error_model="numpy")  # numpy's division: x / 0 is inf or nan, as np.divide gives
+def _blockwise_overlaps(a, b, a0, a1, b0, b1, code):
+    total = 0
+    for k in range(a0.shape[0]):
+        total += (a1[k] - a0[k]) * (b1[k] - b0[k])
+    out = np.empty(total)
+    at = 0
+    for k in range(a0.shape[0]):
+        if code < 4:
+            block = _pairwise_overlap(a[a0[k] : a1[k]], b[b0[k] : b1[k]], code)
+            for v in block.ravel():
+                out[at] = v
+                at += 1
+            continue
+        for i in range(a0[k], a1[k]):
+            area_a = (a[i, 2] - a[i, 0]) * (a[i, 3] - a[i, 1])
+            for j in range(b0[k], b1[k]):
+                w = np.minimum(a[i, 2], b[j, 2]) - np.maximum(a[i, 0], b[j, 0])
+                h = np.minimum(a[i, 3], b[j, 3]) - np.maximum(a[i, 1], b[j, 1])
+                inter = w * h if w > 0 and h > 0 else 0.0
+                if inter > 0 and code == 4:
+                    out[at] = inter / (area_a + (b[j, 2] - b[j, 0]) * (b[j, 3] - b[j, 1]) - inter)
+                elif inter > 0:
+                    out[at] = inter / area_a
+                else:
+                    out[at] = 0.0
+                at += 1
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # boxes in the image
 

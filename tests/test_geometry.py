@@ -113,3 +113,40 @@ def test_image_box_overlaps():
     b = np.array([[5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 5, 5]])
     np.testing.assert_allclose(g.image_boxes_iou(a, b), [[50 / 150, 0.0, 25 / 100]])
     np.testing.assert_allclose(g.image_boxes_overlap_of_first(a, b), [[0.5, 0.0, 0.25]])
+
+
+PAIRWISE = {
+    "iou_bev": g.boxes_iou_bev,
+    "giou_bev": g.boxes_giou_bev,
+    "iou_3d": g.boxes_iou3d,
+    "giou_3d": g.boxes_giou3d,
+    "image_iou": g.image_boxes_iou,
+    "image_overlap_of_first": g.image_boxes_overlap_of_first,
+}
+
+
+def random_image_boxes(rng, n):
+    x1, y1 = rng.uniform(0, 1000, n), rng.uniform(0, 300, n)
+    out = np.round(np.column_stack([x1, y1, x1 + rng.uniform(0, 200, n), y1 + rng.uniform(0, 100, n)]))
+    out[: n // 4, 2] = out[: n // 4, 0]  # no width: no area, and edges that touch
+    return out
+
+
+@pytest.mark.parametrize("kind", g.OVERLAP_KINDS)
+def test_blockwise_overlaps_are_the_pairwise_functions_of_each_block_bit_for_bit(kind):
+    """The evaluator computes a batch's same-frame overlaps in one compiled call: per block, the
+    same values as the pairwise function of that block (identical boxes, touching and empty image
+    boxes included), in block order, row-major."""
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        na = rng.integers(1, 6, rng.integers(1, 6))
+        nb = rng.integers(1, 6, len(na))
+        a1, b1 = np.cumsum(na), np.cumsum(nb)
+        a0, b0 = a1 - na, b1 - nb
+        make = random_image_boxes if kind.startswith("image") else random_boxes
+        a, b = make(rng, a1[-1]), make(rng, b1[-1])
+        b[0] = a[0] if a.shape[1] == 7 else b[0]  # a pair of identical boxes
+        with np.errstate(invalid="ignore", divide="ignore"):
+            want = np.concatenate([PAIRWISE[kind](a[s:e], b[u:w]).ravel() for s, e, u, w in zip(a0, a1, b0, b1)])
+        got = g.blockwise_overlaps(a, b, a0, a1, b0, b1, kind)
+        assert got.view(np.int64).tolist() == want.view(np.int64).tolist()

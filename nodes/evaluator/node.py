@@ -87,6 +87,7 @@ class EvaluatedStream:
 
 
 BATCH_FRAMES = 256  # decided frames of a stream evaluated in one engine call at most
+TIMEOUT_CHECK_S = 0.1  # how often tick looks for streams whose tracks time out (they wait seconds)
 
 
 def kitti_precision(values: np.ndarray) -> np.ndarray:
@@ -170,6 +171,7 @@ class EvaluatorNode(bus.NodeLogic):
         self.announced: list[str] = []  # the announced streams, in order: evaluated one after the other
         self.finished = False
         self._next_metrics = time.monotonic() + config.period
+        self._next_timeout_check = 0.0  # tick's next look at the streams' time-outs
         self.first_source: str | None = None  # while every evaluated frame came from one source
         self.source_engines: dict[str, IncrementalEvaluator] = {}  # once a second source appeared
         self.source_frames: dict[str, dict[str, int]] = {}  # source -> stream -> frames evaluated
@@ -366,10 +368,16 @@ class EvaluatorNode(bus.NodeLogic):
         )
 
     def tick(self) -> None:
-        """Periodic work: time-outs of streams whose tracker never ended, and running metrics."""
-        if any(s.replay_ended_at is not None and not s.done for s in self.streams.values()):
+        """Periodic work: time-outs of streams whose tracker never ended (looked at every
+        TIMEOUT_CHECK_S: `handle` has just advanced the streams a message concerns), and running
+        metrics."""
+        now = time.monotonic()
+        if now >= self._next_timeout_check and any(
+            s.replay_ended_at is not None and not s.done for s in self.streams.values()
+        ):
+            self._next_timeout_check = now + TIMEOUT_CHECK_S
             self.advance_all()
-        if time.monotonic() >= self._next_metrics:
+        if now >= self._next_metrics:
             self.publish_metrics(final=False)
         if self.input_watch is not None:
             self.input_watch.check()

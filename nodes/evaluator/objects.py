@@ -1,8 +1,8 @@
 """Rows of ground truth or tracker output, and the per-frame overlaps the evaluation needs.
 
-Every overlap is computed once, with one call of the shared geometry functions (pipeline.geometry)
-per frame (per run of a few frames for the cheap 2D box functions), and flattened into
-(row, column, value) pair arrays.
+Every overlap is computed once, those of all the frames of a batch in one compiled call of the
+shared geometry (pipeline.geometry.blockwise_overlaps), and flattened into (row, column, value)
+pair arrays.
 
 Results without a 2D box (a LiDAR-only tracker; `kitti.missing_bbox2d`: all four -1 or all four
 0) get the image box of their 3D box (`with_projected_bbox2d`), so the rules that look at the
@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from pipeline.formats.kitti import TrackingTable, kitti_to_ego_boxes, missing_bbox2d
-from pipeline.geometry import boxes_iou3d, image_boxes_iou, image_boxes_overlap_of_first, project_boxes_to_image
+from pipeline.geometry import blockwise_overlaps, project_boxes_to_image
 
 
 @dataclass
@@ -97,9 +97,6 @@ class Objects:
         return Objects.of_frame(0, [], [], np.zeros((0, 4)), np.zeros((0, 7)))
 
 
-IMAGE_BLOCK_ROWS = 64  # the 2D box functions are a few numpy calls: batch frames up to this many rows a call
-
-
 def lower_case(names: np.ndarray) -> np.ndarray:
     """Lower-cased copy of an array of strings (one .lower() per distinct name)."""
     if len(names) == 0:
@@ -111,26 +108,19 @@ def lower_case(names: np.ndarray) -> np.ndarray:
 _FIELDS = ("frame", "track_id", "obj_type", "bbox2d", "boxes", "truncated", "occluded", "score")
 
 
-def same_frame_pairs(
-    frame_a: np.ndarray, values_a: np.ndarray, frame_b: np.ndarray, values_b: np.ndarray, pair_fn, block_rows: int = 0
-):
-    """All (i, j) with frame_a[i] == frame_b[j] and their value pair_fn(a rows, b rows)[i, j].
+def same_frame_pairs(frame_a: np.ndarray, values_a: np.ndarray, frame_b: np.ndarray, values_b: np.ndarray, kind: str):
+    """All (i, j) with frame_a[i] == frame_b[j] and their `kind` overlap (one of
+    pipeline.geometry.OVERLAP_KINDS) of values_a[i] and values_b[j].
 
-    Both inputs sorted by frame. pair_fn is called once per frame that has rows on both sides, or,
-    with `block_rows` > 0, once per run of consecutive frames with up to that many rows on a side
-    (for cheap pair functions whose cost is the call, not the pairs). Returns (i, j, value) arrays
-    in frame order, row-major within a frame."""
+    Both inputs sorted by frame; the overlaps of every frame with rows on both sides come from one
+    compiled call (geometry.blockwise_overlaps). Returns (i, j, value) arrays in frame order,
+    row-major within a frame."""
     frames = np.intersect1d(frame_a, frame_b)
     if len(frames) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     a0, a1 = np.searchsorted(frame_a, frames, "left"), np.searchsorted(frame_a, frames, "right")
     b0, b1 = np.searchsorted(frame_b, frames, "left"), np.searchsorted(frame_b, frames, "right")
-    if block_rows > 0:
-        return _blocked_pairs(frame_a, values_a, frame_b, values_b, pair_fn, (a0, a1, b0, b1), block_rows)
-    blocks = [
-        pair_fn(values_a[s:e], values_b[u:w]).ravel()
-        for s, e, u, w in zip(a0.tolist(), a1.tolist(), b0.tolist(), b1.tolist())
-    ]
+    values = blockwise_overlaps(values_a, values_b, a0, a1, b0, b1, kind)
     na, nb = a1 - a0, b1 - b0
     sizes = na * nb
     start = np.repeat(np.cumsum(sizes) - sizes, sizes)
@@ -138,46 +128,21 @@ def same_frame_pairs(
     width = np.repeat(nb, sizes)
     i = np.repeat(a0, sizes) + k // width
     j = np.repeat(b0, sizes) + k % width
-    return i, j, np.concatenate(blocks)
-
-
-def _blocked_pairs(frame_a, values_a, frame_b, values_b, pair_fn, bounds, block_rows):
-    a0, a1, b0, b1 = (x.tolist() for x in bounds)
-    out_i, out_j, out_v = [], [], []
-    k, n = 0, len(a0)
-    while k < n:
-        end = k + 1
-        while end < n and a1[end] - a0[k] <= block_rows and b1[end] - b0[k] <= block_rows:
-            end += 1
-        s, e, u, w = a0[k], a1[end - 1], b0[k], b1[end - 1]
-        same = frame_a[s:e, None] == frame_b[None, u:w]
-        i, j = np.nonzero(same)
-        out_v.append(pair_fn(values_a[s:e], values_b[u:w])[i, j])
-        out_i.append(i + s)
-        out_j.append(j + u)
-        k = end
-    return np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_v)
+    return i, j, values
 
 
 def iou_pairs(gt: Objects, results: Objects, kind: str):
     """Same-frame (gt row, result row, IoU) triples: 3D IoU of the boxes or IoU of the 2D boxes."""
     if kind == "3d":
-        return same_frame_pairs(gt.frame, gt.boxes, results.frame, results.boxes, boxes_iou3d)
-    return same_frame_pairs(
-        gt.frame, gt.bbox2d, results.frame, results.bbox2d, image_boxes_iou, block_rows=IMAGE_BLOCK_ROWS
-    )
+        return same_frame_pairs(gt.frame, gt.boxes, results.frame, results.boxes, "iou_3d")
+    return same_frame_pairs(gt.frame, gt.bbox2d, results.frame, results.bbox2d, "image_iou")
 
 
 def dontcare_covered(results: Objects, dontcare: Objects, min_fraction: float) -> np.ndarray:
     """Per result row: does a DontCare region of its frame cover more than `min_fraction` of its 2D box?"""
     covered = np.zeros(len(results), dtype=bool)
     i, _, fraction = same_frame_pairs(
-        results.frame,
-        results.bbox2d,
-        dontcare.frame,
-        dontcare.bbox2d,
-        image_boxes_overlap_of_first,
-        block_rows=IMAGE_BLOCK_ROWS,
+        results.frame, results.bbox2d, dontcare.frame, dontcare.bbox2d, "image_overlap_of_first"
     )
     covered[i[fraction > min_fraction]] = True
     return covered
