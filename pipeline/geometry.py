@@ -152,9 +152,10 @@ def _hull_area(pa, pb, pts, hull):
     return _polygon_area(hull, k - 1)
 
 
-# kind: 0 iou_bev, 1 giou_bev, 2 iou_3d, 3 giou_3d
 @njit(cache=True)
-def _pairwise_overlap(a, b, kind):
+def overlap_matrix(a, b, kind):
+    """The compiled pairwise overlaps (N, M) of boxes a and b; `kind` the index of iou_bev, giou_bev,
+    iou_3d or giou_3d in OVERLAP_KINDS (callable from other compiled code: the tracker's frame)."""
     n, m = a.shape[0], b.shape[0]
     out = np.empty((n, m))
     ca = np.empty((n, 4, 2))
@@ -200,7 +201,7 @@ def _pairwise(a, b, kind: int) -> np.ndarray:
     a, b = as_boxes(a), as_boxes(b)
     if len(a) == 0 or len(b) == 0:
         return np.zeros((len(a), len(b)))
-    return _pairwise_overlap(a, b, kind)
+    return overlap_matrix(a, b, kind)
 
 
 def boxes_iou_bev(a, b) -> np.ndarray:
@@ -266,7 +267,7 @@ def _image_intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where((w > 0) & (h > 0), w * h, 0.0)
 
 
-# kinds of `blockwise_overlaps`: those of _pairwise_overlap, then the two of image boxes
+# kinds of `blockwise_overlaps`: those of overlap_matrix, then the two of image boxes
 OVERLAP_KINDS = ("iou_bev", "giou_bev", "iou_3d", "giou_3d", "image_iou", "image_overlap_of_first")
 
 
@@ -291,7 +292,7 @@ def _blockwise_overlaps(a, b, a0, a1, b0, b1, code):
     at = 0
     for k in range(a0.shape[0]):
         if code < 4:
-            block = _pairwise_overlap(a[a0[k] : a1[k]], b[b0[k] : b1[k]], code)
+            block = overlap_matrix(a[a0[k] : a1[k]], b[b0[k] : b1[k]], code)
             for v in block.ravel():
                 out[at] = v
                 at += 1

@@ -42,7 +42,8 @@ Mode = Literal["default", "reference"]
 ScoreMode = Literal["detection", "confidence"]
 Orientation = Literal["turn_track", "turn_detection"]
 
-_NO_PAIRS, _NO_ROWS, _NO_MEASUREMENTS = np.zeros((0, 2), np.int64), np.zeros(0, np.int64), np.zeros((0, MEAS_DIM))
+_NO_AFFINITY, _NO_ROWS_F = np.zeros((0, 0)), np.zeros(0)
+_GIVEN_METRICS = ("dist_3d", "dist_2d", "m_dis")  # computed in numpy here, the others in the compiled frame
 
 
 @dataclass(frozen=True)
@@ -251,6 +252,13 @@ class Tracker:
     ):
         self.config = config
         self.ids = ids if ids is not None else IdCounter()
+        if config.metric not in geometry.OVERLAP_KINDS[:4] + _GIVEN_METRICS:
+            raise ValueError(f"unknown affinity metric '{config.metric}'")
+        if config.algorithm not in ("hungar", "greedy"):
+            raise ValueError(f"unknown association algorithm '{config.algorithm}'")
+        # steps.frame's metric: a geometry overlap kind, or an affinity computed here
+        overlap = config.metric not in _GIVEN_METRICS
+        self._metric = geometry.OVERLAP_KINDS.index(config.metric) if overlap else steps.GIVEN_AFFINITY
         self.extra_dim = extra_dim
         body = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
         back = np.linalg.inv(body) if reference_ego_from_body is None else np.asarray(reference_ego_from_body, float)
@@ -325,23 +333,45 @@ class Tracker:
 
     # -- per frame -------------------------------------------------------------------------
     def update(self, detections: FrameDetections, ego_pose: np.ndarray | None = None) -> TrackSet:
-        """Advance one frame with this frame's detections; return the tracks to output."""
+        """Advance one frame with this frame's detections; return the tracks to output. The
+        frame is one compiled call (`steps.frame`); only the ego compensation and the distance
+        metrics' affinity come before it here, after the prediction."""
         self.frame_count += 1
         dets = self._checked(detections)
-        if len(self.tracks):
+        cfg = self.config
+        compensate = ego_pose is not None and self._last_pose is not None
+        predicted = bool(len(self.tracks)) and (compensate or self._metric == steps.GIVEN_AFFINITY)
+        if predicted:
             self._predict()
-            if ego_pose is not None and self._last_pose is not None:
+            if compensate:
                 self._compensate_ego(np.asarray(ego_pose, float))
         if ego_pose is not None:
             self._last_pose = np.asarray(ego_pose, float)
-        if len(dets):
-            det_meas = self._measurements(dets)
-            matches, births = self._associate(dets)
-        else:
-            det_meas, matches, births = _NO_MEASUREMENTS, _NO_PAIRS, _NO_ROWS
-        if not len(self.tracks) and not len(births):
+        if not len(self.tracks) and not len(dets):
             return self._no_tracks
-        return self._advance(matches, births, det_meas, dets)
+        given = self.affinity(dets.boxes) if predicted and len(dets) and self._metric < 0 else _NO_AFFINITY
+        ry = dets.kitti_ry
+        out, out_extras, self.tracks, self.P, self.extras, boxes, scores, born = steps.frame(
+            self.tracks, self.P, self.extras, self._Q, not predicted, dets.boxes, dets.scores, dets.extras,
+            _NO_ROWS_F if ry is None else np.asarray(ry, float), ry is not None, self._metric, given,
+            float(cfg.threshold), cfg.algorithm == "greedy", cfg.mode != "reference", cfg.mode == "reference",
+            cfg.kitti_heading, np.nan if cfg.low_score_threshold is None else float(cfg.low_score_threshold),
+            self._R, self._P0, self.ids.next_id, self.frame_count <= cfg.min_hits, self._rules,
+            float(cfg.coast_score_penalty), cfg.score_mode == "confidence",
+        )  # fmt: skip
+        self.ids.next_id += born
+        x = out["x"]
+        return TrackSet(
+            out["id"],
+            boxes,
+            x[:, 7:],
+            scores,
+            out_extras,
+            out["hits"],
+            out["time_since_update"],
+            out["age"],
+            x[:, 3].copy() if cfg.kitti_heading else None,
+        )
 
     def _checked(self, d: FrameDetections) -> FrameDetections:
         boxes, scores, extras = d.boxes, d.scores, d.extras
@@ -368,16 +398,6 @@ class Tracker:
             extras.astype(float, copy=False),
             d.kitti_ry,
         )
-
-    def _measurements(self, dets: FrameDetections) -> np.ndarray:
-        """Measurement rows `x y z_bottom heading l w h` (heading: yaw, or KITTI's ry)."""
-        meas = kalman.measurements_from_boxes(dets.boxes)
-        if self.config.kitti_heading:
-            if dets.kitti_ry is not None:
-                meas[:, 3] = dets.kitti_ry
-            else:
-                meas[:, 3] = (-meas[:, 3] - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
-        return meas
 
     def _state_boxes(self, x: np.ndarray) -> np.ndarray:
         boxes = kalman.boxes_from_states(x)
@@ -414,26 +434,15 @@ class Tracker:
 
     # -- association -----------------------------------------------------------------------
     def affinity(self, det_boxes: np.ndarray) -> np.ndarray:
-        """Affinity (N detections, T tracks) of the configured metric (higher is better)."""
-        trk_boxes = self._state_boxes(self.tracks["x"])
+        """Affinity (N detections, T tracks) of a distance metric (the negated distance: higher is
+        better); the overlap metrics' is computed in the compiled frame (`steps.frame`)."""
         metric = self.config.metric
-        if metric == "giou_3d":
-            aff = geometry.boxes_giou3d(det_boxes, trk_boxes)
-        elif metric == "iou_3d":
-            aff = geometry.boxes_iou3d(det_boxes, trk_boxes)
-        elif metric == "giou_bev":
-            aff = geometry.boxes_giou_bev(det_boxes, trk_boxes)
-        elif metric == "iou_bev":
-            aff = geometry.boxes_iou_bev(det_boxes, trk_boxes)
-        elif metric == "dist_3d":
-            aff = -geometry.boxes_center_distance(det_boxes, trk_boxes)
-        elif metric == "dist_2d":
-            aff = -geometry.boxes_ground_distance(det_boxes, trk_boxes)
-        elif metric == "m_dis":
-            aff = -self._mahalanobis(det_boxes)
-        else:
-            raise ValueError(f"unknown affinity metric '{metric}'")
-        return aff.astype(np.float32) if self.config.mode == "reference" else aff
+        trk_boxes = self._state_boxes(self.tracks["x"])
+        if metric == "dist_3d":
+            return -geometry.boxes_center_distance(det_boxes, trk_boxes)
+        if metric == "dist_2d":
+            return -geometry.boxes_ground_distance(det_boxes, trk_boxes)
+        return -self._mahalanobis(det_boxes)
 
     def _mahalanobis(self, det_boxes: np.ndarray) -> np.ndarray:
         meas = kalman.measurements_from_boxes(det_boxes)
@@ -449,80 +458,6 @@ class Tracker:
         diff[..., 3] = yaw
         S_inv = np.linalg.inv(self.P[:, :MEAS_DIM, :MEAS_DIM] + self._R)
         return np.sqrt(np.maximum(np.einsum("ntk,tkl,ntl->nt", diff, S_inv, diff), 0.0))
-
-    def _associate(self, dets: FrameDetections) -> tuple[np.ndarray, np.ndarray]:
-        """Return matched (detection, track) pairs (M, 2) and the detections that start tracks,
-        the latter in AB3DMOT's order (unassigned first, then those dropped by the threshold).
-        Two-stage (`low_score_threshold`): the confident detections first; then the others, only
-        with the tracks still unmatched; those never start tracks."""
-        n, t = len(dets), len(self.tracks)
-        low = self.config.low_score_threshold
-        confident = np.arange(n) if low is None else np.flatnonzero(dets.scores >= low)
-        if t == 0:
-            return np.zeros((0, 2), np.int64), confident
-        aff = self.affinity(dets.boxes)
-        if low is None:
-            return self._match(aff)
-        weak = np.flatnonzero(dets.scores < low)
-        pairs, unmatched = self._match(aff[confident])
-        pairs[:, 0] = confident[pairs[:, 0]]
-        free = np.setdiff1d(np.arange(t), pairs[:, 1])
-        if len(weak) and len(free):
-            second, _ = self._match(aff[np.ix_(weak, free)])
-            second = np.stack([weak[second[:, 0]], free[second[:, 1]]], axis=1)
-            pairs = np.concatenate([pairs, second])
-        return pairs, confident[unmatched]
-
-    def _match(self, aff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs (detection row, track column) of an affinity matrix and the unmatched rows."""
-        n = aff.shape[0]
-        if n == 0 or aff.shape[1] == 0:
-            return np.zeros((0, 2), np.int64), np.arange(n)
-        algorithm = self.config.algorithm
-        if algorithm not in ("hungar", "greedy"):
-            raise ValueError(f"unknown association algorithm '{algorithm}'")
-        threshold = aff.dtype.type(self.config.threshold)  # compared in the affinity's precision
-        return steps.associate(aff, threshold, algorithm == "greedy", self.config.mode != "reference")
-
-    # -- filter update, birth, output ------------------------------------------------------
-    def _advance(
-        self, matches: np.ndarray, births: np.ndarray, det_meas: np.ndarray, dets: FrameDetections
-    ) -> TrackSet:
-        """Correct, give birth, decay, choose the output and prune (`steps.advance`, one call)."""
-        cfg = self.config
-        first_id = self.ids.next_id
-        self.ids.next_id += len(births)
-        out, out_extras, self.tracks, self.P, self.extras = steps.advance(
-            self.tracks,
-            self.P,
-            self.extras,
-            matches,
-            births,
-            det_meas,
-            dets.scores,
-            dets.extras,
-            self._R,
-            self._P0,
-            first_id,
-            self.frame_count <= cfg.min_hits,
-            self._rules,
-        )
-        x = out["x"]
-        if cfg.score_mode == "confidence":
-            scores = out["confidence"]
-        else:
-            scores = out["score"] - cfg.coast_score_penalty * out["time_since_update"]
-        return TrackSet(
-            out["id"],
-            self._state_boxes(x),
-            x[:, 7:],
-            scores,
-            out_extras,
-            out["hits"],
-            out["time_since_update"],
-            out["age"],
-            x[:, 3].copy() if cfg.kitti_heading else None,
-        )
 
 
 # ego (x forward, y left, z up) <- KITTI camera (x right, y down, z forward): the reference mode's

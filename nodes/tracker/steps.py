@@ -4,9 +4,12 @@ Why: a frame of one category is a few dozen small array operations (split the as
 pairs and leftovers, update the matched filters and their counters, choose what to output,
 forget the dead). As numpy calls each costs a microsecond or more of Python overhead, which at a
 few boxes per frame is most of the tracker's time; here each step is one compiled call over the
-track table's columns (views of its record array). The arithmetic is the one the core had in
-numpy, operation for operation, but for the Kalman update's sums (nodes/tracker/kalman.py): the
-result files are the same, byte for byte.
+track table's columns (views of its record array), and `frame` chains them: a category's whole
+frame after the core's checks (predict, measure, the overlap affinity, associate, advance) is
+one compiled call. The arithmetic is the one the core had in numpy, operation for operation, but
+for the Kalman update's sums (nodes/tracker/kalman.py): the result files are the same, byte for
+byte. The distance metrics' affinity stays in numpy (the core's `affinity`): numpy's einsum sums
+the squares in another order than a plain loop, and the last bit of a distance can decide a tie.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from numba import njit
 
 from nodes.tracker import kalman
 from nodes.tracker.assignment import min_cost_assignment
+from pipeline import geometry
 
 FORBIDDEN = 1e6  # cost of a gated pair in the default mode's assignment
 
@@ -226,3 +230,107 @@ def advance(tracks, P, extras, pairs, births, det_meas, det_scores, det_extras, 
             tracks, P, extras, births, det_meas, det_scores, det_extras, first_id, confirm_at_birth, birth_score, P0
         )
     return output_and_prune(tracks, P, extras, decay, early, max_age, coasted)
+
+
+GIVEN_AFFINITY = -1  # `frame`'s metric code when the caller computed the affinity (else a geometry overlap kind)
+
+
+@njit(cache=True)
+def kitti_heading(yaw):
+    """KITTI's camera heading ry = -yaw - pi/2 of an ego yaw, wrapped to [-pi, pi) (the
+    reference mode's heading; the same arithmetic as numpy's on arrays)."""
+    return (-yaw - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
+
+
+@njit(cache=True)
+def state_boxes(x, kitti):
+    """Box rows of state rows (`kalman.boxes_from_states`), the heading as KITTI's ry with `kitti`."""
+    boxes = kalman.boxes_from_states(x)
+    if kitti:
+        for i in range(boxes.shape[0]):
+            boxes[i, 6] = kitti_heading(boxes[i, 6])
+    return boxes
+
+
+@njit(cache=True)
+def match(aff, threshold, greedy, gated):
+    """`associate`, also for an affinity without rows or columns (then every row is left over)."""
+    if aff.shape[0] == 0 or aff.shape[1] == 0:
+        return np.zeros((0, 2), np.int64), np.arange(aff.shape[0])
+    return associate(aff, threshold, greedy, gated)
+
+
+@njit(cache=True)
+def two_stage(aff, threshold, greedy, gated, scores, low):
+    """The association of an affinity matrix: pairs (detection, track) and the detections that
+    start tracks. With `low` (NaN: one stage, every detection) the detections scoring below it
+    are matched after the others, only to the tracks those left free, and never start a track."""
+    if np.isnan(low):
+        return match(aff, threshold, greedy, gated)
+    confident = np.flatnonzero(scores >= low)
+    weak = np.flatnonzero(scores < low)
+    pairs, unmatched = match(aff[confident], threshold, greedy, gated)
+    used = np.zeros(aff.shape[1], np.bool_)
+    for m in range(pairs.shape[0]):
+        pairs[m, 0] = confident[pairs[m, 0]]
+        used[pairs[m, 1]] = True
+    free = np.flatnonzero(~used)
+    if weak.shape[0] and free.shape[0]:
+        sub = np.empty((weak.shape[0], free.shape[0]), aff.dtype)
+        for i in range(weak.shape[0]):
+            for j in range(free.shape[0]):
+                sub[i, j] = aff[weak[i], free[j]]
+        second, _ = match(sub, threshold, greedy, gated)
+        both = np.empty((pairs.shape[0] + second.shape[0], 2), np.int64)
+        both[: pairs.shape[0]] = pairs
+        for m in range(second.shape[0]):
+            both[pairs.shape[0] + m, 0] = weak[second[m, 0]]
+            both[pairs.shape[0] + m, 1] = free[second[m, 1]]
+        pairs = both
+    return pairs, confident[unmatched]
+
+
+@njit(cache=True)
+def frame(
+    tracks, P, extras, Q, predict_first, det_boxes, det_scores, det_extras, det_kitti_ry, kitti_ry_given,
+    metric, given_affinity, threshold, greedy, gated, float32_affinity, kitti, low, R, P0, first_id, early,
+    rules, coast_penalty, confidence_scores,
+):  # fmt: skip
+    """One frame of one category in one compiled call (the core's `Tracker.update` after its
+    checks, ego compensation and, for the distance metrics, affinity): predict (`predict_first`),
+    measure the detections (KITTI headings with `kitti`: `det_kitti_ry` as given, else derived),
+    associate (`metric` a geometry overlap kind of the detections' and the tracks' boxes, or
+    GIVEN_AFFINITY; in float32 with `float32_affinity`, as AB3DMOT; `two_stage` with `low`), then
+    `advance`. Returns (output tracks, their extras, table, covariances, extras, the output boxes,
+    their scores, the number of tracks born)."""
+    if predict_first and tracks.shape[0]:
+        predict(tracks["x"], P, Q, tracks["time_since_update"], tracks["age"])
+    n = det_boxes.shape[0]
+    meas = kalman.measurements_from_boxes(det_boxes)
+    if kitti:
+        for i in range(n):
+            meas[i, 3] = det_kitti_ry[i] if kitti_ry_given else kitti_heading(meas[i, 3])
+    if n == 0:
+        pairs, births = np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    elif tracks.shape[0] == 0:
+        pairs = np.zeros((0, 2), np.int64)
+        births = np.arange(n) if np.isnan(low) else np.flatnonzero(det_scores >= low)
+    else:
+        if metric == GIVEN_AFFINITY:
+            aff = given_affinity
+        else:
+            aff = geometry.overlap_matrix(det_boxes, state_boxes(tracks["x"], kitti), metric)
+        if float32_affinity:
+            pairs, births = two_stage(aff.astype(np.float32), np.float32(threshold), greedy, gated, det_scores, low)
+        else:
+            pairs, births = two_stage(aff, threshold, greedy, gated, det_scores, low)
+    out, out_extras, kept, kept_P, kept_extras = advance(
+        tracks, P, extras, pairs, births, meas, det_scores, det_extras, R, P0, first_id, early, rules
+    )
+    scores = np.empty(out.shape[0])
+    for t in range(out.shape[0]):
+        if confidence_scores:
+            scores[t] = out[t]["confidence"]
+        else:
+            scores[t] = out[t]["score"] - coast_penalty * out[t]["time_since_update"]
+    return out, out_extras, kept, kept_P, kept_extras, state_boxes(out["x"], kitti), scores, births.shape[0]
