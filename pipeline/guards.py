@@ -29,10 +29,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from pipeline import codecs
 
 KNOWN_CLASSES = frozenset(("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc"))
 MAX_BOX_SIZE_M = 50.0  # a KITTI tram is ~30 m long
+_MIN, _MAX = np.minimum.reduce, np.maximum.reduce  # without the methods' Python-level wrappers
 MAX_FRAME_JUMP = 1000  # frames beyond the newest frame seen of a stream nobody announced
 RUN_STREAM = "@all"
 _NAMED_AFTER_PRODUCER = ("detections", "eos", "start", "source")  # mot/<stream>/<kind>/<producer>
@@ -159,7 +162,7 @@ def _check_boxes(message) -> None:
         raise codecs.MessageError("unknown_class", f"unknown class(es) {', '.join(map(repr, unknown))}")
     if len(message.boxes):
         sizes = message.boxes[:, 3:6]
-        if not ((sizes > 0).all() and (sizes <= MAX_BOX_SIZE_M).all()):
+        if not (_MIN(sizes, None) > 0 and _MAX(sizes, None) <= MAX_BOX_SIZE_M):  # NaN propagates: refused
             bad = sizes[~((sizes > 0) & (sizes <= MAX_BOX_SIZE_M)).all(axis=1)][0]
             raise codecs.MessageError(
                 "bad_size", f"box size l w h {' '.join(f'{v:g}' for v in bad)} outside (0, {MAX_BOX_SIZE_M:g}] m"
