@@ -79,6 +79,7 @@ class RunOptions:
         rate: float | None = None,
         metrics_period: float | None = None,
         wait_timeout: float | None = None,
+        keep_warm_ms: float | None = None,
         trace: bool = False,
         **run,
     ) -> RunOptions:
@@ -99,7 +100,10 @@ class RunOptions:
             trace=trace,
         )
         tracker = TrackerNodeConfig(
-            name=TRACKER, ego=ego, **given(detector=detector, categories=cats, mode=mode), trace=trace
+            name=TRACKER,
+            ego=ego,
+            **given(detector=detector, categories=cats, mode=mode, keep_warm_ms=keep_warm_ms),
+            trace=trace,
         )
         evaluator = None
         if evaluate:

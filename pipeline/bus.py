@@ -397,6 +397,7 @@ class BusNode:
         self._last_seq: dict[tuple, tuple[int, str]] = {}  # (key, session) -> (seq, header.source)
         self._rejected_since: dict[tuple, int] = {}  # (key, session) -> rejected since its last accepted
         self._closing = False
+        self.last_arrival = 0.0  # monotonic time of the last sample (zenoh's thread)
         self._cache_queryable: recovery.CacheQueryable | None = None
         self.keys_seen: set[str] = set()  # every key a sample arrived on (in zenoh's thread, in arrival order)
         self._rejections = RateLimitedLog(log)  # one line per reason per second, however many arrive
@@ -505,6 +506,7 @@ class BusNode:
 
         def on_sample(sample) -> None:
             callback_ns = time.time_ns() if traced else 0
+            self.last_arrival = time.monotonic()
             key, payload = str(sample.key_expr), sample.payload
             size = len(payload)
             keys_seen.add(key)
@@ -535,6 +537,32 @@ class BusNode:
         messages for `receive` again."""
         with self.handling:
             self._on_arrival = handler
+
+    def keep_warm(self, warm, period_s: float) -> None:
+        """Call `warm()` every `period_s` while no message arrives (none in the last `period_s`),
+        from a thread of its own, until the node closes: a node whose work is idle between frames
+        runs it on scratch data so that the next frame finds that work's code and data in the
+        CPU's caches. On this host a frame after 100 ms idle took 1.0 ms to track, 0.44 ms with a
+        warm-up every 5 ms (README, "Latency"). Flat out nothing is idle and it does not run.
+        `warm` must not touch the node's state; it yields the interpreter between its steps
+        (`time.sleep(0)`) so that an arriving message waits for one step at most, and returns
+        whether it had something to warm (counted in the health extra `warm_ups`). Its first
+        error is logged and ends the warming."""
+
+        def loop() -> None:
+            while not self._closing:
+                time.sleep(period_s)
+                if time.monotonic() - self.last_arrival < period_s or self._closing:
+                    continue
+                try:
+                    warmed = warm()
+                except Exception:
+                    log.exception("keep-warm stopped")
+                    return
+                if warmed:
+                    self.count("warm_ups")
+
+        threading.Thread(target=loop, name="keep-warm", daemon=True).start()
 
     def wake(self) -> None:
         """Make a `receive` waiting in another thread return (None) now."""

@@ -100,12 +100,14 @@ def _alive(pid: int) -> bool:
 
 @pytest.fixture(scope="module")
 def paced_run(kitti_root, tmp_path_factory):
-    """The pipeline at 400 frames/s with metrics every 0.2 s, every message on the bus recorded."""
+    """The pipeline at 400 frames/s with metrics every 0.2 s, every message on the bus recorded;
+    the tracker keeps warm every 1 ms between frames (--keep-warm-ms)."""
     options = RunOptions.for_dataset(
         data=str(kitti_root),
         seqs=SEQS,
         rate=400.0,
         metrics_period=0.2,
+        keep_warm_ms=1.0,
         log_dir=str(tmp_path_factory.mktemp("paced") / "logs"),
     )
     result = run_dataset(options, echo=False, record_all=True)
@@ -136,6 +138,16 @@ def test_no_reliable_subscriber_saw_a_gap(paced_run):
         assert health.gaps == {} and health.publisher_resets == {} and health.rejected == {}, node
     assert final["tracker"][0].received["mot3d.detections"] == sum(FRAMES.values())
     assert final["evaluator"][0].received["mot3d.tracks"] == sum(FRAMES.values())
+
+
+def test_keeping_warm_between_frames_leaves_the_tracks_as_they_are(paced_run, offline_tracks, tmp_path):
+    """The keep-warm (the last frame tracked again on a scratch tracker while no frame arrives)
+    ran between the frames, and the tracks are mot3d track's, byte for byte."""
+    (tracker,) = paced_run.collector.final_health()["tracker"]
+    assert tracker.extra["warm_ups"] > 50  # 2.5 ms between frames, idle > 1 ms in most gaps
+    paced_run.collector.write(tmp_path, SEQS)
+    for seq in SEQS:
+        assert (tmp_path / "data_0" / f"{seq}.txt").read_text() == (offline_tracks / f"{seq}.txt").read_text()
 
 
 def test_mid_stream_metrics_equal_offline_evaluation_of_the_frames_seen(kitti_root, paced_run, tmp_path):

@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from nodes.tracker.settings import TrackerNodeConfig
+from pipeline import config as settings
 from pipeline import cpu_wakeup
 
 TARGET_FPS = 1000.0  # tracking alone (issue 4)
@@ -82,6 +84,7 @@ def add_arguments(parser) -> None:
         help="frames of the synthetic scenario for the LiDAR path, at --rate (default: 200; 0 skips it)",
     )
     cpu_wakeup.add_argument(parser, "for the whole command (the pipeline and its baseline alike)")
+    settings.add_argument_from(parser, TrackerNodeConfig, "keep_warm_ms")  # of the runs at --rate
     parser.add_argument(
         "--lidar-out", default=LIDAR_OUT, help=f"folder for the synthetic scenario, cached (default: {LIDAR_OUT})"
     )
@@ -100,13 +103,15 @@ def _run(args, wakeup_request: str) -> int:
 
     print_load()
     print(f"CPU wake-up latency request (--cpu-wakeup-latency-us): {wakeup_request}", flush=True)
+    warm = f"every {args.keep_warm_ms:g} ms while idle, in the runs at --rate" if args.keep_warm_ms else "off"
+    print(f"tracker keep-warm (--keep-warm-ms): {warm}", flush=True)
     data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "kitti"
     layout = KittiLayout(data)
     seqs = layout.resolve_sequences(args.seqs)
     frames = sum(frames_of(layout, s) for s in seqs)
     latency_seqs = first_sequences(layout, seqs, args.latency_frames)
     fps = [throughput(layout, seqs, args.with_evaluator, args.trace, i) for i in range(args.repeats)]
-    paced = paced_run(layout, latency_seqs, args.rate, args.with_evaluator, args.trace)
+    paced = paced_run(layout, latency_seqs, args.rate, args.with_evaluator, args.trace, args.keep_warm_ms)
     baseline_ms = echo.echo_latency_ms(args.rate, len(paced.latency_ms))
     lidar = lidar_run(args) if args.lidar_frames > 0 else None
     overshoot_ms = echo.sleep_overshoot_ms(OVERSHOOT_PROBE_S)
@@ -202,14 +207,22 @@ def cpu_per_frame(run: TimedRun, frames: int) -> str:
     return ", ".join(f"{node} {seconds / frames * 1e6:,.0f} us" for node, seconds in sorted(cpu.items()))
 
 
-def paced_run(layout, seqs: list[str], rate: float, with_evaluator: bool, trace: bool) -> TimedRun:
+def paced_run(
+    layout, seqs: list[str], rate: float, with_evaluator: bool, trace: bool, keep_warm_ms: float | None = None
+) -> TimedRun:
     import tempfile
 
     from mot3d.dataset_run import RunOptions
 
     with tempfile.TemporaryDirectory() as tmp:
         options = RunOptions.for_dataset(
-            data=str(layout.root), seqs=seqs, rate=rate, evaluate=with_evaluator, trace=trace, log_dir=f"{tmp}/logs"
+            data=str(layout.root),
+            seqs=seqs,
+            rate=rate,
+            evaluate=with_evaluator,
+            trace=trace,
+            keep_warm_ms=keep_warm_ms,
+            log_dir=f"{tmp}/logs",
         )
         return pipeline_run(options, sum(frames_of(layout, s) for s in seqs))
 
@@ -232,6 +245,7 @@ def lidar_run(args) -> TimedRun:
             rate=args.rate,
             evaluate=args.with_evaluator,
             trace=args.trace,
+            keep_warm_ms=args.keep_warm_ms,
             log_dir=f"{tmp}/logs",
         )
         return pipeline_run(options, args.lidar_frames)

@@ -56,6 +56,7 @@ def add_parser(sub) -> None:
     settings.add_argument_from(p, DetectorReplayConfig, "detector")
     settings.add_argument_from(p, TrackerNodeConfig, "categories")
     settings.add_argument_from(p, TrackerNodeConfig, "mode")
+    settings.add_argument_from(p, TrackerNodeConfig, "keep_warm_ms")
     settings.add_argument_from(p, EvaluatorNodeConfig, "mode", "--eval-mode")
     settings.add_argument_from(p, EvaluatorNodeConfig, "iou")
     settings.add_argument_from(p, EvaluatorNodeConfig, "threshold")
@@ -151,6 +152,7 @@ def run(args) -> int:
         record=None if args.no_record else args.record or str(Path(args.out) / "recording.mcap"),
         external_detector=args.external_detector,
         wait_timeout=args.wait_timeout,
+        keep_warm_ms=args.keep_warm_ms,
         foxglove=args.foxglove,
         viewer=args.viewer,
         stall_timeout_s=args.stall_timeout,

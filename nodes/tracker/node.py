@@ -116,6 +116,8 @@ class TrackerNode(bus.NodeLogic):
         self._requests: list[control.SwitchRequest] = []
         self._requests_lock = threading.Lock()
         self.snapshots = snapshots
+        self.last_detections: tuple[str, codecs.Detections] | None = None  # (key, message), for track_scratch
+        self._scratch: tuple | None = None  # track_scratch's (last message, its payload, its tracker)
         self.input_watch: InputWatch | None = None  # from the end of subscribe() on (a restarted
         # tracker handles the cached frames while it subscribes)
 
@@ -133,6 +135,8 @@ class TrackerNode(bus.NodeLogic):
             self.node, codecs.Detections.SCHEMA, [self.config.eos_from], self.config.input_timeout
         )
         warm_up(self.configs)
+        if self.config.keep_warm_ms > 0:
+            self.node.keep_warm(self.track_scratch, self.config.keep_warm_ms / 1e3)
         gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
         log.info("ids from %d", self.first_id)
 
@@ -230,8 +234,31 @@ class TrackerNode(bus.NodeLogic):
         """The streams of a run's list that this tracker's --streams select (a shard tracks its own)."""
         return {s for s in streams if roles.selects(self.config.streams, s)}
 
+    def track_scratch(self) -> bool:
+        """Keep-warm (--keep-warm-ms, bus.BusNode.keep_warm): the last detections received, encoded,
+        decoded, checked and tracked again on a scratch tracker, and their tracks encoded: the
+        path of a frame, with none of the node's state (streams, ids, counters) touched."""
+        last = self.last_detections
+        if last is None:
+            return False
+        key, message = last
+        if self._scratch is None:
+            self._scratch = (None, b"", StreamTracker(self.configs, extra_dim=EXTRA_DIM))
+        if self._scratch[0] is not message:
+            self._scratch = (message, codecs.encode(message), self._scratch[2])
+        _, payload, tracker = self._scratch
+        dets = codecs.decode(codecs.Detections, payload)
+        self.node.guard.check_content(key, dets)
+        time.sleep(0)  # an arriving message waits for one step at most
+        outputs = tracker.update(split_by_class(dets, self.categories))
+        time.sleep(0)
+        codecs.encode(tracks_message(dets.header, outputs, self.categories))
+        return True
+
     def handle(self, received: bus.Received) -> None:
         message, key = received.message, received.key
+        if isinstance(message, codecs.Detections):
+            self.last_detections = (key, message)  # for track_scratch
         if isinstance(message, codecs.StreamStart):
             self.expected_streams = self.ours(message.streams)
             return

@@ -26,6 +26,12 @@ class TrackerNodeConfig(NodeSettings):
         "s between a stream's snapshots (mot/@state/<name>/<stream>; also at its end): a restarted tracker continues "
         "from the last one and tracks the frames after it again from the publishers' caches",
     )
+    keep_warm_ms: float = setting(
+        0.0,
+        "while no detections arrive, track the last frame again every N ms on a scratch tracker, so that the next "
+        "frame finds the code and data in the CPU's caches (lower latency at a low rate, for ~0.1-0.4 ms of CPU per "
+        "N ms; nothing flat out); 0: off",
+    )
     streams: str = setting(
         "*",
         "comma-separated key-expression chunks selecting the streams to track (mot/<chunk>/...): trackers with "
