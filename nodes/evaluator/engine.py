@@ -41,6 +41,7 @@ that recall; a final pass at the best-MOTA threshold gives the reported CLEAR MO
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from itertools import repeat
 
 import numpy as np
 
@@ -372,12 +373,11 @@ def _codes(types) -> np.ndarray:
 
 
 def _type_codes(obj_type: np.ndarray) -> np.ndarray:
-    """Lower-case type names -> index in KITTI_TYPES (-1 for anything else)."""
-    if len(obj_type) == 0:
-        return np.zeros(0, np.int64)
-    unique, inverse = np.unique(obj_type.astype(str), return_inverse=True)
-    lookup = np.array([KITTI_TYPES.index(u) if u in KITTI_TYPES else -1 for u in unique.tolist()], dtype=np.int64)
-    return lookup[inverse].reshape(-1)
+    """Lower-case type names -> index in KITTI_TYPES (-1 for anything else): one dict lookup a row."""
+    return np.array(list(map(_TYPE_CODE.get, obj_type.tolist(), repeat(-1))), dtype=np.int64)
+
+
+_TYPE_CODE = {t: i for i, t in enumerate(KITTI_TYPES)}
 
 
 def _index_of(index: dict, seq, ids: np.ndarray) -> np.ndarray:
