@@ -772,6 +772,11 @@ class NodeLogic:
     # the node's own thread ticking only on time-outs, under the same lock: for a node whose
     # latency counts and whose handle is short (it holds up the link from the hub meanwhile)
     handle_on_arrival: bool = False
+    # seconds the loop sleeps after it handled the last message of the inbox, so that what arrives
+    # meanwhile is handled in one burst (fewer wake-ups, caches still warm): for a node whose
+    # latency does not matter. Flat out the evaluator's CPU per frame fell (six
+    # alternating pairs of runs: 2-35%), at 10 Hz it adds this much to when a message is handled.
+    coalesce_s: float = 0.0
 
     def subscribe(self) -> None:
         pass
@@ -807,6 +812,8 @@ def run_node(node: BusNode, logic: NodeLogic) -> int:
                 if received is not None:
                     logic.handle(received)
                 logic.tick()
+            if received is not None and logic.coalesce_s and node.inbox.empty():
+                time.sleep(logic.coalesce_s)
         node.handle_on_arrival(None)
         logic.finish()
     finally:

@@ -87,6 +87,7 @@ class EvaluatedStream:
 
 
 BATCH_FRAMES = 256  # decided frames of a stream evaluated in one engine call at most
+COALESCE_S = 0.002  # after the inbox ran empty, the loop waits this long for more (bus.NodeLogic.coalesce_s)
 TIMEOUT_CHECK_S = 0.1  # how often tick looks for streams whose tracks time out (they wait seconds)
 
 
@@ -161,6 +162,8 @@ def groundtruth_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks
 
 
 class EvaluatorNode(bus.NodeLogic):
+    coalesce_s = COALESCE_S  # its output is the metrics every --period s: it takes messages in bursts
+
     def __init__(self, config: EvaluatorNodeConfig, node: bus.BusNode):
         self.config = config
         self.node = node
