@@ -152,10 +152,15 @@ def _hull_area(pa, pb, pts, hull):
     return _polygon_area(hull, k - 1)
 
 
+# the kinds of `blockwise_overlaps`: the box kinds of `overlap_matrix`, then those of image boxes
+OVERLAP_KINDS = ("iou_bev", "giou_bev", "iou_3d", "giou_3d", "image_iou", "image_overlap_of_first")
+BOX_OVERLAP_KINDS = OVERLAP_KINDS[:4]
+
+
 @njit(cache=True)
 def overlap_matrix(a, b, kind):
     """The compiled pairwise overlaps (N, M) of boxes a and b; `kind` the index of iou_bev, giou_bev,
-    iou_3d or giou_3d in OVERLAP_KINDS (callable from other compiled code: the tracker's frame)."""
+    iou_3d or giou_3d in BOX_OVERLAP_KINDS (callable from other compiled code: the tracker's frame)."""
     n, m = a.shape[0], b.shape[0]
     out = np.empty((n, m))
     ca = np.empty((n, 4, 2))
@@ -240,42 +245,27 @@ def boxes_ground_distance(a, b) -> np.ndarray:
 
 def image_boxes_iou(a, b) -> np.ndarray:
     """IoU of axis-aligned image boxes `x1 y1 x2 y2` (N, M), as the KITTI devkit computes it."""
-    a = np.asarray(a, dtype=float).reshape(-1, 4)
-    b = np.asarray(b, dtype=float).reshape(-1, 4)
-    inter = _image_intersection(a, b)
-    area_a = ((a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]))[:, None]
-    area_b = ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]))[None, :]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = inter / (area_a + area_b - inter)
-    return np.where(inter > 0, out, 0.0)
+    return _image_overlaps(a, b, "image_iou")
 
 
 def image_boxes_overlap_of_first(a, b) -> np.ndarray:
     """Intersection area over the area of the first box (N, M) — KITTI's DontCare test."""
-    a = np.asarray(a, dtype=float).reshape(-1, 4)
-    b = np.asarray(b, dtype=float).reshape(-1, 4)
-    inter = _image_intersection(a, b)
-    area_a = ((a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]))[:, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = inter / area_a
-    return np.where(inter > 0, out, 0.0)
+    return _image_overlaps(a, b, "image_overlap_of_first")
 
 
-def _image_intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    h = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    return np.where((w > 0) & (h > 0), w * h, 0.0)
-
-
-# kinds of `blockwise_overlaps`: those of overlap_matrix, then the two of image boxes
-OVERLAP_KINDS = ("iou_bev", "giou_bev", "iou_3d", "giou_3d", "image_iou", "image_overlap_of_first")
+def _image_overlaps(a, b, kind: str) -> np.ndarray:
+    """One block of `blockwise_overlaps`: every box of a against every box of b."""
+    a = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 4)
+    n, m = len(a), len(b)
+    return blockwise_overlaps(a, b, [0], [n], [0], [m], kind).reshape(n, m)
 
 
 def blockwise_overlaps(a, b, a0, a1, b0, b1, kind: str) -> np.ndarray:
     """For each k, the pairwise `kind` matrix of rows a[a0[k]:a1[k]] and b[b0[k]:b1[k]] (boxes
-    (N, 7) for the box kinds, image boxes (N, 4) for the image ones: the values of the functions
-    above, bit for bit), raveled row-major and concatenated in k order. One compiled call for the
-    blocks of many frames (an evaluation batch), instead of one call per frame."""
+    (N, 7) for the box kinds: overlap_matrix's values; image boxes (N, 4) for the image kinds: the
+    KITTI devkit's arithmetic, x / 0 as numpy divides), raveled row-major and concatenated in k
+    order. One compiled call for the blocks of many frames (an evaluation batch)."""
     code = OVERLAP_KINDS.index(kind)
     a = as_boxes(a) if code < 4 else np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 4)
     b = as_boxes(b) if code < 4 else np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 4)

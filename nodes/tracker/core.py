@@ -252,13 +252,13 @@ class Tracker:
     ):
         self.config = config
         self.ids = ids if ids is not None else IdCounter()
-        if config.metric not in geometry.OVERLAP_KINDS[:4] + _GIVEN_METRICS:
+        if config.metric not in geometry.BOX_OVERLAP_KINDS + _GIVEN_METRICS:
             raise ValueError(f"unknown affinity metric '{config.metric}'")
         if config.algorithm not in ("hungar", "greedy"):
             raise ValueError(f"unknown association algorithm '{config.algorithm}'")
         # steps.frame's metric: a geometry overlap kind, or an affinity computed here
         overlap = config.metric not in _GIVEN_METRICS
-        self._metric = geometry.OVERLAP_KINDS.index(config.metric) if overlap else steps.GIVEN_AFFINITY
+        self._metric = geometry.BOX_OVERLAP_KINDS.index(config.metric) if overlap else steps.GIVEN_AFFINITY
         self.extra_dim = extra_dim
         body = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
         back = np.linalg.inv(body) if reference_ego_from_body is None else np.asarray(reference_ego_from_body, float)
@@ -349,7 +349,9 @@ class Tracker:
             self._last_pose = np.asarray(ego_pose, float)
         if not len(self.tracks) and not len(dets):
             return self._no_tracks
-        given = self.affinity(dets.boxes) if predicted and len(dets) and self._metric < 0 else _NO_AFFINITY
+        given = _NO_AFFINITY
+        if predicted and len(dets) and self._metric == steps.GIVEN_AFFINITY:
+            given = self.affinity(dets.boxes)
         ry = dets.kitti_ry
         out, out_extras, self.tracks, self.P, self.extras, boxes, scores, born = steps.frame(
             self.tracks, self.P, self.extras, self._Q, not predicted, dets.boxes, dets.scores, dets.extras,
@@ -399,12 +401,6 @@ class Tracker:
             d.kitti_ry,
         )
 
-    def _state_boxes(self, x: np.ndarray) -> np.ndarray:
-        boxes = kalman.boxes_from_states(x)
-        if self.config.kitti_heading:
-            boxes[:, 6] = (-boxes[:, 6] - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
-        return boxes
-
     def _predict(self) -> None:
         t = self.tracks
         steps.predict(t["x"], self.P, self._Q, t["time_since_update"], t["age"])
@@ -437,7 +433,7 @@ class Tracker:
         """Affinity (N detections, T tracks) of a distance metric (the negated distance: higher is
         better); the overlap metrics' is computed in the compiled frame (`steps.frame`)."""
         metric = self.config.metric
-        trk_boxes = self._state_boxes(self.tracks["x"])
+        trk_boxes = steps.state_boxes(self.tracks["x"], self.config.kitti_heading)
         if metric == "dist_3d":
             return -geometry.boxes_center_distance(det_boxes, trk_boxes)
         if metric == "dist_2d":
@@ -447,7 +443,9 @@ class Tracker:
     def _mahalanobis(self, det_boxes: np.ndarray) -> np.ndarray:
         meas = kalman.measurements_from_boxes(det_boxes)
         states = self.tracks["x"][:, :MEAS_DIM].copy()
-        states[:, 3] = self._state_boxes(self.tracks["x"])[:, 6]  # yaw, whatever the heading convention
+        states[:, 3] = steps.state_boxes(self.tracks["x"], self.config.kitti_heading)[
+            :, 6
+        ]  # yaw, whatever the heading convention
         diff = meas[:, None, :] - states[None, :, :]
         yaw = diff[..., 3]
         if self.config.mode == "reference":

@@ -117,7 +117,8 @@ class TrackerNode(bus.NodeLogic):
         self._requests_lock = threading.Lock()
         self.snapshots = snapshots
         self.last_detections: tuple[str, codecs.Detections] | None = None  # (key, message), for track_scratch
-        self._scratch: tuple | None = None  # track_scratch's (last message, its payload, its tracker)
+        self._scratch_tracker: StreamTracker | None = None  # track_scratch's
+        self._scratch_payload: tuple[codecs.Detections, bytes] | None = None  # the message it re-encoded last
         self.input_watch: InputWatch | None = None  # from the end of subscribe() on (a restarted
         # tracker handles the cached frames while it subscribes)
 
@@ -242,15 +243,14 @@ class TrackerNode(bus.NodeLogic):
         if last is None:
             return False
         key, message = last
-        if self._scratch is None:
-            self._scratch = (None, b"", StreamTracker(self.configs, extra_dim=EXTRA_DIM))
-        if self._scratch[0] is not message:
-            self._scratch = (message, codecs.encode(message), self._scratch[2])
-        _, payload, tracker = self._scratch
-        dets = codecs.decode(codecs.Detections, payload)
+        if self._scratch_tracker is None:
+            self._scratch_tracker = StreamTracker(self.configs, extra_dim=EXTRA_DIM)
+        if self._scratch_payload is None or self._scratch_payload[0] is not message:
+            self._scratch_payload = (message, codecs.encode(message))
+        dets = codecs.decode(codecs.Detections, self._scratch_payload[1])
         self.node.guard.check_content(key, dets)
         time.sleep(0)  # an arriving message waits for one step at most
-        outputs = tracker.update(split_by_class(dets, self.categories))
+        outputs = self._scratch_tracker.update(split_by_class(dets, self.categories))
         time.sleep(0)
         codecs.encode(tracks_message(dets.header, outputs, self.categories))
         return True
