@@ -138,10 +138,11 @@ class Array:
             raise ValueError(
                 f"Array shape {self.shape}: a symbolic or fixed first dimension and at most one fixed more"
             )
+        np_dtype = DTYPES[self.dtype]
         object.__setattr__(self, "_rest", rest)
-        object.__setattr__(self, "_row_bytes", DTYPES[self.dtype].itemsize * math.prod(rest))
-        object.__setattr__(self, "_np_dtype", DTYPES[self.dtype])
-        object.__setattr__(self, "_floating", DTYPES[self.dtype].kind == "f")
+        object.__setattr__(self, "_row_bytes", np_dtype.itemsize * math.prod(rest))
+        object.__setattr__(self, "_np_dtype", np_dtype)
+        object.__setattr__(self, "_floating", np_dtype.kind == "f")
 
     def decode(self, name: str, obj, rows: dict) -> np.ndarray:
         """The field's array, a view of the payload's bytes. The well-formed case takes a few
@@ -175,9 +176,7 @@ class Array:
                 well_formed = first == n or type(first) is str
         if well_formed:
             arr = np.ndarray(shape, self._np_dtype, data)  # a view of the payload's bytes: no copy
-            # a finite sum means every value is finite (NaN and infinities propagate); only a sum
-            # that overflowed needs the element-wise check
-            if not self._floating or not n or math.isfinite(_SUM(arr, None)) or np.isfinite(arr).all():
+            if not self._floating or not n or _all_finite(arr):
                 return arr
         return self._checked(name, obj, rows)
 
@@ -214,15 +213,21 @@ class Array:
                 f"field '{name}' holds {len(data)} bytes, shape {shape} needs {count * np_dtype.itemsize}",
             )
         arr = np.ndarray(shape, np_dtype, data)  # a view of the payload's bytes: no copy
-        # a finite sum means every value is finite (NaN and infinities propagate); only a sum that
-        # overflowed needs the element-wise check
-        if np_dtype.kind == "f" and count and not math.isfinite(_SUM(arr, None)) and not np.isfinite(arr).all():
+        if np_dtype.kind == "f" and count and not _all_finite(arr):
             raise MessageError("non_finite", f"field '{name}' contains NaN or infinite values")
         return arr
 
 
 _ARRAY_KEYS = frozenset(("dtype", "shape", "data"))
 _SUM = np.add.reduce  # arr.sum() without its Python-level wrapper
+
+
+def _all_finite(arr: np.ndarray) -> bool:
+    """A finite sum means every value is finite (NaN and infinities propagate); only a sum that
+    overflowed needs the element-wise check."""
+    return math.isfinite(_SUM(arr, None)) or bool(np.isfinite(arr).all())
+
+
 _STR_TYPE = frozenset((str,))
 
 

@@ -443,10 +443,10 @@ def warm_up(config: EvalConfig, categories: list[str]) -> None:
     assignment solver (scipy, 0.1 s); in a flat-out run of the train split they would stall the
     first batch and the first metrics message by a fifth of the run's time."""
     evaluator = IncrementalEvaluator(config, categories)
+    boxes = np.array([[10.0 + 6 * i, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0] for i in range(len(categories))])
+    bbox2d = np.array([[100.0, 100.0, 200.0, 200.0]] * len(categories))
+    ids, names = np.arange(len(categories)), [c.capitalize() for c in categories]
     for frame in range(2):
-        boxes = np.array([[10.0 + 6 * i, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0] for i in range(len(categories))])
-        bbox2d = np.array([[100.0, 100.0, 200.0, 200.0]] * len(categories))
-        ids, names = np.arange(len(categories)), [c.capitalize() for c in categories]
         gt = Objects.of_frame(frame, ids, names, bbox2d, boxes)
         evaluator.add_frame("warm-up", frame, gt, Objects.of_frame(frame, ids, names, bbox2d, boxes + 0.1, score=ids))
     evaluator.metrics()
