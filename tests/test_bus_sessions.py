@@ -297,3 +297,33 @@ def test_health_messages_carry_the_counters(hub):
     assert final.node == "counting" and final.state == "stopping" and final.rejected == {"non_finite": 2}
     sub.undeclare()
     hub_watcher.close()
+
+
+def test_keep_warm_runs_before_each_message_is_due_and_stops_when_they_stop(hub):
+    """At 20 Hz, warming every 5 ms: the warm-ups run in the last quarter of each 50 ms interval
+    (and up to three intervals after the last arrival), none right after an arrival, none once the
+    messages have stopped for longer than that."""
+    consumer = bus.BusNode("consumer", hub)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    warmed_at = []
+
+    def warm() -> bool:
+        warmed_at.append(time.monotonic() - consumer.last_arrival)
+        return True
+
+    consumer.keep_warm(warm, 0.005)
+    for f in range(40):  # 2 s at 20 Hz
+        producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
+        time.sleep(0.05)
+    assert len(receive_all(consumer, 40)) == 40
+    during = len(warmed_at)
+    time.sleep(0.5)  # ten intervals without a message
+    after = warmed_at[during:]
+    assert 40 <= during <= 40 * 4  # 12.5 ms of each 50 ms interval: 2-3 warm-ups in each
+    assert min(warmed_at) >= 0.75 * 0.045  # the interval learnt is 50 ms give or take the sleeps
+    assert len(after) <= 30 and all(idle <= 3 * 0.06 for idle in after)  # up to 3 intervals, then nothing
+    assert consumer.extra["warm_ups"] == len(warmed_at)
+    producer.close()
+    consumer.close()

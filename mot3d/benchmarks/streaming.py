@@ -84,7 +84,7 @@ def add_arguments(parser) -> None:
         help="frames of the synthetic scenario for the LiDAR path, at --rate (default: 200; 0 skips it)",
     )
     cpu_wakeup.add_argument(parser, "for the whole command (the pipeline and its baseline alike)")
-    settings.add_argument_from(parser, TrackerNodeConfig, "keep_warm_ms")  # of the runs at --rate
+    settings.add_argument_from(parser, TrackerNodeConfig, "keep_warm_ms")
     parser.add_argument(
         "--lidar-out", default=LIDAR_OUT, help=f"folder for the synthetic scenario, cached (default: {LIDAR_OUT})"
     )
@@ -103,14 +103,14 @@ def _run(args, wakeup_request: str) -> int:
 
     print_load()
     print(f"CPU wake-up latency request (--cpu-wakeup-latency-us): {wakeup_request}", flush=True)
-    warm = f"every {args.keep_warm_ms:g} ms while idle, in the runs at --rate" if args.keep_warm_ms else "off"
+    warm = f"every {args.keep_warm_ms:g} ms before each frame is due" if args.keep_warm_ms else "off"
     print(f"tracker keep-warm (--keep-warm-ms): {warm}", flush=True)
     data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "kitti"
     layout = KittiLayout(data)
     seqs = layout.resolve_sequences(args.seqs)
     frames = sum(frames_of(layout, s) for s in seqs)
     latency_seqs = first_sequences(layout, seqs, args.latency_frames)
-    fps = [throughput(layout, seqs, args.with_evaluator, args.trace, i) for i in range(args.repeats)]
+    fps = [throughput(layout, seqs, args, i) for i in range(args.repeats)]
     paced = paced_run(layout, latency_seqs, args.rate, args.with_evaluator, args.trace, args.keep_warm_ms)
     baseline_ms = echo.echo_latency_ms(args.rate, len(paced.latency_ms))
     lidar = lidar_run(args) if args.lidar_frames > 0 else None
@@ -183,7 +183,7 @@ def pipeline_run(options, expected_frames: int) -> TimedRun:
     return TimedRun(run_dataset(options, echo=False), expected_frames)
 
 
-def throughput(layout, seqs: list[str], with_evaluator: bool, trace: bool, i: int) -> float:
+def throughput(layout, seqs: list[str], args, i: int) -> float:
     """One flat-out run's frames/s; traced, it also prints each node's CPU per frame."""
     import tempfile
 
@@ -191,7 +191,13 @@ def throughput(layout, seqs: list[str], with_evaluator: bool, trace: bool, i: in
 
     with tempfile.TemporaryDirectory() as tmp:
         options = RunOptions.for_dataset(
-            data=str(layout.root), seqs=seqs, rate=0.0, evaluate=with_evaluator, trace=trace, log_dir=f"{tmp}/logs"
+            data=str(layout.root),
+            seqs=seqs,
+            rate=0.0,
+            evaluate=args.with_evaluator,
+            trace=args.trace,
+            keep_warm_ms=args.keep_warm_ms,
+            log_dir=f"{tmp}/logs",
         )
         frames = sum(frames_of(layout, s) for s in seqs)
         timed = pipeline_run(options, frames)

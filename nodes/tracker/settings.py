@@ -27,10 +27,11 @@ class TrackerNodeConfig(NodeSettings):
         "from the last one and tracks the frames after it again from the publishers' caches",
     )
     keep_warm_ms: float = setting(
-        0.0,
-        "while no detections arrive, track the last frame again every N ms on a scratch tracker, so that the next "
-        "frame finds the code and data in the CPU's caches (lower latency at a low rate, for ~0.1-0.4 ms of CPU per "
-        "N ms; nothing flat out); 0: off",
+        5.0,
+        "keep the frame path warm: in the last quarter of the usual interval between frames (and up to three "
+        "intervals after the last one), track the last frame again every N ms on a scratch tracker, so that the "
+        "next frame finds the code and data in the CPU's caches (lower latency at a low rate, for ~2.5 ms of CPU per "
+        "frame at 10 Hz; nothing flat out or once the frames stop); 0: off",
     )
     streams: str = setting(
         "*",
