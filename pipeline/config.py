@@ -233,10 +233,19 @@ def to_arguments(values: dict[str, Any]) -> list[str]:
     return argv
 
 
+def _option(cls: type, key: str) -> _Option:
+    return next(o for o in _options(cls) if o.key == key)
+
+
+def default_of(cls: type, key: str) -> Any:
+    """The default of one setting of `cls` (what a command's option left None stands for)."""
+    return _default(_option(cls, key))
+
+
 def add_argument_from(parser: argparse.ArgumentParser, cls: type, key: str, flag: str | None = None) -> None:
     """An option of a command that sets one node setting (`mot3d run --mode` -> the tracker's
     `mode`): its help, type and choices from the setting; default None = the node's default."""
-    option = next(o for o in _options(cls) if o.key == key)
+    option = _option(cls, key)
     meta, default = option.field.metadata, _default(option)
     kwargs: dict[str, Any] = {"default": None, "help": f"{meta.get('help', '')} (default: {default})"}
     if option.kind is bool:

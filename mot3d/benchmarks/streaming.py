@@ -103,7 +103,10 @@ def _run(args, wakeup_request: str) -> int:
 
     print_load()
     print(f"CPU wake-up latency request (--cpu-wakeup-latency-us): {wakeup_request}", flush=True)
-    warm = f"every {args.keep_warm_ms:g} ms before each frame is due" if args.keep_warm_ms else "off"
+    keep_warm_ms = (
+        settings.default_of(TrackerNodeConfig, "keep_warm_ms") if args.keep_warm_ms is None else args.keep_warm_ms
+    )
+    warm = f"every {keep_warm_ms:g} ms before each frame is due" if keep_warm_ms else "off"
     print(f"tracker keep-warm (--keep-warm-ms): {warm}", flush=True)
     data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "kitti"
     layout = KittiLayout(data)
