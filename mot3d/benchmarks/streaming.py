@@ -114,7 +114,7 @@ def _run(args, wakeup_request: str) -> int:
     frames = sum(frames_of(layout, s) for s in seqs)
     latency_seqs = first_sequences(layout, seqs, args.latency_frames)
     fps = [throughput(layout, seqs, args, i) for i in range(args.repeats)]
-    paced = paced_run(layout, latency_seqs, args.rate, args.with_evaluator, args.trace, args.keep_warm_ms)
+    paced = paced_run(layout, latency_seqs, args)
     baseline_ms = echo.echo_latency_ms(args.rate, len(paced.latency_ms))
     lidar = lidar_run(args) if args.lidar_frames > 0 else None
     overshoot_ms = echo.sleep_overshoot_ms(OVERSHOOT_PROBE_S)
@@ -216,9 +216,8 @@ def cpu_per_frame(run: TimedRun, frames: int) -> str:
     return ", ".join(f"{node} {seconds / frames * 1e6:,.0f} us" for node, seconds in sorted(cpu.items()))
 
 
-def paced_run(
-    layout, seqs: list[str], rate: float, with_evaluator: bool, trace: bool, keep_warm_ms: float | None = None
-) -> TimedRun:
+def paced_run(layout, seqs: list[str], args) -> TimedRun:
+    """The latency run: `seqs` at --rate."""
     import tempfile
 
     from mot3d.dataset_run import RunOptions
@@ -227,10 +226,10 @@ def paced_run(
         options = RunOptions.for_dataset(
             data=str(layout.root),
             seqs=seqs,
-            rate=rate,
-            evaluate=with_evaluator,
-            trace=trace,
-            keep_warm_ms=keep_warm_ms,
+            rate=args.rate,
+            evaluate=args.with_evaluator,
+            trace=args.trace,
+            keep_warm_ms=args.keep_warm_ms,
             log_dir=f"{tmp}/logs",
         )
         return pipeline_run(options, sum(frames_of(layout, s) for s in seqs))
