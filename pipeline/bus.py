@@ -540,29 +540,33 @@ class BusNode:
 
     def keep_warm(self, warm, period_s: float) -> None:
         """Call `warm()` every `period_s` while the node idles before its next message is due
-        (`cadence.ArrivalCadence`: from 0.75 to 3 of its usual interval after the last arrival),
+        (`cadence.ArrivalCadence`: from 0.75 to 3 of its usual interval after the last arrival,
+        but not in the band around the expected arrival, where a warm-up would delay the message),
         from a thread of its own, until the node closes: a node whose work is idle between frames
         runs it on scratch data so that the next frame finds that work's code and data in the
         CPU's caches. On this host a frame after 100 ms idle took 1.0 ms to track, 0.44 ms with a
         warm-up every 5 ms (README, "Latency"). Flat out nothing is idle and it does not run;
         once a stream pauses or ends it stops until the next message.
         `warm` must not touch the node's state; it yields the interpreter between its steps
-        (`time.sleep(0)`) so that an arriving message waits for one step at most, and returns
-        whether it had something to warm (counted in the health extra `warm_ups`). Its first
-        error is logged and ends the warming."""
+        (`time.sleep(0)`), where an arriving message may take it (CPython does not promise the
+        hand-over: in the pipeline half the frames that arrived during a warm-up waited for all
+        of it, hence the quiet band), and returns whether it had something to warm (counted in
+        the health extra `warm_ups`). Its first error is logged and ends the warming."""
 
         def loop() -> None:
             arrivals = cadence.ArrivalCadence(period_s)
             while not self._closing:
-                time.sleep(period_s)
+                time.sleep(arrivals.wait(time.monotonic()))
                 arrivals.observe(self.last_arrival)
-                if self._closing or not arrivals.due(time.monotonic()):
+                start = time.monotonic()
+                if self._closing or not arrivals.due(start):
                     continue
                 try:
                     warmed = warm()
                 except Exception:
                     log.exception("keep-warm stopped")
                     return
+                arrivals.warmed(time.monotonic() - start)
                 if warmed:
                     self.count("warm_ups")
 

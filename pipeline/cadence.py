@@ -6,9 +6,20 @@ host refills the CPU's caches with other work: its next message then runs cold (
 (`bus.BusNode.keep_warm`) brings the next message's latency down to the hot figure, but doing it
 for the whole period costs a tenth of a core at 10 Hz, and for ever once the stream has ended.
 Only the last part of a period matters: the caches need to be warm when the message arrives, not
-right after the previous one. So the warm-ups run from `WARM_FROM` of the expected interval after
-the last arrival until `WARM_UNTIL` intervals (a frame or two late or dropped is still warmed
-for; a stream that has paused or ended is not, until its next message).
+right after the previous one. So the warm-ups run in the last quarter (`1 - WARM_FROM`) before
+the expected arrival, and before the second and third expected interval, for a frame dropped
+on the way; after `WARM_UNTIL` intervals a stream that has paused or ended is not warmed for
+until its next message.
+
+But not while the message may be arriving: a warm-up holds the interpreter, and a message that
+arrives during one waits in zenoh's thread until it is done (in the pipeline at 10 Hz, with the
+warm-ups running up to the arrival, 28% of the frames arrived during one of 0.8 ms, and those
+made most of the tail of the hop to the tracker). So the last warm-up before each expected
+arrival starts the arrivals' jitter and a warm-up's duration before it (`lead`; `wait` times the
+look for it), and none runs from then until the next window: a frame that is merely late is not
+run into either. The jitter is the 90th percentile of the last intervals'
+distance from their median (at least `JITTER_FLOOR_S`), the duration the 90th percentile of the
+last warm-ups' (`warmed`).
 
 The expected interval is the median of the last `INTERVALS` intervals between arrivals, as the
 keep-warm thread sees them: it looks every `period_s`, so the messages of one burst (a frame's
@@ -18,21 +29,32 @@ detections and, in another key, its pose) count as one arrival, and a cadence fa
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from statistics import median
 
-WARM_FROM = 0.75  # of the expected interval after the last arrival: the warm-ups start
-WARM_UNTIL = 3.0  # expected intervals after it: they stop until the next arrival
-INTERVALS = 16  # the expected interval is the median of the last so many
+WARM_FROM = 0.75  # of an expected interval: the warm-ups run from there to the quiet band before its end
+WARM_UNTIL = 3  # expected intervals after the last arrival: they stop until the next one
+INTERVALS = 16  # the expected interval is the median of the last so many (and the jitter, the duration)
+JITTER_FLOOR_S = 0.001  # the jitter allowed for before an expected arrival is at least this
+LOOK_EARLY_S = 0.0005  # the look for the last warm-up is this much early: a sleep returns late
+
+
+def upper(values) -> float:
+    """The 90th percentile of `values` (the nearest rank below it), 0 for none."""
+    ordered = sorted(values)
+    return ordered[int(0.9 * (len(ordered) - 1))] if ordered else 0.0
 
 
 class ArrivalCadence:
-    """Fed the time of the latest arrival every time it looks (`observe`), says whether now is
-    in the window before the next one is due (`due`)."""
+    """Fed the time of the latest arrival every time it looks (`observe`) and the duration of each
+    warm-up (`warmed`), says whether now is in the window before the next one is due (`due`) and
+    how long to sleep before looking again (`wait`)."""
 
     def __init__(self, period_s: float) -> None:
         self.period_s = period_s  # how often it looks; shorter intervals are one burst
         self.intervals: deque[float] = deque(maxlen=INTERVALS)
+        self.durations: deque[float] = deque(maxlen=INTERVALS)  # of the last warm-ups
         self.last = 0.0  # the latest arrival seen (monotonic s; 0: none yet)
 
     def observe(self, last_arrival: float) -> None:
@@ -43,15 +65,45 @@ class ArrivalCadence:
             self.intervals.append(last_arrival - self.last)
         self.last = last_arrival
 
+    def warmed(self, duration_s: float) -> None:
+        """A warm-up took `duration_s`."""
+        self.durations.append(duration_s)
+
     def expected_interval(self) -> float | None:
         """Median of the intervals learnt (None: none yet)."""
         return median(self.intervals) if self.intervals else None
 
-    def due(self, now: float) -> bool:
-        """Whether `now` lies in the window before the next arrival: from WARM_FROM to
-        WARM_UNTIL expected intervals after the last one, and at least `period_s` after it."""
+    def lead(self) -> float | None:
+        """How long before each expected arrival the last warm-up starts: the arrivals' jitter
+        and a warm-up's duration (None: no interval learnt yet)."""
         interval = self.expected_interval()
         if interval is None:
+            return None
+        return max(JITTER_FLOOR_S, upper(abs(i - interval) for i in self.intervals)) + upper(self.durations)
+
+    def _to_next_arrival(self, idle: float) -> tuple[int, float]:
+        """(k, time left to k expected intervals after the last arrival), the first such not yet passed."""
+        interval = self.expected_interval()
+        k = max(1, math.ceil(idle / interval))
+        return k, k * interval - idle
+
+    def due(self, now: float) -> bool:
+        """Whether `now` (at least `period_s` after the last arrival) lies in the last quarter
+        before one of the next WARM_UNTIL expected arrivals, and at least `lead()` before it."""
+        lead = self.lead()
+        if lead is None:
             return False
         idle = now - self.last
-        return idle >= self.period_s and WARM_FROM * interval <= idle <= WARM_UNTIL * interval
+        k, left = self._to_next_arrival(idle)
+        in_window = lead <= left <= (1 - WARM_FROM) * self.expected_interval()
+        return idle >= self.period_s and k <= WARM_UNTIL and in_window
+
+    def wait(self, now: float) -> float:
+        """How long to sleep before looking again: `period_s`, or less when the look after that
+        would miss the last start before an expected arrival (LOOK_EARLY_S before it)."""
+        lead = self.lead()
+        if lead is None:
+            return self.period_s
+        _, left = self._to_next_arrival(now - self.last)
+        to_last_start = left - lead - LOOK_EARLY_S
+        return to_last_start if 0 < to_last_start < self.period_s else self.period_s

@@ -4,8 +4,11 @@ rejected payloads, order across subscriptions under back-pressure, liveliness, f
 from __future__ import annotations
 
 import logging
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +16,8 @@ import pytest
 from pipeline import bus, codecs
 
 pytestmark = pytest.mark.pipeline
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
@@ -326,4 +331,58 @@ def test_keep_warm_runs_before_each_message_is_due_and_stops_when_they_stop(hub)
     assert len(after) <= 30 and all(idle <= 3 * 0.06 for idle in after)  # up to 3 intervals, then nothing
     assert consumer.extra["warm_ups"] == len(warmed_at)
     producer.close()
+    consumer.close()
+
+
+PRODUCER_AT_20_HZ = """
+import sys, time
+import numpy as np
+from pipeline import bus, codecs
+producer = bus.BusNode("producer", sys.argv[1])
+producer.wait_for(["consumer"], timeout=10)
+for f in range(40):
+    boxes = np.full((2, 7), 1.0)
+    header = producer.header(codecs.Detections, "0000", f, source="pointrcnn")
+    message = codecs.Detections(header, boxes=boxes, scores=np.ones(2), classes=["Car"] * 2)
+    producer.publish(bus.detections_key("0000", "pointrcnn"), message)
+    time.sleep(0.05)
+producer.close()
+"""
+
+
+def test_no_warm_up_runs_while_the_next_message_is_due(hub):
+    """A warm-up holds the interpreter (here a 2 ms busy loop, as tracking a frame does), so a
+    message arriving during one waits for it: at 20 Hz from another process, the warm-ups keep out
+    of the band around each expected arrival (without the band, 2 of each 7 ms of the window are
+    warm-ups, and a quarter of the messages reach the process during one)."""
+    consumer = bus.BusNode("consumer", hub)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    stamps, latencies = [], []
+
+    def arrived(received: bus.Received) -> None:
+        stamps.append(received.message.header.stamp_ns)
+        latencies.append(time.time_ns() - stamps[-1])
+
+    consumer.handle_on_arrival(arrived)
+    warm_ups = []
+
+    def warm() -> bool:
+        start = time.time_ns()
+        while time.time_ns() - start < 2_000_000:
+            pass
+        warm_ups.append((start, time.time_ns()))
+        return True
+
+    consumer.keep_warm(warm, 0.005)
+    producer = subprocess.run(
+        [sys.executable, "-c", PRODUCER_AT_20_HZ, hub], cwd=ROOT, capture_output=True, text=True, timeout=30
+    )
+    assert producer.returncode == 0, producer.stderr
+    deadline = time.monotonic() + 5
+    while len(stamps) < 40 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(stamps) == 40 and len(warm_ups) >= 40  # 37.5 to 47 ms of each interval: two or so each
+    link = min(latencies)  # put, hub and link at their quickest: when a message reaches us at the earliest
+    in_the_way = [s for s in stamps if any(a <= s + link <= b for a, b in warm_ups)]
+    assert len(in_the_way) <= 4, (link, in_the_way)
     consumer.close()

@@ -1,6 +1,6 @@
 """pipeline.cadence: the keep-warm window before a node's next message, by hand."""
 
-from pipeline.cadence import ArrivalCadence
+from pipeline.cadence import ArrivalCadence, upper
 
 
 def observed(times, period_s=0.005):
@@ -10,19 +10,48 @@ def observed(times, period_s=0.005):
     return cadence
 
 
-def test_the_window_runs_from_three_quarters_to_three_intervals_after_the_last_arrival():
+def test_the_windows_are_the_last_quarters_before_each_of_the_next_three_expected_arrivals():
     cadence = observed([1.0, 1.1, 1.2, 1.3])  # 10 Hz
     assert abs(cadence.expected_interval() - 0.1) < 1e-9
-    assert [cadence.due(1.3 + idle) for idle in (0.01, 0.07, 0.076, 0.1, 0.2, 0.299, 0.31, 5.0)] == [
-        False,
-        False,
-        True,
-        True,
-        True,
-        True,
-        False,
-        False,
-    ]
+    # the last warm-up starts 1 ms (JITTER_FLOOR_S) before each expected arrival, at 99, 199, 299 ms
+    windows = {
+        0.01: False,
+        0.07: False,
+        0.076: True,
+        0.0985: True,
+        0.0995: False,
+        0.1005: False,  # a frame merely late is not run into
+        0.15: False,
+        0.176: True,  # one dropped: the next is due at 200 ms
+        0.2: False,
+        0.28: True,
+        0.2995: False,
+        0.31: False,
+        5.0: False,
+    }
+    assert {idle: cadence.due(1.3 + idle) for idle in windows} == windows
+
+
+def test_the_lead_grows_with_the_jitter_and_the_warm_ups_duration():
+    cadence = observed([1.0, 1.098, 1.2, 1.298, 1.4, 1.498, 1.6])  # 98, 102 ms, ...: 2 ms off the median
+    assert abs(cadence.lead() - 0.002) < 1e-9
+    assert cadence.due(1.6 + 0.0975) and not cadence.due(1.6 + 0.0985)
+    for duration in (0.001, 0.003, 0.003):  # a warm-up of 3 ms must start 3 ms earlier
+        cadence.warmed(duration)
+    assert abs(cadence.lead() - 0.005) < 1e-9
+    assert cadence.due(1.6 + 0.0945) and not cadence.due(1.6 + 0.0955)
+
+
+def test_the_last_look_before_the_band_is_timed_to_start_a_warm_up_at_its_edge():
+    cadence = observed([1.0, 1.1, 1.2, 1.3])  # the last start at 99 ms, looked for 0.5 ms before
+    assert abs(cadence.wait(1.3 + 0.090) - 0.005) < 1e-9  # 8.5 ms to go: the usual look period
+    assert abs(cadence.wait(1.3 + 0.095) - 0.0035) < 1e-9  # looks at 98.5 ms, not 100 ms
+    assert abs(cadence.wait(1.3 + 0.0987) - 0.005) < 1e-9  # past it: the usual period again
+    assert observed([1.0]).wait(1.05) == 0.005  # nothing learnt yet
+
+
+def test_upper_is_the_nearest_rank_at_ninety_percent():
+    assert upper(range(1, 11)) == 9 and upper([0.5]) == 0.5 and upper([]) == 0.0
 
 
 def test_nothing_is_due_before_an_interval_is_known():

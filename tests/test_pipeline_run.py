@@ -100,12 +100,13 @@ def _alive(pid: int) -> bool:
 
 @pytest.fixture(scope="module")
 def paced_run(kitti_root, tmp_path_factory):
-    """The pipeline at 400 frames/s with metrics every 0.2 s, every message on the bus recorded;
-    the tracker keeps warm every 1 ms between frames (--keep-warm-ms)."""
+    """The pipeline at 50 frames/s with metrics every 0.2 s, every message on the bus recorded;
+    the tracker keeps warm every 1 ms between frames (--keep-warm-ms; at 100 frames/s and more,
+    the quiet band around the next arrival, a ms or two each side, leaves little of the window)."""
     options = RunOptions.for_dataset(
         data=str(kitti_root),
         seqs=SEQS,
-        rate=400.0,
+        rate=50.0,
         metrics_period=0.2,
         keep_warm_ms=1.0,
         log_dir=str(tmp_path_factory.mktemp("paced") / "logs"),
@@ -144,7 +145,7 @@ def test_keeping_warm_between_frames_leaves_the_tracks_as_they_are(paced_run, of
     """The keep-warm (the last frame tracked again on a scratch tracker while no frame arrives)
     ran between the frames, and the tracks are mot3d track's, byte for byte."""
     (tracker,) = paced_run.collector.final_health()["tracker"]
-    assert tracker.extra["warm_ups"] > 50  # 2.5 ms between frames, idle > 1 ms in most gaps
+    assert tracker.extra["warm_ups"] > 50  # 20 ms between frames: from 15 ms to the band, one or two in each
     paced_run.collector.write(tmp_path, SEQS)
     for seq in SEQS:
         assert (tmp_path / "data_0" / f"{seq}.txt").read_text() == (offline_tracks / f"{seq}.txt").read_text()

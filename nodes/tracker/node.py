@@ -249,7 +249,7 @@ class TrackerNode(bus.NodeLogic):
             self._scratch_payload = (message, codecs.encode(message))
         dets = codecs.decode(codecs.Detections, self._scratch_payload[1])
         self.node.guard.check_content(key, dets)
-        time.sleep(0)  # an arriving message waits for one step at most
+        time.sleep(0)  # an arriving message may take the interpreter here (bus.BusNode.keep_warm)
         outputs = self._scratch_tracker.update(split_by_class(dets, self.categories))
         time.sleep(0)
         codecs.encode(tracks_message(dets.header, outputs, self.categories))
