@@ -21,6 +21,11 @@ run into either. The jitter is the 90th percentile of the last intervals'
 distance from their median (at least `JITTER_FLOOR_S`), the duration the 90th percentile of the
 last warm-ups' (`warmed`).
 
+A node's other periodic work is kept out of the frames' way too: the evaluator's running
+metrics (13-33 ms of a core every second) delayed the frames that arrived meanwhile on their way
+to the tracker (stamp -> the tracker's callback p50 3.55 ms for those against 0.77 ms), so it
+computes them when such a job ends `lead()` before the next frame is due (`clear_for`).
+
 The expected interval is the median of the last `INTERVALS` intervals between arrivals, as the
 keep-warm thread sees them: it looks every `period_s`, so the messages of one burst (a frame's
 detections and, in another key, its pose) count as one arrival, and a cadence faster than
@@ -48,8 +53,8 @@ def upper(values) -> float:
 
 class ArrivalCadence:
     """Fed the time of the latest arrival every time it looks (`observe`) and the duration of each
-    warm-up (`warmed`), says whether now is in the window before the next one is due (`due`) and
-    how long to sleep before looking again (`wait`)."""
+    warm-up (`warmed`), says whether now is in the window before the next one is due (`due`), how
+    long to sleep before looking again (`wait`), and whether a job fits before it (`clear_for`)."""
 
     def __init__(self, period_s: float) -> None:
         self.period_s = period_s  # how often it looks; shorter intervals are one burst
@@ -107,3 +112,15 @@ class ArrivalCadence:
         _, left = self._to_next_arrival(now - self.last)
         to_last_start = left - lead - LOOK_EARLY_S
         return to_last_start if 0 < to_last_start < self.period_s else self.period_s
+
+    def clear_for(self, now: float, duration_s: float) -> bool:
+        """Whether a job of `duration_s` started `now` ends `lead()` before the next expected
+        arrival; also when there is no cadence to keep clear of (no interval learnt: not yet, or
+        messages closer than `period_s`, as flat out) or the arrivals stopped (WARM_UNTIL
+        intervals overdue)."""
+        lead = self.lead()
+        if lead is None:
+            return True
+        idle = now - self.last
+        k, left = self._to_next_arrival(idle)
+        return k > WARM_UNTIL or (k == 1 and left - duration_s >= lead)

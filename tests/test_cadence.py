@@ -78,3 +78,13 @@ def test_the_expected_interval_is_the_median_of_the_last_sixteen():
 def test_the_same_arrival_seen_twice_is_one():
     cadence = observed([1.0, 1.1, 1.1, 1.1, 1.2])
     assert len(cadence.intervals) == 2 and all(abs(i - 0.1) < 1e-9 for i in cadence.intervals)
+
+
+def test_a_job_is_clear_when_it_ends_a_lead_before_the_next_arrival():
+    cadence = observed([1.0, 1.1, 1.2, 1.3])  # 10 Hz, lead 1 ms
+    assert cadence.clear_for(1.3 + 0.002, 0.025)  # right after a frame
+    assert cadence.clear_for(1.3 + 0.07, 0.028) and not cadence.clear_for(1.3 + 0.07, 0.030)  # ends by 99 ms
+    assert not cadence.clear_for(1.3 + 0.08, 0.025)  # it would run into the next frame
+    assert not cadence.clear_for(1.3 + 0.15, 0.001)  # the next is late: it may come any moment
+    assert cadence.clear_for(1.3 + 0.31, 0.025)  # three intervals without one: the stream stopped
+    assert observed([1.0]).clear_for(1.05, 1.0)  # no cadence (yet): nothing to keep clear of

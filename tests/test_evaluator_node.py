@@ -120,3 +120,20 @@ def test_kitti_precision_is_the_value_a_result_file_stores_bit_for_bit():
     want = np.array([float(f"{v:f}") for v in values.tolist()])
     got = kitti_precision(values.reshape(-1, 10)).reshape(-1)
     np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))  # same bits, signed zeros too
+
+
+@pytest.mark.pipeline
+def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(evaluator):
+    """Computed while the next frame is on its way they delay it (pipeline/cadence.py): in the
+    last two frame intervals before they are due, they come when they will end before it."""
+    wall = time.time()
+    for frame in range(10):  # 10 Hz, the last frame stamped 2 ms ago
+        message = tracks(frame)
+        message.header.stamp_ns = int((wall - 0.002 - (9 - frame) * 0.1) * 1e9)
+        evaluator.handle(bus.Received("", message))
+    evaluator.metrics_s.append(0.025)  # the last ones took 25 ms: they are given 50
+    due = evaluator._next_metrics
+    assert evaluator.metrics_due(due - 0.15, wall)  # they would end 48 ms before the next frame
+    assert not evaluator.metrics_due(due - 0.15, wall + 0.05)  # 2 ms after it
+    assert not evaluator.metrics_due(due - 0.25, wall)  # more than two frame intervals early
+    assert evaluator.metrics_due(due, wall + 0.05)  # at --period they come anyway

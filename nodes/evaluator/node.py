@@ -16,7 +16,11 @@ replay ended the stream) cannot be evaluated: it is skipped with a warning and c
 Decided frames enter the engine in batches (before each metrics message, or every BATCH_FRAMES
 frames, and when a stream is done), which costs a fraction per frame of one engine call each.
 Running metrics go to mot/@metrics/<name> every --period seconds, the final ones (final=true)
-once every stream has ended; then the node exits. Restarted, it evaluates everything again from
+once every stream has ended; then the node exits. A running metrics message is computed in
+the last two frame intervals before it is due, at a time when its computation (8-27 ms of a
+core over 387 frames) ends before the next frame is due (pipeline/cadence.py, `clear_for`, on the
+frames' stamps): computed as the next frame went through the pipeline, it delayed that frame's
+delivery to the tracker by 3 ms at the median. Restarted, it evaluates everything again from
 the publishers' caches (pipeline/bus.py, recovery).
 
 Per detection source: the tracker announces the source of each stream's tracks
@@ -37,6 +41,7 @@ from __future__ import annotations
 import copy
 import logging
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,7 +51,7 @@ from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.objects import Objects
 from nodes.evaluator.report import json_ready
 from nodes.evaluator.settings import EvaluatorNodeConfig
-from pipeline import bus, codecs, control, roles
+from pipeline import bus, cadence, codecs, control, roles
 from pipeline.formats import kitti
 from pipeline.formats.dataset import parse_categories
 from pipeline.liveliness import LivelinessWatch
@@ -89,6 +94,11 @@ class EvaluatedStream:
 BATCH_FRAMES = 256  # decided frames of a stream evaluated in one engine call at most
 COALESCE_S = 0.002  # after the inbox ran empty, the loop waits this long for more (bus.NodeLogic.coalesce_s)
 TIMEOUT_CHECK_S = 0.1  # how often tick looks for streams whose tracks time out (they wait seconds)
+FRAME_BURST_S = 0.005  # tracks stamped closer than this are one burst of the frames' cadence (flat out: no cadence)
+METRICS_EARLY = 2  # frame intervals before they are due, running metrics may come when clear of the next frame
+METRICS_MARGIN = (
+    2.0  # times the last ones' duration (90th percentile) they are given: it grows with the frames (8-27 ms)
+)
 
 
 def kitti_precision(values: np.ndarray) -> np.ndarray:
@@ -174,6 +184,8 @@ class EvaluatorNode(bus.NodeLogic):
         self.announced: list[str] = []  # the announced streams, in order: evaluated one after the other
         self.finished = False
         self._next_metrics = time.monotonic() + config.period
+        self.frame_cadence = cadence.ArrivalCadence(FRAME_BURST_S)  # of the tracks' stamps (wall clock s)
+        self.metrics_s: deque[float] = deque(maxlen=cadence.INTERVALS)  # how long the last metrics took
         self._next_timeout_check = 0.0  # tick's next look at the streams' time-outs
         self.first_source: str | None = None  # while every evaluated frame came from one source
         self.source_engines: dict[str, IncrementalEvaluator] = {}  # once a second source appeared
@@ -215,6 +227,7 @@ class EvaluatorNode(bus.NodeLogic):
             state.groundtruth[frame] = message
             state.groundtruth_up_to = max(state.groundtruth_up_to, frame)
         elif isinstance(message, codecs.Tracks):
+            self.frame_cadence.observe(message.header.stamp_ns / 1e9)
             if frame >= state.next_frame:
                 state.tracks[frame] = message
                 state.tracked_up_to = max(state.tracked_up_to, frame)
@@ -380,10 +393,21 @@ class EvaluatorNode(bus.NodeLogic):
         ):
             self._next_timeout_check = now + TIMEOUT_CHECK_S
             self.advance_all()
-        if now >= self._next_metrics:
+        if self.metrics_due(now, time.time()):
             self.publish_metrics(final=False)
         if self.input_watch is not None:
             self.input_watch.check()
+
+    def metrics_due(self, now: float, wall: float) -> bool:
+        """At --period s from the last metrics (`now`, monotonic), or up to METRICS_EARLY frame
+        intervals earlier when their computation, given METRICS_MARGIN times the last ones'
+        time, ends before the next frame is due (`wall`: the clock of the frames' stamps). Two
+        intervals: one holds a frame's tracks, after which the next frame is furthest away."""
+        interval = self.frame_cadence.expected_interval()
+        if interval is None or now >= self._next_metrics:
+            return now >= self._next_metrics
+        early = now >= self._next_metrics - min(METRICS_EARLY * interval, self.config.period / 2)
+        return early and self.frame_cadence.clear_for(wall, METRICS_MARGIN * cadence.upper(self.metrics_s))
 
     def finish(self) -> None:
         self.alive.close()
@@ -398,6 +422,7 @@ class EvaluatorNode(bus.NodeLogic):
         )
 
     def publish_metrics(self, final: bool) -> None:
+        start = time.monotonic()
         self.evaluate_batches()
         evaluation = self.engine.metrics()
         message = codecs.Metrics(
@@ -423,6 +448,7 @@ class EvaluatorNode(bus.NodeLogic):
             self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source, latest=True)
         self.node.extra["frames_without_tracks"] = sum(s.without_tracks for s in self.streams.values())
         self._next_metrics = time.monotonic() + self.config.period
+        self.metrics_s.append(self._next_metrics - self.config.period - start)
 
 
 def run(config: EvaluatorNodeConfig) -> int:
