@@ -294,8 +294,14 @@ class HopTrace:
       <kind>.callback_to_loop   callback -> the node's loop took it: the payload copied out of
                                 zenoh (0.6 ms for a 2.5 MB scan) and the wait for the loop
       <kind>.decode             msgpack and the codec's structural checks
-      <kind>.work               the loop's work on it (handle and tick) until it asked for the
-                                next message, minus the encode and put of what it published
+      <kind>.work               the loop's work on it (handle and tick) up to the put of its
+                                output (the first message it publishes with the input's stamp:
+                                a frame's tracks, a scan's pose), or, with none, until it asked
+                                for the next message; minus the encode and put of what it
+                                published meanwhile
+      <kind>.after_output       after that output, what it still did until it asked for the
+                                next message (the tracker's snapshots), minus encodes and puts:
+                                off the latency path
     and of a published message:
       <kind>.encode, <kind>.put codecs.encode, zenoh's put (a BLOCK publisher waits here)
       <kind>.stamp_to_put       header.stamp_ns -> put returned (for a message that carries its
@@ -306,8 +312,9 @@ class HopTrace:
 
     def __init__(self):
         self.samples: dict[str, list[int]] = defaultdict(list)  # hop -> durations in ns
-        self._handling: tuple[str, int] | None = None  # (kind, decoded at) of the message in hand
-        self._published_ns = 0  # encode + put since it was decoded
+        self._handling: tuple[str, int, int] | None = None  # (kind, decoded at, stamp) of the message in hand
+        self._published_ns = 0  # encode + put since it was decoded, or since its output's put
+        self._output_put_ns = 0  # when the put of its output returned (0: none yet)
         self._cpu_start: float | None = None  # process CPU time at the first message
 
     def _started(self) -> None:
@@ -324,13 +331,16 @@ class HopTrace:
         self.samples[f"{kind}.stamp_to_callback"].append(callback_ns - stamp_ns)
         self.samples[f"{kind}.callback_to_loop"].append(loop_ns - callback_ns)
         self.samples[f"{kind}.decode"].append(decoded_ns - loop_ns)
-        self._handling, self._published_ns = (kind, decoded_ns), 0
+        self._handling, self._published_ns, self._output_put_ns = (kind, decoded_ns, stamp_ns), 0, 0
 
     def loop_returned(self, now_ns: int) -> None:
         """The loop asks for the next message: the one in hand has been worked on."""
         if self._handling is not None:
-            kind, decoded_ns = self._handling
-            self.samples[f"{kind}.work"].append(now_ns - decoded_ns - self._published_ns)
+            kind, decoded_ns, _ = self._handling
+            if self._output_put_ns:
+                self.samples[f"{kind}.after_output"].append(now_ns - self._output_put_ns - self._published_ns)
+            else:
+                self.samples[f"{kind}.work"].append(now_ns - decoded_ns - self._published_ns)
             self._handling = None
 
     def published(self, schema: str, stamp_ns: int, start_ns: int, encoded_ns: int, put_ns: int) -> None:
@@ -339,7 +349,12 @@ class HopTrace:
         self.samples[f"{kind}.encode"].append(encoded_ns - start_ns)
         self.samples[f"{kind}.put"].append(put_ns - encoded_ns)
         self.samples[f"{kind}.stamp_to_put"].append(put_ns - stamp_ns)
-        self._published_ns += put_ns - start_ns
+        handling = self._handling
+        if handling is not None and not self._output_put_ns and stamp_ns == handling[2]:  # its output
+            self.samples[f"{handling[0]}.work"].append(start_ns - handling[1] - self._published_ns)
+            self._output_put_ns, self._published_ns = put_ns, 0
+        else:
+            self._published_ns += put_ns - start_ns
 
     def summary(self) -> dict[str, float]:
         import numpy as np

@@ -99,9 +99,12 @@ def test_traced_nodes_report_every_hop_of_every_message_in_their_final_health(hu
     producer.wait_for(["consumer"], timeout=10)
     for f in range(20):
         producer.publish(bus.detections_key("0000", "pointrcnn"), detections(producer, "0000", f))
-    got = receive_all(consumer, 20)
-    for r in got[:-1]:  # the consumer's answer to each but the last, timed as its work on it
-        consumer.publish(bus.tracks_key("0000"), tracks_of(consumer, r.message))
+    got = []
+    for f in range(20):
+        got += receive_all(consumer, 1)
+        if f < 19:  # the consumer's answer to each but the last, the end of its work on it
+            consumer.publish(bus.tracks_key("0000"), tracks_of(consumer, got[-1].message))
+            time.sleep(0.003)  # work after the answer (as the tracker's snapshots): not on the path
     consumer.receive(timeout=0.0)  # back in the loop: the last message's work is done
     assert len(got) == 20
     running, final = consumer.health_message().extra, consumer.health_message("stopping").extra
@@ -110,9 +113,11 @@ def test_traced_nodes_report_every_hop_of_every_message_in_their_final_health(hu
     hops = {k.removeprefix("trace.").rsplit(".", 1)[0] for k in final if k.startswith("trace.")}
     received = {f"detections.{h}" for h in ("stamp_to_callback", "callback_to_loop", "decode", "work")}
     published = {f"tracks.{h}" for h in ("encode", "put", "stamp_to_put")}
-    assert hops == received | published
+    assert hops == received | published | {"detections.after_output"}
     assert all(final[f"trace.{h}.n"] == 20 for h in received)
-    assert all(final[f"trace.{h}.n"] == 19 for h in published)
+    assert all(final[f"trace.{h}.n"] == 19 for h in published | {"detections.after_output"})
+    # the work on a message ends where its answer (stamped with its stamp) is put; the sleep after is not in it
+    assert final["trace.detections.after_output.p50_ms"] >= 3.0 > final["trace.detections.work.p50_ms"]
     assert all(
         0 <= final[f"trace.{h}.p50_ms"] <= final[f"trace.{h}.p99_ms"] <= final[f"trace.{h}.max_ms"] for h in hops
     )

@@ -41,6 +41,7 @@ DETECTION_HOPS = (
     ("tracker", "tracks.encode", "tracker: encode tracks"),
     ("tracker", "tracks.put", "tracker: put tracks"),
     ("tracker", "tracks.stamp_to_put", "stamp -> tracks put (everything up to the hub's link)"),
+    ("tracker", "detections.after_output", "(tracker after the put: snapshots; off the path)"),
 )
 LIDAR_HOPS = (
     ("detector_replay", "point_cloud.stamp_to_put", "replay: frame stamp -> scan put"),
