@@ -151,6 +151,19 @@ def test_keeping_warm_between_frames_leaves_the_tracks_as_they_are(paced_run, of
         assert (tmp_path / "data_0" / f"{seq}.txt").read_text() == (offline_tracks / f"{seq}.txt").read_text()
 
 
+def test_the_replay_keeps_its_rate_from_one_stream_to_the_next(paced_run):
+    """At 50 frames/s the next stream's first frame comes a period (20 ms) after the last
+    stream's last one, its end of stream between them: not right after the end, where the
+    nodes' end-of-stream work would meet it on its way."""
+    stamps = {}
+    for _, key, payload in paced_run.collector.received["all"]:
+        if "/detections/" in key:
+            header = codecs.unpack(payload)["header"]
+            stamps[(header["stream"], header["frame"])] = header["stamp_ns"]
+    gap_ms = (stamps[("0002", 0)] - stamps[("0000", FRAMES["0000"] - 1)]) / 1e6
+    assert 19.0 <= gap_ms <= 30.0, gap_ms
+
+
 def test_mid_stream_metrics_equal_offline_evaluation_of_the_frames_seen(kitti_root, paced_run, tmp_path):
     metrics = paced_run.collector.metrics()
     assert metrics[-1].final and not any(m.final for m in metrics[:-1])

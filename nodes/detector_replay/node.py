@@ -6,7 +6,8 @@ calibration's ego <- velodyne extrinsic), and the detections of every
 requested category (mot/<s>/detections/<detector>, header.source <detector>; none with
 --detector none, when an external detector publishes the detections), then its ground truth
 (mot/<s>/groundtruth). After a sequence's last
-frame it publishes its end (mot/<s>/eos/<node name>); with --interleave, frame f of every
+frame it publishes its end (mot/<s>/eos/<node name>), and the next sequence's first frame comes
+one period after that last frame (at --rate); with --interleave, frame f of every
 sequence goes out together (concurrent streams: a fleet), the end-of-stream list then ordered by
 length, the order the streams end in. Before the first frame it waits for the
 nodes named in --wait-for, so nothing is published before they listen, and announces every
@@ -138,6 +139,7 @@ class Replay(bus.NodeLogic):
         self.wait_for = [n for n in config.wait_for.split(",") if n]
         self.linger_for = self.wait_for if config.linger_for is None else [n for n in config.linger_for.split(",") if n]
         self.published = 0  # sequences published so far
+        self.next_frame_at = 0.0  # (monotonic) when the next sequence's first frame is due: one period after the last's
         self.linger_until: float | None = None
 
     def subscribe(self) -> None:
@@ -184,10 +186,15 @@ class Replay(bus.NodeLogic):
         return False
 
     def publish_sequence(self, frames: SequenceFrames, streams: list[str]) -> None:
-        start = time.monotonic()
+        """The sequence's frames at --rate, the first one period after the previous sequence's
+        last (its end of stream goes out between them), as a sensor's frames keep coming: its
+        end's handling then no longer meets the next frame on its way."""
+        start = max(time.monotonic(), self.next_frame_at)
         for f in range(frames.n_frames):
             self.publish_frames(start, f, [self.prepare_frame(frames, f)])
         self.publish_end(frames, streams)
+        if self.config.rate > 0:
+            self.next_frame_at = start + frames.n_frames / self.config.rate
         seconds = time.monotonic() - start
         log.info(
             "published sequence %s: %d frames in %.2f s (%.0f frames/s)",
