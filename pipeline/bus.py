@@ -50,6 +50,7 @@ final health message carries the p50 / p99 of each (`extra` keys `trace.<message
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import os
@@ -817,6 +818,16 @@ class NodeLogic:
         pass
 
 
+def freeze_heap() -> None:
+    """Collect once, then move every object alive into the permanent generation (gc.freeze): a
+    process's imports and start-up state never need collecting, and a full collection over them
+    (5-14 ms in the launcher's process) holds the interpreter while a message's callback waits
+    (in the pipeline at 10 Hz, tracks reached the launcher's collector 5.1 ms late that way).
+    Later collections only look at what was allocated after this."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(node: BusNode, logic: NodeLogic) -> int:
     """The one loop of every node: subscribe, announce, receive / handle / tick until done,
     finish, and leave the bus (final health, flush, close) whatever happened. With
@@ -826,6 +837,7 @@ def run_node(node: BusNode, logic: NodeLogic) -> int:
         if logic.handle_on_arrival:
             node.handle_on_arrival(lambda received: _handle_and_tick(node, logic, received))
         logic.subscribe()
+        freeze_heap()  # after the node's start-up and warm-up, before its first message
         raise_signalled()
         node.announce()
         while not logic.done():

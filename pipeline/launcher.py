@@ -519,6 +519,7 @@ class Launcher:
                 self._start(child)
             if self.on_start is not None:
                 threading.Thread(target=self.on_start, daemon=True).start()
+            bus.freeze_heap()  # the hub session's callbacks (collector, store) run in this process
             return self._supervise()
         except KeyboardInterrupt as exc:
             self.interrupted = signal.Signals(getattr(exc, "signum", signal.SIGINT)).name

@@ -29,7 +29,6 @@ so ids stay unique per stream, and its lost frames are counted.
 
 from __future__ import annotations
 
-import gc
 import json
 import logging
 import threading
@@ -138,7 +137,6 @@ class TrackerNode(bus.NodeLogic):
         warm_up(self.configs)
         if self.config.keep_warm_ms > 0:
             self.node.keep_warm(self.track_scratch, self.config.keep_warm_ms / 1e3)
-        gc.freeze()  # the imported modules' objects never need collecting: keeps GC pauses off the frame path
         log.info("ids from %d", self.first_id)
 
     def done(self) -> bool:
