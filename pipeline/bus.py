@@ -582,7 +582,7 @@ class BusNode:
                 except Exception:
                     log.exception("keep-warm stopped")
                     return
-                arrivals.warmed(time.monotonic() - start)
+                arrivals.job_took(time.monotonic() - start)
                 if warmed:
                     self.count("warm_ups")
 

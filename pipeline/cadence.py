@@ -19,12 +19,12 @@ arrival starts the arrivals' jitter and a warm-up's duration before it (`lead`; 
 look for it), and none runs from then until the next window: a frame that is merely late is not
 run into either. The jitter is the 90th percentile of the last intervals'
 distance from their median (at least `JITTER_FLOOR_S`), the duration the 90th percentile of the
-last warm-ups' (`warmed`).
+last warm-ups' (`job_took`).
 
 A node's other periodic work is kept out of the frames' way too: the evaluator's running
-metrics (13-33 ms of a core every second) delayed the frames that arrived meanwhile on their way
+metrics (8-27 ms of a core every second over 387 frames) delayed the frames that arrived meanwhile on their way
 to the tracker (stamp -> the tracker's callback p50 3.55 ms for those against 0.77 ms), so it
-computes them when such a job ends `lead()` before the next frame is due (`clear_for`).
+computes them when such a job ends `jitter()` before the next frame is due (`clear_for`).
 
 The expected interval is the median of the last `INTERVALS` intervals between arrivals, as the
 keep-warm thread sees them: it looks every `period_s`, so the messages of one burst (a frame's
@@ -53,13 +53,13 @@ def upper(values) -> float:
 
 class ArrivalCadence:
     """Fed the time of the latest arrival every time it looks (`observe`) and the duration of each
-    warm-up (`warmed`), says whether now is in the window before the next one is due (`due`), how
+    of the node's jobs (`job_took`: a warm-up, the evaluator's metrics), says whether now is in the window before the next one is due (`due`), how
     long to sleep before looking again (`wait`), and whether a job fits before it (`clear_for`)."""
 
     def __init__(self, period_s: float) -> None:
         self.period_s = period_s  # how often it looks; shorter intervals are one burst
         self.intervals: deque[float] = deque(maxlen=INTERVALS)
-        self.durations: deque[float] = deque(maxlen=INTERVALS)  # of the last warm-ups
+        self.durations: deque[float] = deque(maxlen=INTERVALS)  # of the node's last jobs
         self.last = 0.0  # the latest arrival seen (monotonic s; 0: none yet)
 
     def observe(self, last_arrival: float) -> None:
@@ -70,21 +70,30 @@ class ArrivalCadence:
             self.intervals.append(last_arrival - self.last)
         self.last = last_arrival
 
-    def warmed(self, duration_s: float) -> None:
-        """A warm-up took `duration_s`."""
+    def job_took(self, duration_s: float) -> None:
+        """One of the node's jobs (a warm-up, a metrics message) took `duration_s`."""
         self.durations.append(duration_s)
+
+    def job_s(self) -> float:
+        """How long a job takes: the 90th percentile of the last ones (0: none yet)."""
+        return upper(self.durations)
 
     def expected_interval(self) -> float | None:
         """Median of the intervals learnt (None: none yet)."""
         return median(self.intervals) if self.intervals else None
 
+    def jitter(self) -> float:
+        """How far an arrival may come before the expected time: the 90th percentile of the last
+        intervals' distance from their median, at least JITTER_FLOOR_S."""
+        interval = self.expected_interval() or 0.0
+        return max(JITTER_FLOOR_S, upper(abs(i - interval) for i in self.intervals))
+
     def lead(self) -> float | None:
         """How long before each expected arrival the last warm-up starts: the arrivals' jitter
         and a warm-up's duration (None: no interval learnt yet)."""
-        interval = self.expected_interval()
-        if interval is None:
+        if not self.intervals:
             return None
-        return max(JITTER_FLOOR_S, upper(abs(i - interval) for i in self.intervals)) + upper(self.durations)
+        return self.jitter() + self.job_s()
 
     def _to_next_arrival(self, idle: float) -> tuple[int, float]:
         """(k, time left to k expected intervals after the last arrival), the first such not yet passed."""
@@ -114,13 +123,11 @@ class ArrivalCadence:
         return to_last_start if 0 < to_last_start < self.period_s else self.period_s
 
     def clear_for(self, now: float, duration_s: float) -> bool:
-        """Whether a job of `duration_s` started `now` ends `lead()` before the next expected
+        """Whether a job of `duration_s` started `now` ends `jitter()` before the next expected
         arrival; also when there is no cadence to keep clear of (no interval learnt: not yet, or
         messages closer than `period_s`, as flat out) or the arrivals stopped (WARM_UNTIL
         intervals overdue)."""
-        lead = self.lead()
-        if lead is None:
+        if not self.intervals:
             return True
-        idle = now - self.last
-        k, left = self._to_next_arrival(idle)
-        return k > WARM_UNTIL or (k == 1 and left - duration_s >= lead)
+        k, left = self._to_next_arrival(now - self.last)
+        return k > WARM_UNTIL or (k == 1 and left - duration_s >= self.jitter())

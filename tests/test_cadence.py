@@ -37,7 +37,7 @@ def test_the_lead_grows_with_the_jitter_and_the_warm_ups_duration():
     assert abs(cadence.lead() - 0.002) < 1e-9
     assert cadence.due(1.6 + 0.0975) and not cadence.due(1.6 + 0.0985)
     for duration in (0.001, 0.003, 0.003):  # a warm-up of 3 ms must start 3 ms earlier
-        cadence.warmed(duration)
+        cadence.job_took(duration)
     assert abs(cadence.lead() - 0.005) < 1e-9
     assert cadence.due(1.6 + 0.0945) and not cadence.due(1.6 + 0.0955)
 

@@ -131,7 +131,7 @@ def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(eva
         message = tracks(frame)
         message.header.stamp_ns = int((wall - 0.002 - (9 - frame) * 0.1) * 1e9)
         evaluator.handle(bus.Received("", message))
-    evaluator.metrics_s.append(0.025)  # the last ones took 25 ms: they are given 50
+    evaluator.frame_cadence.job_took(0.025)  # the last ones took 25 ms: they are given 50
     due = evaluator._next_metrics
     assert evaluator.metrics_due(due - 0.15, wall)  # they would end 48 ms before the next frame
     assert not evaluator.metrics_due(due - 0.15, wall + 0.05)  # 2 ms after it

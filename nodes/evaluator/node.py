@@ -41,7 +41,6 @@ from __future__ import annotations
 import copy
 import logging
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,9 +95,7 @@ COALESCE_S = 0.002  # after the inbox ran empty, the loop waits this long for mo
 TIMEOUT_CHECK_S = 0.1  # how often tick looks for streams whose tracks time out (they wait seconds)
 FRAME_BURST_S = 0.005  # tracks stamped closer than this are one burst of the frames' cadence (flat out: no cadence)
 METRICS_EARLY = 2  # frame intervals before they are due, running metrics may come when clear of the next frame
-METRICS_MARGIN = (
-    2.0  # times the last ones' duration (90th percentile) they are given: it grows with the frames (8-27 ms)
-)
+METRICS_MARGIN = 2.0  # times the last ones' duration they are given: it grows with the frames (8-27 ms)
 
 
 def kitti_precision(values: np.ndarray) -> np.ndarray:
@@ -184,8 +181,7 @@ class EvaluatorNode(bus.NodeLogic):
         self.announced: list[str] = []  # the announced streams, in order: evaluated one after the other
         self.finished = False
         self._next_metrics = time.monotonic() + config.period
-        self.frame_cadence = cadence.ArrivalCadence(FRAME_BURST_S)  # of the tracks' stamps (wall clock s)
-        self.metrics_s: deque[float] = deque(maxlen=cadence.INTERVALS)  # how long the last metrics took
+        self.frame_cadence = cadence.ArrivalCadence(FRAME_BURST_S)  # of the tracks' stamps; its jobs: metrics
         self._next_timeout_check = 0.0  # tick's next look at the streams' time-outs
         self.first_source: str | None = None  # while every evaluated frame came from one source
         self.source_engines: dict[str, IncrementalEvaluator] = {}  # once a second source appeared
@@ -407,7 +403,7 @@ class EvaluatorNode(bus.NodeLogic):
         if interval is None or now >= self._next_metrics:
             return now >= self._next_metrics
         early = now >= self._next_metrics - min(METRICS_EARLY * interval, self.config.period / 2)
-        return early and self.frame_cadence.clear_for(wall, METRICS_MARGIN * cadence.upper(self.metrics_s))
+        return early and self.frame_cadence.clear_for(wall, METRICS_MARGIN * self.frame_cadence.job_s())
 
     def finish(self) -> None:
         self.alive.close()
@@ -447,8 +443,9 @@ class EvaluatorNode(bus.NodeLogic):
             )
             self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source, latest=True)
         self.node.extra["frames_without_tracks"] = sum(s.without_tracks for s in self.streams.values())
-        self._next_metrics = time.monotonic() + self.config.period
-        self.metrics_s.append(self._next_metrics - self.config.period - start)
+        end = time.monotonic()
+        self._next_metrics = end + self.config.period
+        self.frame_cadence.job_took(end - start)
 
 
 def run(config: EvaluatorNodeConfig) -> int:
