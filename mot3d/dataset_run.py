@@ -413,6 +413,16 @@ class Collector:
     def final_metrics(self) -> codecs.Metrics | None:
         return next((m for m in reversed(self.metrics()) if m.final), None)
 
+    def final_metrics_received_ns(self) -> int | None:
+        """When (time.time_ns) the last final metrics message arrived here, or None."""
+        for t, _, payload in reversed(self.received["metrics"]):
+            try:
+                if codecs.decode(codecs.Metrics, payload).final:
+                    return t
+            except codecs.MessageError:
+                continue
+        return None
+
     def write(
         self, out: Path, seqs: list[str], observers: tuple[str, ...] = (), verdict: dict | None = None
     ) -> RunSummary:

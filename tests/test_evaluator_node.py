@@ -97,8 +97,11 @@ def test_decided_frames_are_evaluated_in_batches_before_each_metrics_message(eva
     state = evaluator.streams["0000"]
     assert state.next_frame == 5 and [f for f, _, _ in state.batch] == [0, 1, 2, 3, 4]
     assert evaluator.engine.n_frames == 0
+    start = time.monotonic()
     evaluator.publish_metrics(final=False)
+    took = time.monotonic() - start
     assert evaluator.engine.n_frames == 5 and state.batch == []
+    assert 0 < evaluator.node.extra["metrics_s"] <= took  # health: the last computation's seconds
     car = evaluator.engine.metrics().metrics["car"]
     assert (car["TP"], car["FP"], car["FN"], car["IDS"]) == (5, 0, 0, 0)
 

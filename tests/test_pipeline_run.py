@@ -167,6 +167,9 @@ def test_the_replay_keeps_its_rate_from_one_stream_to_the_next(paced_run):
 def test_mid_stream_metrics_equal_offline_evaluation_of_the_frames_seen(kitti_root, paced_run, tmp_path):
     metrics = paced_run.collector.metrics()
     assert metrics[-1].final and not any(m.final for m in metrics[:-1])
+    final_at = paced_run.collector.final_metrics_received_ns()  # what mot3d bench pipeline times
+    assert final_at == paced_run.collector.received["metrics"][-1][0]
+    assert final_at > max(t for t, _, _ in paced_run.collector.received["tracks"])
     partial = [m for m in metrics if not m.final and 0 < sum(m.frames_evaluated.values()) < sum(FRAMES.values())]
     assert partial, "no running metrics message mid-stream"
     message = partial[len(partial) // 2]

@@ -176,6 +176,7 @@ class TimedRun:
         self.stamps_ns = np.array([t.header.stamp_ns for t in tracks], dtype=np.int64)
         self.latency_ms = (self.received_ns - self.stamps_ns) / 1e6
         self.health = {node: processes[-1] for node, processes in result.collector.final_health().items()}
+        self.final_metrics_ns = result.collector.final_metrics_received_ns()
         gaps = {node: h.gaps for node, h in self.health.items() if h.gaps}
         if gaps:
             raise InputError(f"messages lost on the bus: {gaps}")
@@ -208,7 +209,23 @@ def throughput(layout, seqs: list[str], args, i: int) -> float:
     fps = frames / ((timed.received_ns.max() - timed.stamps_ns.min()) / 1e9)
     cpu = cpu_per_frame(timed, frames)
     print(f"  run {i + 1}: {fps:,.0f} frames/s" + (f"; CPU per frame: {cpu}" if cpu else ""), flush=True)
+    if args.with_evaluator:
+        print(f"    {evaluator_lag(timed, frames)}", flush=True)
     return fps
+
+
+def evaluator_lag(run: TimedRun, frames: int) -> str:
+    """When the evaluator's final metrics came, after the last tracks, and the frames/s up to
+    them: frames/s counts up to the last tracks, so an evaluator that fell behind (it shares the
+    two cores) shows here."""
+    if run.final_metrics_ns is None:
+        return "the evaluator published no final metrics"
+    after_ms = (run.final_metrics_ns - run.received_ns.max()) / 1e6
+    evaluator = run.health.get("evaluator")
+    seconds = evaluator.extra.get("metrics_s") if evaluator is not None else None
+    took = f", {seconds * 1e3:,.0f} ms of it computing them" if seconds is not None else ""
+    to_metrics = frames / ((run.final_metrics_ns - run.stamps_ns.min()) / 1e9)
+    return f"the evaluator's final metrics {after_ms:,.0f} ms after the last tracks{took} ({to_metrics:,.0f} frames/s up to them)"
 
 
 def cpu_per_frame(run: TimedRun, frames: int) -> str:

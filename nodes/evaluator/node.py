@@ -446,6 +446,7 @@ class EvaluatorNode(bus.NodeLogic):
         end = time.monotonic()
         self._next_metrics = end + self.config.period
         self.frame_cadence.job_took(end - start)
+        self.node.extra["metrics_s"] = round(end - start, 6)  # the last computation's, final included
 
 
 def run(config: EvaluatorNodeConfig) -> int:
