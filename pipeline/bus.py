@@ -308,12 +308,16 @@ class HopTrace:
       <kind>.stamp_to_put       header.stamp_ns -> put returned (for a message that carries its
                                 input's stamp, as tracks do: the whole path up to and through us)
     and `cpu_s`, the process's CPU time from its first message on (start-up left out).
+    A message's work is its handling thread's: what another thread publishes meanwhile (the
+    main loop's health while zenoh's thread tracks a frame) is neither subtracted from it nor
+    its output, and another thread's return to its loop does not end it.
     Recording costs a few clock reads and list appends per message; `summary()` (the final health
     message's extra: trace.<hop>.p50_ms / .p99_ms / .max_ms / .n, trace.cpu_s) computes the percentiles."""
 
     def __init__(self):
         self.samples: dict[str, list[int]] = defaultdict(list)  # hop -> durations in ns
         self._handling: tuple[str, int, int] | None = None  # (kind, decoded at, stamp) of the message in hand
+        self._handler = 0  # the thread that has it in hand (threading.get_ident)
         self._published_ns = 0  # encode + put since it was decoded, or since its output's put
         self._output_put_ns = 0  # when the put of its output returned (0: none yet)
         self._cpu_start: float | None = None  # process CPU time at the first message
@@ -333,10 +337,12 @@ class HopTrace:
         self.samples[f"{kind}.callback_to_loop"].append(loop_ns - callback_ns)
         self.samples[f"{kind}.decode"].append(decoded_ns - loop_ns)
         self._handling, self._published_ns, self._output_put_ns = (kind, decoded_ns, stamp_ns), 0, 0
+        self._handler = threading.get_ident()
 
     def loop_returned(self, now_ns: int) -> None:
-        """The loop asks for the next message: the one in hand has been worked on."""
-        if self._handling is not None:
+        """The loop asks for the next message: the one in hand has been worked on (if this
+        thread has it in hand)."""
+        if self._handling is not None and threading.get_ident() == self._handler:
             kind, decoded_ns, _ = self._handling
             if self._output_put_ns:
                 self.samples[f"{kind}.after_output"].append(now_ns - self._output_put_ns - self._published_ns)
@@ -351,7 +357,9 @@ class HopTrace:
         self.samples[f"{kind}.put"].append(put_ns - encoded_ns)
         self.samples[f"{kind}.stamp_to_put"].append(put_ns - stamp_ns)
         handling = self._handling
-        if handling is not None and not self._output_put_ns and stamp_ns == handling[2]:  # its output
+        if handling is None or threading.get_ident() != self._handler:
+            return  # not published while working on a message (or by another thread)
+        if not self._output_put_ns and stamp_ns == handling[2]:  # its output
             self.samples[f"{handling[0]}.work"].append(start_ns - handling[1] - self._published_ns)
             self._output_put_ns, self._published_ns = put_ns, 0
         else:

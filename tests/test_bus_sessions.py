@@ -391,3 +391,24 @@ def test_no_warm_up_runs_while_the_next_message_is_due(hub):
     in_the_way = [s for s in stamps if any(a <= s + link <= b for a, b in warm_ups)]
     assert len(in_the_way) <= 4, (link, in_the_way)
     consumer.close()
+
+
+def test_a_messages_traced_work_is_its_handling_threads_alone():
+    """Zenoh's thread works on a frame (decoded at 1 ms, tracks put at 3-4 ms, back at 5 ms) while
+    the main loop publishes health (a 2 ms put) and comes back to its loop: neither is the frame's."""
+    ms = 1_000_000
+    trace = bus.HopTrace()
+
+    def other_thread(work) -> None:
+        thread = threading.Thread(target=work)
+        thread.start()
+        thread.join()
+
+    trace.received("mot3d.detections", 0, ms // 4, ms // 2, 1 * ms)
+    other_thread(lambda: trace.published("mot3d.health", 7, int(1.5 * ms), int(1.5 * ms), int(3.5 * ms)))
+    other_thread(lambda: trace.loop_returned(2 * ms))
+    trace.published("mot3d.tracks", 0, 3 * ms, int(3.2 * ms), 4 * ms)
+    trace.loop_returned(5 * ms)
+    assert trace.samples["detections.work"] == [2 * ms]  # 1 -> 3 ms, nothing subtracted
+    assert trace.samples["detections.after_output"] == [1 * ms]  # 4 -> 5 ms
+    assert trace.samples["health.put"] == [2 * ms]  # the health message's own hops are still there
