@@ -399,9 +399,11 @@ class EvaluatorNode(bus.NodeLogic):
         intervals earlier when their computation, given METRICS_MARGIN times the last ones'
         time, ends before the next frame is due (`wall`: the clock of the frames' stamps). Two
         intervals: one holds a frame's tracks, after which the next frame is furthest away."""
+        if now >= self._next_metrics:
+            return True
         interval = self.frame_cadence.expected_interval()
-        if interval is None or now >= self._next_metrics:
-            return now >= self._next_metrics
+        if interval is None:
+            return False
         early = now >= self._next_metrics - min(METRICS_EARLY * interval, self.config.period / 2)
         return early and self.frame_cadence.clear_for(wall, METRICS_MARGIN * self.frame_cadence.job_s())
 
