@@ -175,8 +175,13 @@ def open_hub(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
     try:
         return zenoh.open(_config("router", endpoint, extra))
     except zenoh.ZError as exc:
-        reason = str(exc).split(" at /", 1)[0]  # zenoh appends the Rust source location
-        raise InputError(f"the hub cannot listen on {endpoint}: {reason}") from None
+        raise InputError(f"the hub cannot listen on {endpoint}: {zenoh_reason(exc)}") from None
+
+
+def zenoh_reason(exc: Exception) -> str:
+    """A zenoh error's text for a user: without the Rust source location zenoh appends
+    (" at /root/.cargo/.../orchestrator.rs:447.")."""
+    return str(exc).split(" at /", 1)[0].strip()
 
 
 def open_client(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):

@@ -216,3 +216,14 @@ def test_monitor_once_prints_the_running_metrics_of_a_live_run(tmp_path, kitti_r
         and "0000" in text.stdout
         and "0003" not in text.stdout
     )
+
+
+def test_no_hub_is_an_error_that_names_the_endpoint_without_zenohs_rust_location():
+    from mot3d.commands.monitor import connect
+
+    endpoint = bus.free_endpoint()  # nobody listens there
+    with pytest.raises(ConnectionError) as error:
+        connect(endpoint, timeout=0.0)
+    text = str(error.value)
+    assert text.startswith(f"no hub at {endpoint} within 0 s (") and "Unable to connect" in text
+    assert ".rs:" not in text and ".cargo" not in text

@@ -32,7 +32,7 @@ def _open(endpoint: str, extra: dict) -> tuple[object | None, str]:
     try:
         return bus.open_client(endpoint, extra), ""
     except Exception as exc:  # zenoh.ZError: refused
-        return None, str(exc).split(" at ")[0]
+        return None, bus.zenoh_reason(exc)
 
 
 def _listening(endpoint: str, timeout: float) -> float | None:

@@ -123,7 +123,9 @@ def connect(endpoint: str, timeout: float, extra: dict | None = None):
             return bus.open_client(endpoint, extra)
         except Exception as exc:  # zenoh.ZError: nobody listens on the endpoint yet
             if time.monotonic() > deadline:
-                raise ConnectionError(f"no hub at {endpoint} within {timeout:.0f} s ({exc})") from None
+                raise ConnectionError(
+                    f"no hub at {endpoint} within {timeout:.0f} s ({bus.zenoh_reason(exc)})"
+                ) from None
             time.sleep(0.2)
 
 
