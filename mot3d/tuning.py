@@ -149,11 +149,6 @@ def track_class(frames: list[FrameDetections], config: TrackerConfig, poses: Ego
 # Kalman noise from labels
 
 
-def _wrap_half(a: np.ndarray) -> np.ndarray:
-    """Angles to [-pi/2, pi/2): a box's heading is known up to a half turn."""
-    return (a + np.pi / 2) % np.pi - np.pi / 2
-
-
 def _label_states(data: SplitData, seq: str, category: str, ego: str):
     """(track id, frame, measurement row x y z_bottom yaw l w h) of a class's labelled objects,
     positions in the world frame of the stream's first frame when the tracker gets ego poses
@@ -189,7 +184,7 @@ def noise_samples(data: SplitData, seq: str, category: str, ego: str) -> NoiseSa
     two_steps = step[1:] & step[:-1]
     acceleration = velocity[1:] - velocity[:-1]
     shape = meas[1:, 3:7] - meas[:-1, 3:7]
-    shape[:, 0] = _wrap_half(shape[:, 0])
+    shape[:, 0] = kalman.wrap_half_turn(shape[:, 0])
     return NoiseSamples(acceleration[two_steps], velocity[step], shape[step], _detection_residuals(data, seq, category))
 
 
@@ -211,7 +206,7 @@ def _detection_residuals(data: SplitData, seq: str, category: str) -> np.ndarray
         r, c = linear_sum_assignment(np.where(dist <= MATCH_GATE_M[category], dist, 1e6))
         ok = dist[r, c] <= MATCH_GATE_M[category]
         res = det[r[ok]] - gt[c[ok]]
-        res[:, 3] = _wrap_half(res[:, 3])
+        res[:, 3] = kalman.wrap_half_turn(res[:, 3])
         out.append(res)
     return np.concatenate(out) if out else np.zeros((0, 7))
 

@@ -272,3 +272,18 @@ def test_kitti_heading_keeps_a_new_tracks_ry_as_written():
     second = tracker.update(FrameDetections.empty())
     assert second.kitti_ry[0] == pytest.approx(ry + 2 * np.pi)
     assert second.boxes[0, 6] == pytest.approx(first.boxes[0, 6]) == -ry - np.pi / 2  # the ego yaw: wrapped
+
+
+def test_the_compiled_kitti_heading_is_the_formats_one_bit_for_bit():
+    """The tracker's steps compile pipeline.formats.kitti's heading map: the same values as numpy
+    gives on arrays (the box conversions), at the range's edges too, and the map is its own inverse."""
+    from nodes.tracker import steps
+    from pipeline.formats import kitti
+
+    edges = np.array([0.0, -0.0, np.pi, -np.pi, np.pi / 2, -np.pi / 2, 3 * np.pi / 2, -3 * np.pi / 2, 2 * np.pi])
+    yaw = np.concatenate([edges, np.nextafter(edges, np.inf), np.random.default_rng(0).uniform(-7, 7, 10_000)])
+    compiled = np.array([steps.kitti_heading(float(y)) for y in yaw])
+    assert np.array_equal(compiled, kitti.kitti_heading(yaw))
+    assert (compiled >= -np.pi).all() and (compiled < np.pi).all()
+    inner = yaw[np.abs(yaw) < np.pi - 1e-9]
+    assert np.allclose(kitti.kitti_heading(kitti.kitti_heading(inner)), kitti.wrap_angle(inner), atol=1e-12)

@@ -452,7 +452,7 @@ class Tracker:
             yaw = np.where(yaw > np.pi / 2, yaw - np.pi, yaw)
             yaw = np.where(yaw < -np.pi / 2, yaw + np.pi, yaw)
         else:
-            yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
+            yaw = kalman.wrap_half_turn(yaw)
         diff[..., 3] = yaw
         S_inv = np.linalg.inv(self.P[:, :MEAS_DIM, :MEAS_DIM] + self._R)
         return np.sqrt(np.maximum(np.einsum("ntk,tkl,ntl->nt", diff, S_inv, diff), 0.0))

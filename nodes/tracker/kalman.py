@@ -25,6 +25,12 @@ def wrap(a: float) -> float:
     return a
 
 
+def wrap_half_turn(a: np.ndarray) -> np.ndarray:
+    """Angles to [-pi/2, pi/2): a box's heading is known up to a half turn (the default mode's
+    yaw residual, and the noise fitted to it from labels: `mot3d tune`)."""
+    return (a + np.pi / 2) % np.pi - np.pi / 2
+
+
 @njit(cache=True)
 def correct_orientation(theta_pre: float, theta_obs: float) -> tuple:
     """Move the track yaw by pi and/or 2 pi to within 90 deg of the detection's yaw."""

@@ -22,6 +22,7 @@ from numba import njit
 from nodes.tracker import kalman
 from nodes.tracker.assignment import min_cost_assignment
 from pipeline import geometry
+from pipeline.formats import kitti
 
 FORBIDDEN = 1e6  # cost of a gated pair in the default mode's assignment
 
@@ -235,11 +236,7 @@ def advance(tracks, P, extras, pairs, births, det_meas, det_scores, det_extras, 
 GIVEN_AFFINITY = -1  # `frame`'s metric code when the caller computed the affinity (else a geometry overlap kind)
 
 
-@njit(cache=True)
-def kitti_heading(yaw):
-    """KITTI's camera heading ry = -yaw - pi/2 of an ego yaw, wrapped to [-pi, pi) (the
-    reference mode's heading; the same arithmetic as numpy's on arrays)."""
-    return (-yaw - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
+kitti_heading = njit(cache=True)(kitti.kitti_heading)  # the reference mode's heading of an ego yaw
 
 
 @njit(cache=True)

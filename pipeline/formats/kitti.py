@@ -48,6 +48,13 @@ def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def kitti_heading(yaw):
+    """KITTI's camera heading ry = -yaw - pi/2 of an ego yaw, wrapped to [-pi, pi); the map is its
+    own inverse (the ego yaw of a camera heading). Plain arithmetic, for arrays here and compiled
+    for the tracker's steps (`nodes.tracker.steps.kitti_heading`), with the same result."""
+    return (-yaw - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
+
+
 def kitti_to_ego_boxes(hwl: np.ndarray, xyz: np.ndarray, ry: np.ndarray) -> np.ndarray:
     """KITTI camera boxes (h w l, bottom-centre x y z, ry) -> ego boxes (N, 7) `x y z l w h yaw`."""
     hwl = np.asarray(hwl, dtype=float).reshape(-1, 3)
@@ -59,7 +66,7 @@ def kitti_to_ego_boxes(hwl: np.ndarray, xyz: np.ndarray, ry: np.ndarray) -> np.n
     out[:, 3] = hwl[:, 2]
     out[:, 4] = hwl[:, 1]
     out[:, 5] = hwl[:, 0]
-    out[:, 6] = wrap_angle(-np.asarray(ry, dtype=float).reshape(-1) - np.pi / 2.0)
+    out[:, 6] = kitti_heading(np.asarray(ry, dtype=float).reshape(-1))
     return out
 
 
@@ -68,7 +75,7 @@ def ego_to_kitti_boxes(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     boxes = np.asarray(boxes, dtype=float).reshape(-1, 7)
     hwl = boxes[:, [5, 4, 3]].copy()
     xyz = np.stack([-boxes[:, 1], -(boxes[:, 2] - boxes[:, 5] / 2.0), boxes[:, 0]], axis=1)
-    ry = wrap_angle(-boxes[:, 6] - np.pi / 2.0)
+    ry = kitti_heading(boxes[:, 6])
     return hwl, xyz, ry
 
 
