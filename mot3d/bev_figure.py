@@ -25,8 +25,8 @@ import numpy as np
 
 from pipeline.foxglove_scene import id_color
 from pipeline.geometry import box_corners_bev
+from pipeline.scene_style import TRAIL_FRAMES  # the live view's trail: the same as the pictures'
 
-TRAIL_FRAMES = 10
 MAX_POINTS = 40_000  # LiDAR points drawn per frame (a random subset beyond)
 VERDICT_KEYS = ("false_positives", "missed", "id_switches", "fragmentations")
 
