@@ -100,3 +100,26 @@ def test_mot3d_tune_selects_without_the_left_out_sequence(kitti_root, tmp_path, 
         assert written == results_text(outputs) and written
     for c in tuning.CLASSES:
         assert ego["whole_split_selection"][c]["selection_sequences"] == list(SEQS)
+
+
+def _die(_: int) -> None:
+    import os
+
+    os._exit(1)  # as a worker killed by the OOM killer: the pool replaces it and the job never completes
+
+
+def test_a_worker_that_died_ends_the_wait_with_an_error(monkeypatch):
+    import io
+    import time
+
+    from rich.console import Console
+
+    from mot3d.commands import tune
+
+    monkeypatch.setattr(tune, "STALL_TIMEOUT_S", 1.0)
+    start = time.monotonic()
+    with pytest.raises(RuntimeError, match=r"reported nothing for 1 s with 1 of 1 jobs left"):
+        with tune._Workers(None, 2) as workers, tune._progress(Console(file=io.StringIO())) as progress:
+            task = progress.add_task("jobs", total=1, candidates=0)
+            workers.wait([workers.submit(_die, 0)], progress, task)
+    assert time.monotonic() - start < 10  # the pool was terminated, not joined

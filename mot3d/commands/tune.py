@@ -22,6 +22,10 @@ _STATE: dict = {}  # the loaded split and the progress queue, set before the wor
 
 METRICS = ("sAMOTA", "AMOTA", "MOTA", "IDS")
 PROGRESS_LINE_S = 10.0
+# The workers' longest silence: each reports every candidate it evaluated and every row it
+# finished (one row: every sequence tracked and evaluated twice). A worker that died (killed, out
+# of memory) is replaced by the pool without a word and its job never completes: the wait ends here.
+STALL_TIMEOUT_S = 600.0
 
 
 def add_parser(sub) -> None:
@@ -218,9 +222,12 @@ class _Workers:
             self.pool = self.context.Pool(self.jobs)
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, *exc):
         if self.pool is not None:
-            self.pool.close()
+            if exc_type is None:
+                self.pool.close()
+            else:  # a failed or stalled search: the other workers' jobs are not waited for
+                self.pool.terminate()
             self.pool.join()
         return False
 
@@ -231,8 +238,10 @@ class _Workers:
 
     def wait(self, pending, progress, task) -> None:
         """Follow the workers' progress messages until every job is done (a failed job raises).
-        Not on a terminal: one progress line every PROGRESS_LINE_S seconds instead of the bar."""
+        Not on a terminal: one progress line every PROGRESS_LINE_S seconds instead of the bar.
+        Workers silent for STALL_TIMEOUT_S with jobs left are an error."""
         candidates, start, last_line = 0, time.monotonic(), time.monotonic()
+        heard = start
         while True:
             if not progress.console.is_terminal and time.monotonic() - last_line >= PROGRESS_LINE_S:
                 last_line = time.monotonic()
@@ -246,9 +255,16 @@ class _Workers:
             except queue_module.Empty:
                 if all(p.ready() for p in pending):
                     break
+                if time.monotonic() - heard > STALL_TIMEOUT_S:
+                    left = sum(not p.ready() for p in pending)
+                    raise RuntimeError(
+                        f"mot3d tune: the workers reported nothing for {STALL_TIMEOUT_S:.0f} s with {left} of "
+                        f"{len(pending)} jobs left (a worker killed or out of memory?)"
+                    ) from None
                 continue
             except (EOFError, OSError):
                 break
+            heard = time.monotonic()
             if kind == "candidate":
                 candidates += n
                 progress.update(task, candidates=candidates)
