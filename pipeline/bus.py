@@ -43,6 +43,13 @@ undecodable payloads) in about half the runs. With it off, every run records eve
 
 Logs. Zenoh's own log goes to stdout only when RUST_LOG is set; node stdout is for node logs.
 
+Callback threads. Zenoh calls a subscription's callback on one of its own threads, which has no
+Python thread state: for each call the binding creates one and deletes it after, and CPython 3.11
+gives each new thread state a fresh frame stack (a mapped chunk, unmapped with it). In a node
+process, whose interpreter is never finalised (pipeline/node_process.py ends with os._exit), each
+such thread keeps the thread state of its first callback for good (`keep_callback_thread_states`):
+a sample then costs its subscriber 14 us of CPU instead of 21 us (an empty callback, 2.5 kB, here).
+
 Tracing (`--trace`, `BusNode(trace=True)`): `HopTrace` times each hop of a message through the
 node — stamp -> zenoh callback, callback -> the loop, decode, the node's work, encode, put — and the
 final health message carries the p50 / p99 of each (`extra` keys `trace.<message>.<hop>.*`).
@@ -50,6 +57,7 @@ final health message carries the p50 / p99 of each (`extra` keys `trace.<message
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import json
 import logging
@@ -533,8 +541,12 @@ class BusNode:
                 describe=lambda item: (item[0], item[4], item[2]),
             )
 
+        threads = _callback_thread_states if _callback_thread_states["keep"] else None
+
         def on_sample(sample) -> None:
             callback_ns = time.time_ns() if traced else 0
+            if threads is not None:
+                _keep_thread_state(threads["kept"])
             self.last_arrival = time.monotonic()
             key, payload = str(sample.key_expr), sample.payload
             size = len(payload)
@@ -829,6 +841,26 @@ class NodeLogic:
 
     def finish(self) -> None:
         pass
+
+
+_callback_thread_states = {"keep": False, "kept": set()}
+
+
+def keep_callback_thread_states() -> None:
+    """From now on, every zenoh thread that calls a subscription's callback keeps its Python thread
+    state (see "Callback threads" above). Only for a process that ends without finalising the
+    interpreter (pipeline/node_process.py): at finalisation a kept thread state would be freed
+    under its thread."""
+    _callback_thread_states["keep"] = True
+
+
+def _keep_thread_state(kept: set) -> None:
+    """In a callback, on zenoh's thread: the thread's first call takes the GIL state once more and
+    never gives it back, so that its thread state outlives each call."""
+    ident = threading.get_ident()
+    if ident not in kept:
+        kept.add(ident)
+        ctypes.pythonapi.PyGILState_Ensure()
 
 
 def freeze_heap() -> None:

@@ -28,6 +28,9 @@ def run_node_module(module: str) -> None:
         interrupted = isinstance(exc, KeyboardInterrupt)
         print("interrupted (SIGINT) while starting" if interrupted else "stopped (SIGTERM) while starting", flush=True)
         sys.exit(130 if interrupted else 0)
+    from pipeline import bus  # imported by the node already
+
+    bus.keep_callback_thread_states()  # safe here: the process ends with _exit, unfinalised
     _exit(main())
 
 

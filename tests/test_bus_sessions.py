@@ -412,3 +412,47 @@ def test_a_messages_traced_work_is_its_handling_threads_alone():
     assert trace.samples["detections.work"] == [2 * ms]  # 1 -> 3 ms, nothing subtracted
     assert trace.samples["detections.after_output"] == [1 * ms]  # 4 -> 5 ms
     assert trace.samples["health.put"] == [2 * ms]  # the health message's own hops are still there
+
+
+THREAD_STATES_SCRIPT = """
+import os, sys, threading, time
+from pipeline import bus, codecs
+import numpy as np
+if sys.argv[2] == "keep":
+    bus.keep_callback_thread_states()
+per_call = threading.local()  # bound to the thread state: a new one starts without the attribute
+fresh, seen = [0], [0]
+def handler(received):
+    seen[0] += 1
+    if not hasattr(per_call, "known"):
+        per_call.known, fresh[0] = True, fresh[0] + 1
+consumer = bus.BusNode("consumer", sys.argv[1])
+consumer.handle_on_arrival(handler)
+consumer.subscribe("mot/*/detections/*", codecs.Detections)
+producer = bus.BusNode("producer", sys.argv[1])
+producer.wait_for(["consumer"], timeout=10)
+boxes = np.ones((1, 7))
+for f in range(40):
+    header = producer.header(codecs.Detections, "0000", f, source="pointrcnn")
+    producer.publish(bus.detections_key("0000", "pointrcnn"), codecs.Detections(header, boxes, np.ones(1), ["Car"]))
+deadline = time.monotonic() + 10
+while seen[0] < 40 and time.monotonic() < deadline:
+    time.sleep(0.01)
+print(seen[0], fresh[0], flush=True)
+os._exit(0)  # as a node process ends: the interpreter is not finalised
+"""
+
+
+@pytest.mark.parametrize("mode", ["keep", "default"])
+def test_a_node_processs_callback_threads_keep_their_thread_state(hub, mode):
+    """In a node process each zenoh thread keeps the Python thread state of its first callback
+    (bus.keep_callback_thread_states); otherwise every callback gets a new one."""
+    out = subprocess.run(
+        [sys.executable, "-c", THREAD_STATES_SCRIPT, hub, mode], capture_output=True, text=True, timeout=60, cwd=ROOT
+    )
+    seen, fresh = map(int, out.stdout.split())
+    assert seen == 40, out.stderr
+    if mode == "keep":
+        assert 1 <= fresh <= 8  # one per zenoh receive thread that delivered (ZENOH_RUNTIME: 8)
+    else:
+        assert fresh == 40
