@@ -2,7 +2,9 @@
 standard library imported before the signal handlers are in place. A Ctrl-C or SIGTERM that
 arrives while the node is still importing (numpy, numba, zenoh: a second or more on a loaded
 machine) then ends it as cleanly as one that arrives later, with the same log line, instead of
-a traceback from the middle of an import. It ends with `os._exit` (see `_exit`)."""
+a traceback from the middle of an import. It ends with `os._exit` (see `_exit`), and because the
+interpreter is never finalised, zenoh's callback threads may keep their Python thread states
+(`pipeline.bus.keep_callback_thread_states`)."""
 
 from __future__ import annotations
 
