@@ -229,6 +229,27 @@ def delivery_options(reliable: bool) -> dict:
     return dict(congestion_control=zenoh.CongestionControl.DROP, reliability=zenoh.Reliability.BEST_EFFORT)
 
 
+_kept_thread_states: set[int] | None = None  # zenoh threads that keep theirs (None: none do)
+
+
+def keep_callback_thread_states() -> None:
+    """From now on, every zenoh thread that calls a subscription's callback keeps its Python thread
+    state (see "Callback threads" above). Only for a process that ends without finalising the
+    interpreter (pipeline/node_process.py): at finalisation a kept thread state would be freed
+    under its thread. Subscriptions declared before this call do not."""
+    global _kept_thread_states
+    _kept_thread_states = set()
+
+
+def _keep_thread_state(kept: set[int]) -> None:
+    """In a callback, on zenoh's thread: the thread's first call takes the GIL state once more and
+    never gives it back, so that its thread state outlives each call."""
+    ident = threading.get_ident()
+    if ident not in kept:
+        kept.add(ident)
+        ctypes.pythonapi.PyGILState_Ensure()
+
+
 class Publisher:
     """Publishes messages of one type on one key; stamps the per-publisher sequence number.
     `latest=True` keeps the last message in a cache (zenoh.ext's AdvancedPublisher) that answers
@@ -541,12 +562,12 @@ class BusNode:
                 describe=lambda item: (item[0], item[4], item[2]),
             )
 
-        threads = _callback_thread_states if _callback_thread_states["keep"] else None
+        kept = _kept_thread_states
 
         def on_sample(sample) -> None:
             callback_ns = time.time_ns() if traced else 0
-            if threads is not None:
-                _keep_thread_state(threads["kept"])
+            if kept is not None:
+                _keep_thread_state(kept)
             self.last_arrival = time.monotonic()
             key, payload = str(sample.key_expr), sample.payload
             size = len(payload)
@@ -841,26 +862,6 @@ class NodeLogic:
 
     def finish(self) -> None:
         pass
-
-
-_callback_thread_states = {"keep": False, "kept": set()}
-
-
-def keep_callback_thread_states() -> None:
-    """From now on, every zenoh thread that calls a subscription's callback keeps its Python thread
-    state (see "Callback threads" above). Only for a process that ends without finalising the
-    interpreter (pipeline/node_process.py): at finalisation a kept thread state would be freed
-    under its thread."""
-    _callback_thread_states["keep"] = True
-
-
-def _keep_thread_state(kept: set) -> None:
-    """In a callback, on zenoh's thread: the thread's first call takes the GIL state once more and
-    never gives it back, so that its thread state outlives each call."""
-    ident = threading.get_ident()
-    if ident not in kept:
-        kept.add(ident)
-        ctypes.pythonapi.PyGILState_Ensure()
 
 
 def freeze_heap() -> None:
