@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import itertools
 import json
 import logging
 import os
@@ -941,25 +942,41 @@ class StopRequested(Exception):
     """SIGTERM: leave the bus cleanly (the node's `finally` closes its session) and exit 0."""
 
 
-_stop_signalled = threading.Event()
+class _Signalled:
+    """That a signal came, for its handler, which takes no lock: a second signal is handled inside
+    the first one's handler, and one that came while a threading.Event's lock was held there
+    (Event.set) waited for it for ever (a tracker hung that way after its launcher was killed:
+    SIGTERM from the kernel and from its launcher watch). `first()` is one C call, which no
+    handler interrupts."""
+
+    def __init__(self) -> None:
+        self._count = itertools.count()
+        self.came = False
+
+    def first(self) -> bool:
+        """Note one more signal; True for the first."""
+        self.came = True
+        return next(self._count) == 0
+
+
+_stop_signalled = _Signalled()
 
 
 def _stop_requested(signum, frame) -> None:
     """SIGTERM: raise StopRequested in the main thread, once (a second signal must not break the
     clean-up the first one started), with a hard exit as the backstop."""
-    if _stop_signalled.is_set():
+    if not _stop_signalled.first():
         return
-    _stop_signalled.set()
     exit_after(STOP_GRACE_S, 143)
     raise StopRequested()
 
 
-_interrupt_signalled = threading.Event()
+_interrupt_signalled = _Signalled()
 
 
 def _interrupt_requested(signum, frame) -> None:
     """SIGINT: raise KeyboardInterrupt in the main thread, as Python's own handler does, and remember it."""
-    _interrupt_signalled.set()
+    _interrupt_signalled.first()
     raise KeyboardInterrupt
 
 
@@ -967,9 +984,9 @@ def raise_signalled() -> None:
     """Raise again the KeyboardInterrupt or StopRequested of a signal whose exception was swallowed
     where it was raised: inside a C callback (llvmlite's, while numba compiles on a cold cache)
     Python reports it as "Exception ignored" and goes on, and the node never stopped."""
-    if _interrupt_signalled.is_set():
+    if _interrupt_signalled.came:
         raise KeyboardInterrupt
-    if _stop_signalled.is_set():
+    if _stop_signalled.came:
         raise StopRequested()
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -282,3 +283,53 @@ def test_a_sigint_swallowed_where_it_was_raised_still_stops_the_node_at_its_next
     assert "Exception ignored" in done.stderr and "KeyboardInterrupt" in done.stderr, done.stderr
     assert "subscribed after the swallowed signal" in done.stdout
     assert "interrupted (SIGINT)" in done.stdout and done.returncode == 130, done.stdout + done.stderr
+
+
+NESTED_SIGNALS_SCRIPT = """
+import os, queue, signal, sys
+from pipeline import bus
+from pipeline.config import NodeSettings
+
+sent = [0]
+def profile(frame, event, arg):  # in the first SIGTERM's handler, not those it lets in: one more at every C call
+    handlers, f = 0, frame
+    while f is not None:
+        handlers += f.f_code.co_name == "_stop_requested"
+        f = f.f_back
+    if handlers == 1 and event == "c_call" and sent[0] < 50:
+        sent[0] += 1
+        os.kill(os.getpid(), signal.SIGTERM)
+
+def run(config):
+    sys.setprofile(profile)
+    print("ready", flush=True)
+    inbox = queue.Queue()
+    while True:  # as BusNode.receive waits
+        try:
+            inbox.get(timeout=0.5)
+        except queue.Empty:
+            pass
+code = bus.node_main("nested", "a node", NodeSettings, run, [])
+sys.setprofile(None)
+print("stopped", code, "after", sent[0], "more signals", flush=True)
+os._exit(code)
+"""
+
+
+def test_a_sigterm_at_any_point_of_the_sigterm_handler_does_not_hang_the_node():
+    """A second SIGTERM is handled inside the first one's handler, wherever that handler is (the
+    kernel's on the launcher's death and the launcher watch's come close together): here one more
+    comes at every C call the handler makes (with a threading.Event there, the one after it took
+    the event's lock waited for that lock for ever). The node stops at once, as for one signal."""
+    from pipeline import bus
+
+    proc = subprocess.Popen([sys.executable, "-c", NESTED_SIGNALS_SCRIPT], cwd=REPO, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=bus.STOP_GRACE_S / 2)  # before the hard exit's backstop
+    finally:
+        proc.kill()
+    stopped = re.search(r"^stopped 0 after (\d+) more signals$", out, re.M)
+    assert proc.returncode == 0 and stopped, out
+    assert int(stopped.group(1)) >= 1  # the handler did get signals while it ran
