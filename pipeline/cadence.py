@@ -24,7 +24,9 @@ last warm-ups' (`job_took`).
 A node's other periodic work is kept out of the frames' way too: the evaluator's running
 metrics (8-27 ms of a core every second over 387 frames) delayed the frames that arrived meanwhile on their way
 to the tracker (stamp -> the tracker's callback p50 3.55 ms for those against 0.77 ms), so it
-computes them when such a job ends `jitter()` before the next frame is due (`clear_for`).
+computes them when such a job ends `jitter()` before the next frame is due (`clear_for`; a job
+too long to end so anywhere is given less, nodes/evaluator/node.py, so it starts right after a
+frame).
 
 The expected interval is the median of the last `INTERVALS` intervals between arrivals, as the
 keep-warm thread sees them: it looks every `period_s`, so the messages of one burst (a frame's

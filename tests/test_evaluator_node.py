@@ -128,7 +128,8 @@ def test_kitti_precision_is_the_value_a_result_file_stores_bit_for_bit():
 @pytest.mark.pipeline
 def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(evaluator):
     """Computed while the next frame is on its way they delay it (pipeline/cadence.py): in the
-    last two frame intervals before they are due, they come when they will end before it."""
+    last two frame intervals before they are due, they come when they will end before it, and
+    ones too long to end before it anywhere come right after a frame's tracks."""
     wall = time.time()
     for frame in range(10):  # 10 Hz, the last frame stamped 2 ms ago
         message = tracks(frame)
@@ -140,3 +141,7 @@ def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(eva
     assert not evaluator.metrics_due(due - 0.15, wall + 0.05)  # 2 ms after it
     assert not evaluator.metrics_due(due - 0.25, wall)  # more than two frame intervals early
     assert evaluator.metrics_due(due, wall + 0.05)  # at --period they come anyway
+    for _ in range(16):
+        evaluator.frame_cadence.job_took(0.060)  # twice 60 ms fits no frame interval: they are given 80 ms
+    assert evaluator.metrics_due(due - 0.15, wall)  # right after a frame's tracks: 98 ms left
+    assert not evaluator.metrics_due(due - 0.15, wall + 0.02)  # 78 ms left

@@ -18,10 +18,14 @@ frames, and when a stream is done), which costs a fraction per frame of one engi
 Running metrics go to mot/@metrics/<name> every --period seconds, the final ones (final=true)
 once every stream has ended; then the node exits. A running metrics message is computed in
 the last two frame intervals before it is due, at a time when its computation (8-27 ms of a
-core over 387 frames) ends before the next frame is due (pipeline/cadence.py, `clear_for`, on the
-frames' stamps): computed as the next frame went through the pipeline, it delayed that frame's
-delivery to the tracker by 3 ms at the median. Restarted, it evaluates everything again from
-the publishers' caches (pipeline/bus.py, recovery).
+core over 387 frames, up to 50 ms on a slow host) ends before the next frame is due
+(pipeline/cadence.py, `clear_for`, on the frames' stamps): computed as the next frame went
+through the pipeline, it delayed that frame's delivery to the tracker by 3 ms at the median. A
+computation given more than METRICS_PLACEABLE of a frame interval is given that much: it then
+comes right after a frame's tracks, where the most time is left before the next one (a longer
+one fits nowhere, and at --period it came with whatever message came next, often the ground
+truth 20 ms before a frame). Restarted, it evaluates everything again from the publishers'
+caches (pipeline/bus.py, recovery).
 
 Per detection source: the tracker announces the source of each stream's tracks
 (mot/<stream>/source/<tracks_from>, pipeline/control.py). Once a second source appears, the
@@ -96,6 +100,7 @@ TIMEOUT_CHECK_S = 0.1  # how often tick looks for streams whose tracks time out 
 FRAME_BURST_S = 0.005  # tracks stamped closer than this are one burst of the frames' cadence (flat out: no cadence)
 METRICS_EARLY = 2  # frame intervals before they are due, running metrics may come when clear of the next frame
 METRICS_MARGIN = 2.0  # times the last ones' duration they are given: it grows with the frames (8-27 ms)
+METRICS_PLACEABLE = 0.8  # of a frame interval, the most they are given: met only right after a frame's tracks
 
 
 def kitti_precision(values: np.ndarray) -> np.ndarray:
@@ -397,15 +402,17 @@ class EvaluatorNode(bus.NodeLogic):
     def metrics_due(self, now: float, wall: float) -> bool:
         """At --period s from the last metrics (`now`, monotonic), or up to METRICS_EARLY frame
         intervals earlier when their computation, given METRICS_MARGIN times the last ones'
-        time, ends before the next frame is due (`wall`: the clock of the frames' stamps). Two
-        intervals: one holds a frame's tracks, after which the next frame is furthest away."""
+        time but at most METRICS_PLACEABLE of an interval, ends before the next frame is due
+        (`wall`: the clock of the frames' stamps). Two intervals: one holds a frame's tracks,
+        after which the next frame is furthest away."""
         if now >= self._next_metrics:
             return True
         interval = self.frame_cadence.expected_interval()
         if interval is None:
             return False
         early = now >= self._next_metrics - min(METRICS_EARLY * interval, self.config.period / 2)
-        return early and self.frame_cadence.clear_for(wall, METRICS_MARGIN * self.frame_cadence.job_s())
+        budget = min(METRICS_MARGIN * self.frame_cadence.job_s(), METRICS_PLACEABLE * interval)
+        return early and self.frame_cadence.clear_for(wall, budget)
 
     def finish(self) -> None:
         self.alive.close()
