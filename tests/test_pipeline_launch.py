@@ -316,6 +316,15 @@ os._exit(code)
 """
 
 
+def wait_until_blocked(pid: int, timeout: float = 5.0) -> None:
+    """Until the main thread of `pid` sleeps in the kernel (state S), for at most `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "S":
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"process {pid} did not block within {timeout:g} s")
+        time.sleep(0.001)
+
+
 def test_a_sigterm_at_any_point_of_the_sigterm_handler_does_not_hang_the_node():
     """A second SIGTERM is handled inside the first one's handler, wherever that handler is (the
     kernel's on the launcher's death and the launcher watch's come close together): here one more
@@ -326,6 +335,7 @@ def test_a_sigterm_at_any_point_of_the_sigterm_handler_does_not_hang_the_node():
     proc = subprocess.Popen([sys.executable, "-c", NESTED_SIGNALS_SCRIPT], cwd=REPO, stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
+        wait_until_blocked(proc.pid)  # in its wait: a signal landing in the profile function would go unprofiled
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=bus.STOP_GRACE_S / 2)  # before the hard exit's backstop
     finally:
