@@ -1,4 +1,4 @@
-"""The vectorised trajectory metrics agree with a frame-by-frame walk of the documented rules."""
+"""The compiled trajectory walk agrees with a plain frame-by-frame walk of each trajectory (the documented rules)."""
 
 from __future__ import annotations
 
