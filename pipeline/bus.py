@@ -513,6 +513,12 @@ class BusNode:
         self._publisher(key, prepared.schema, True, False).put_prepared(prepared, stamp_ns)
         self.published[prepared.schema] = self.published.get(prepared.schema, 0) + 1
 
+    def declare_publisher(self, key: str, cls: type, reliable: bool = True, latest: bool = False) -> None:
+        """Declare the publisher of `key` now, with the options its `publish` will use, instead of
+        with its first message: a declaration takes about 0.3 ms here, and a node that knows a
+        stream's keys when the stream is announced keeps it off that stream's first frame."""
+        self._publisher(key, cls.SCHEMA, reliable, latest)
+
     def _publisher(self, key: str, schema: str, reliable: bool, latest: bool) -> Publisher:
         """The key's publisher, declared with its first message."""
         publisher = self._publishers.get(key)

@@ -92,6 +92,28 @@ def test_prepared_messages_go_out_with_their_stamp_and_the_publishers_sequence_n
     consumer.close()
 
 
+def test_a_publisher_declared_ahead_carries_its_keys_messages_from_the_first(hub):
+    """declare_publisher (the replay and the tracker declare a stream's keys when it is announced,
+    off its first frame's path): the key's messages then go out on that publisher, numbered from
+    0, and nothing counts as published before them."""
+    consumer = bus.BusNode("consumer", hub)
+    consumer.subscribe("mot/*/detections/*", codecs.Detections)
+    producer = bus.BusNode("producer", hub)
+    producer.wait_for(["consumer"], timeout=10)
+    key = bus.detections_key("0000", "pointrcnn")
+    producer.declare_publisher(key, codecs.Detections)
+    declared = producer._publishers[key]
+    assert producer.published == {}
+    for f in range(3):
+        producer.publish(key, detections(producer, "0000", f))
+    got = receive_all(consumer, 3)
+    assert producer._publishers[key] is declared
+    assert [r.message.header.seq for r in got] == [0, 1, 2]
+    assert consumer.gaps == {} and producer.published == {"mot3d.detections": 3}
+    producer.close()
+    consumer.close()
+
+
 def test_traced_nodes_report_every_hop_of_every_message_in_their_final_health(hub):
     consumer = bus.BusNode("consumer", hub, trace=True)
     consumer.subscribe("mot/*/detections/*", codecs.Detections)

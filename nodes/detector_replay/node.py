@@ -150,12 +150,29 @@ class Replay(bus.NodeLogic):
 
     def announce_streams(self) -> None:
         """Before the first frame: every stream's frame count and the run's stream list (the one
-        its ends of stream carry), so consumers can reject what does not belong to it."""
+        its ends of stream carry), so consumers can reject what does not belong to it. The first
+        frame comes one period later, as a stream's first frame does after the one before: the
+        consumers set the streams up (the tracker declares its publishers) before it."""
         for frames in self.sequences:
             start = codecs.StreamStart(
                 self.node.header(codecs.StreamStart, frames.seq, -1), frames=frames.n_frames, streams=self.streams
             )
             self.node.publish(bus.start_key(frames.seq, self.node.name), start)
+            self.declare_publishers(frames)
+        if self.config.rate > 0:
+            self.next_frame_at = time.monotonic() + 1.0 / self.config.rate
+
+    def declare_publishers(self, frames: SequenceFrames) -> None:
+        """The publishers of the keys `prepare_frame` puts a stream's messages on, declared with
+        its announcement rather than with its first frame (bus.BusNode.declare_publisher)."""
+        node, cfg, seq = self.node, self.config, frames.seq
+        if frames.poses is not None:
+            node.declare_publisher(bus.pose_key(seq, cfg.poses), codecs.EgoPose)
+        if frames.velodyne is not None:
+            node.declare_publisher(bus.points_key(seq), codecs.PointCloud)
+        if frames.detections is not None:
+            node.declare_publisher(bus.detections_key(seq, cfg.detector), codecs.Detections)
+        node.declare_publisher(bus.groundtruth_key(seq), codecs.GroundTruth)
 
     def tick(self) -> None:
         if self.published == 0:

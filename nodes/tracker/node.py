@@ -259,6 +259,7 @@ class TrackerNode(bus.NodeLogic):
             self.last_detections = (key, message)  # for track_scratch
         if isinstance(message, codecs.StreamStart):
             self.expected_streams = self.ours(message.streams)
+            self.declare_outputs(message.header.stream)
             return
         stream = message.header.stream
         state = self.streams.get(stream)
@@ -289,6 +290,12 @@ class TrackerNode(bus.NodeLogic):
         self.process_ready(state)
         if state.end is not None and state.last_tracked >= state.end.frames - 1:
             self.end_stream(state)
+
+    def declare_outputs(self, stream: str) -> None:
+        """The publishers of an announced stream's tracks and source, declared before its first
+        frame, whose path they were on (bus.BusNode.declare_publisher)."""
+        self.node.declare_publisher(bus.tracks_key(stream), codecs.Tracks)
+        self.node.declare_publisher(control.source_key(stream, self.node.name), control.SourceSwitch)
 
     def process_ready(self, state: TrackedStream, flush: bool = False) -> None:
         """Track the pending frames, in order, whose pose is in (all of them when flushing)."""
