@@ -163,16 +163,23 @@ class Replay(bus.NodeLogic):
             self.next_frame_at = time.monotonic() + 1.0 / self.config.rate
 
     def declare_publishers(self, frames: SequenceFrames) -> None:
-        """The publishers of the keys `prepare_frame` puts a stream's messages on, declared with
-        its announcement rather than with its first frame (bus.BusNode.declare_publisher)."""
-        node, cfg, seq = self.node, self.config, frames.seq
+        """The publishers of a stream's frame messages, declared with its announcement rather
+        than with its first frame (bus.BusNode.declare_publisher)."""
+        for cls, key in self.stream_keys(frames).items():
+            self.node.declare_publisher(key, cls)
+
+    def stream_keys(self, frames: SequenceFrames) -> dict[type, str]:
+        """The key of each kind of message a stream's frames go out as (the kinds its data has)."""
+        cfg, seq = self.config, frames.seq
+        keys: dict[type, str] = {}
         if frames.poses is not None:
-            node.declare_publisher(bus.pose_key(seq, cfg.poses), codecs.EgoPose)
+            keys[codecs.EgoPose] = bus.pose_key(seq, cfg.poses)
         if frames.velodyne is not None:
-            node.declare_publisher(bus.points_key(seq), codecs.PointCloud)
+            keys[codecs.PointCloud] = bus.points_key(seq)
         if frames.detections is not None:
-            node.declare_publisher(bus.detections_key(seq, cfg.detector), codecs.Detections)
-        node.declare_publisher(bus.groundtruth_key(seq), codecs.GroundTruth)
+            keys[codecs.Detections] = bus.detections_key(seq, cfg.detector)
+        keys[codecs.GroundTruth] = bus.groundtruth_key(seq)
+        return keys
 
     def tick(self) -> None:
         if self.published == 0:
@@ -265,6 +272,7 @@ class Replay(bus.NodeLogic):
         for, in the order it needs them (pose, scan, detections), and the ground truth, which only
         the evaluator takes."""
         node, cfg, seq = self.node, self.config, frames.seq
+        keys = self.stream_keys(frames)
         out = []
         if frames.poses is not None:
             pose = codecs.EgoPose(
@@ -273,13 +281,13 @@ class Replay(bus.NodeLogic):
                 body_from_ego=frames.poses.body_from_ego,
                 ego_from_body=frames.poses.ego_from_body,
             )
-            out.append((bus.pose_key(seq, cfg.poses), codecs.prepare(pose)))
+            out.append((keys[codecs.EgoPose], codecs.prepare(pose)))
         scan = self.scan_of(frames, f)
         if scan is not None:
             cloud = codecs.PointCloud(
                 node.header(codecs.PointCloud, seq, f, 0, "velodyne"), *scan, frames.ego_from_velo
             )
-            out.append((bus.points_key(seq), codecs.prepare(cloud)))
+            out.append((keys[codecs.PointCloud], codecs.prepare(cloud)))
         if frames.detections is not None:
             dets = frames.detections[f]
             detections = codecs.Detections(
@@ -291,9 +299,9 @@ class Replay(bus.NodeLogic):
                 alpha=dets.alpha,
                 kitti_ry=dets.kitti_ry,
             )
-            out.append((bus.detections_key(seq, cfg.detector), codecs.prepare(detections)))
+            out.append((keys[codecs.Detections], codecs.prepare(detections)))
         groundtruth = codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, 0), **frames.groundtruth[f])
-        return out, (bus.groundtruth_key(seq), codecs.prepare(groundtruth))
+        return out, (keys[codecs.GroundTruth], codecs.prepare(groundtruth))
 
     def publish_messages(self, messages: list[tuple[str, codecs.Prepared]], stamp: int) -> None:
         """Prepared messages, stamped `stamp` (their frame's publish time)."""
