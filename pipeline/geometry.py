@@ -231,16 +231,32 @@ def boxes_giou3d(a, b) -> np.ndarray:
 
 def boxes_center_distance(a, b) -> np.ndarray:
     """Euclidean distance between box centres (N, M)."""
-    a, b = as_boxes(a), as_boxes(b)
-    d = a[:, None, :3] - b[None, :, :3]
-    return np.sqrt(np.einsum("nmk,nmk->nm", d, d))
+    return centre_distance_matrix(as_boxes(a), as_boxes(b), False)
 
 
 def boxes_ground_distance(a, b) -> np.ndarray:
     """Distance between box centres on the ground plane (x, y) (N, M)."""
-    a, b = as_boxes(a), as_boxes(b)
-    d = a[:, None, :2] - b[None, :, :2]
-    return np.sqrt(np.einsum("nmk,nmk->nm", d, d))
+    return centre_distance_matrix(as_boxes(a), as_boxes(b), True)
+
+
+@njit(cache=True)
+def centre_distance_matrix(a, b, ground):
+    """The compiled distances (N, M) between the centres of boxes a and b, on the ground plane
+    (x, y) with `ground`, else in 3D (callable from other compiled code: the tracker's frame).
+    The squares are summed as numpy's einsum sums them here, x^2 + z^2, then + y^2 (the last bit
+    of a distance can decide a tie of the reference mode's association; tests/test_geometry.py
+    compares the two)."""
+    n, m = a.shape[0], b.shape[0]
+    out = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            dx, dy = a[i, 0] - b[j, 0], a[i, 1] - b[j, 1]
+            if ground:
+                out[i, j] = math.sqrt(dx * dx + dy * dy)
+            else:
+                dz = a[i, 2] - b[j, 2]
+                out[i, j] = math.sqrt((dx * dx + dz * dz) + dy * dy)
+    return out
 
 
 def image_boxes_iou(a, b) -> np.ndarray:

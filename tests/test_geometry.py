@@ -108,6 +108,23 @@ def test_distances_and_empty_inputs():
         g.boxes_iou3d(np.zeros((2, 6)), b)
 
 
+def test_centre_distances_sum_their_squares_as_numpy_einsum_does():
+    """The compiled distances are numpy's einsum formula's bit for bit (the reference mode's
+    association was reproduced with it: the last bit of a distance can decide a tie); a plain
+    x^2 + y^2 + z^2 differs in about a quarter of the pairs."""
+    rng = np.random.default_rng(7)
+    plain_differs = 0
+    for n, m in [(1, 1), (1, 9), (7, 1), (13, 17), (40, 33)]:
+        a = rng.normal(size=(n, 7)) * rng.uniform(0.1, 80.0)
+        b = rng.normal(size=(m, 7)) * 30.0
+        for dims, compiled in ((3, g.boxes_center_distance(a, b)), (2, g.boxes_ground_distance(a, b))):
+            d = a[:, None, :dims] - b[None, :, :dims]
+            np.testing.assert_array_equal(compiled, np.sqrt(np.einsum("nmk,nmk->nm", d, d)))
+            if dims == 3:
+                plain_differs += int(np.sum(np.sqrt((d[..., 0] ** 2 + d[..., 1] ** 2) + d[..., 2] ** 2) != compiled))
+    assert plain_differs > 0  # the order matters: the comparison above can fail
+
+
 def test_image_box_overlaps():
     a = np.array([[0, 0, 10, 10]])
     b = np.array([[5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 5, 5]])

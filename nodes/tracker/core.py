@@ -34,7 +34,6 @@ import numpy as np
 
 from nodes.tracker import kalman, steps
 from nodes.tracker.kalman import MEAS_DIM, STATE_DIM
-from pipeline import geometry
 
 Metric = Literal["iou_3d", "giou_3d", "iou_bev", "giou_bev", "dist_3d", "dist_2d", "m_dis"]
 Algorithm = Literal["hungar", "greedy"]
@@ -43,7 +42,7 @@ ScoreMode = Literal["detection", "confidence"]
 Orientation = Literal["turn_track", "turn_detection"]
 
 _NO_AFFINITY, _NO_ROWS_F = np.zeros((0, 0)), np.zeros(0)
-_GIVEN_METRICS = ("dist_3d", "dist_2d", "m_dis")  # computed in numpy here, the others in the compiled frame
+_GIVEN_METRICS = ("m_dis",)  # computed in numpy here, the others in the compiled frame (steps.METRICS)
 
 
 @dataclass(frozen=True)
@@ -252,13 +251,13 @@ class Tracker:
     ):
         self.config = config
         self.ids = ids if ids is not None else IdCounter()
-        if config.metric not in geometry.BOX_OVERLAP_KINDS + _GIVEN_METRICS:
+        if config.metric not in steps.METRICS + _GIVEN_METRICS:
             raise ValueError(f"unknown affinity metric '{config.metric}'")
         if config.algorithm not in ("hungar", "greedy"):
             raise ValueError(f"unknown association algorithm '{config.algorithm}'")
-        # steps.frame's metric: a geometry overlap kind, or an affinity computed here
-        overlap = config.metric not in _GIVEN_METRICS
-        self._metric = geometry.BOX_OVERLAP_KINDS.index(config.metric) if overlap else steps.GIVEN_AFFINITY
+        # steps.frame's metric: an overlap or a distance it computes, or an affinity computed here
+        compiled = config.metric not in _GIVEN_METRICS
+        self._metric = steps.METRICS.index(config.metric) if compiled else steps.GIVEN_AFFINITY
         self.extra_dim = extra_dim
         body = np.eye(4) if reference_body_from_ego is None else np.asarray(reference_body_from_ego, float)
         back = np.linalg.inv(body) if reference_ego_from_body is None else np.asarray(reference_ego_from_body, float)
@@ -284,6 +283,21 @@ class Tracker:
             config.confidence_decay if config.score_mode == "confidence" else 0.0,
             config.max_age,
             config.output_coasted,
+        )
+        self._constants = (  # steps.frame's
+            self._Q,
+            self._metric,
+            float(config.threshold),
+            config.algorithm == "greedy",
+            config.mode != "reference",
+            config.mode == "reference",
+            config.kitti_heading,
+            np.nan if config.low_score_threshold is None else float(config.low_score_threshold),
+            self._R,
+            self._P0,
+            self._rules,
+            float(config.coast_score_penalty),
+            config.score_mode == "confidence",
         )
         e = self.tracks
         self._no_tracks = TrackSet(
@@ -338,7 +352,6 @@ class Tracker:
         metrics' affinity come before it here, after the prediction."""
         self.frame_count += 1
         dets = self._checked(detections)
-        cfg = self.config
         compensate = ego_pose is not None and self._last_pose is not None
         predicted = bool(len(self.tracks)) and (compensate or self._metric == steps.GIVEN_AFFINITY)
         if predicted:
@@ -353,27 +366,15 @@ class Tracker:
         if predicted and len(dets) and self._metric == steps.GIVEN_AFFINITY:
             given = self.affinity(dets.boxes)
         ry = dets.kitti_ry
-        out, out_extras, self.tracks, self.P, self.extras, boxes, scores, born = steps.frame(
-            self.tracks, self.P, self.extras, self._Q, not predicted, dets.boxes, dets.scores, dets.extras,
-            _NO_ROWS_F if ry is None else np.asarray(ry, float), ry is not None, self._metric, given,
-            float(cfg.threshold), cfg.algorithm == "greedy", cfg.mode != "reference", cfg.mode == "reference",
-            cfg.kitti_heading, np.nan if cfg.low_score_threshold is None else float(cfg.low_score_threshold),
-            self._R, self._P0, self.ids.next_id, self.frame_count <= cfg.min_hits, self._rules,
-            float(cfg.coast_score_penalty), cfg.score_mode == "confidence",
+        columns, self.tracks, self.P, self.extras, born = steps.frame(
+            self.tracks, self.P, self.extras, not predicted, dets.boxes, dets.scores, dets.extras,
+            _NO_ROWS_F if ry is None else np.asarray(ry, float), ry is not None, given, self.ids.next_id,
+            self.frame_count <= self.config.min_hits, self._constants,
         )  # fmt: skip
         self.ids.next_id += born
-        x = out["x"]
-        return TrackSet(
-            out["id"],
-            boxes,
-            x[:, 7:],
-            scores,
-            out_extras,
-            out["hits"],
-            out["time_since_update"],
-            out["age"],
-            x[:, 3].copy() if cfg.kitti_heading else None,
-        )
+        ids, velocities, hits, since, age, heading, boxes, scores, extras = columns
+        kitti_ry = heading if self.config.kitti_heading else None
+        return TrackSet(ids, boxes, velocities, scores, extras, hits, since, age, kitti_ry)
 
     def _checked(self, d: FrameDetections) -> FrameDetections:
         boxes, scores, extras = d.boxes, d.scores, d.extras
@@ -430,14 +431,9 @@ class Tracker:
 
     # -- association -----------------------------------------------------------------------
     def affinity(self, det_boxes: np.ndarray) -> np.ndarray:
-        """Affinity (N detections, T tracks) of a distance metric (the negated distance: higher is
-        better); the overlap metrics' is computed in the compiled frame (`steps.frame`)."""
-        metric = self.config.metric
-        trk_boxes = steps.state_boxes(self.tracks["x"], self.config.kitti_heading)
-        if metric == "dist_3d":
-            return -geometry.boxes_center_distance(det_boxes, trk_boxes)
-        if metric == "dist_2d":
-            return -geometry.boxes_ground_distance(det_boxes, trk_boxes)
+        """Affinity (N detections, T tracks) of the Mahalanobis metric, `m_dis` (the negated
+        distance: higher is better); the other metrics' is computed in the compiled frame
+        (`steps.frame`)."""
         return -self._mahalanobis(det_boxes)
 
     def _mahalanobis(self, det_boxes: np.ndarray) -> np.ndarray:

@@ -5,11 +5,12 @@ pairs and leftovers, update the matched filters and their counters, choose what 
 forget the dead). As numpy calls each costs a microsecond or more of Python overhead, which at a
 few boxes per frame is most of the tracker's time; here each step is one compiled call over the
 track table's columns (views of its record array), and `frame` chains them: a category's whole
-frame after the core's checks (predict, measure, the overlap affinity, associate, advance) is
-one compiled call. The arithmetic is the one the core had in numpy, operation for operation, but
-for the Kalman update's sums (nodes/tracker/kalman.py): the result files are the same, byte for
-byte. The distance metrics' affinity stays in numpy (the core's `affinity`): numpy's einsum sums
-the squares in another order than a plain loop, and the last bit of a distance can decide a tie.
+frame after the core's checks (predict, measure, the overlap or centre-distance affinity,
+associate, advance) is one compiled call. The arithmetic is the one the core had in numpy,
+operation for operation, but for the Kalman update's sums (nodes/tracker/kalman.py): the result
+files are the same, byte for byte (the centre distances sum their squares in the order numpy's
+einsum did: `geometry.centre_distance_matrix`). Only the Mahalanobis affinity stays in numpy (the
+core's `affinity`).
 """
 
 from __future__ import annotations
@@ -233,7 +234,11 @@ def advance(tracks, P, extras, pairs, births, det_meas, det_scores, det_extras, 
     return output_and_prune(tracks, P, extras, decay, early, max_age, coasted)
 
 
-GIVEN_AFFINITY = -1  # `frame`'s metric code when the caller computed the affinity (else a geometry overlap kind)
+# `frame`'s metrics, by their index: the geometry overlaps, then the centre distances (the affinity
+# is the negated distance); GIVEN_AFFINITY when the caller computed the affinity (m_dis)
+METRICS = geometry.BOX_OVERLAP_KINDS + ("dist_3d", "dist_2d")
+_DIST_3D = METRICS.index("dist_3d")
+GIVEN_AFFINITY = -1
 
 
 kitti_heading = njit(cache=True)(kitti.kitti_heading)  # the reference mode's heading of an ego yaw
@@ -289,17 +294,20 @@ def two_stage(aff, threshold, greedy, gated, scores, low):
 
 @njit(cache=True)
 def frame(
-    tracks, P, extras, Q, predict_first, det_boxes, det_scores, det_extras, det_kitti_ry, kitti_ry_given,
-    metric, given_affinity, threshold, greedy, gated, float32_affinity, kitti, low, R, P0, first_id, early,
-    rules, coast_penalty, confidence_scores,
+    tracks, P, extras, predict_first, det_boxes, det_scores, det_extras, det_kitti_ry, kitti_ry_given,
+    given_affinity, first_id, early, constants,
 ):  # fmt: skip
     """One frame of one category in one compiled call (the core's `Tracker.update` after its
     checks, ego compensation and, for the distance metrics, affinity): predict (`predict_first`),
     measure the detections (KITTI headings with `kitti`: `det_kitti_ry` as given, else derived),
-    associate (`metric` a geometry overlap kind of the detections' and the tracks' boxes, or
-    GIVEN_AFFINITY; in float32 with `float32_affinity`, as AB3DMOT; `two_stage` with `low`), then
-    `advance`. Returns (output tracks, their extras, table, covariances, extras, the output boxes,
-    their scores, the number of tracks born)."""
+    associate (`metric` the index in METRICS of an overlap or a distance of the detections' and the
+    tracks' boxes, or GIVEN_AFFINITY; in float32 with `float32_affinity`, as AB3DMOT; `two_stage` with `low`), then
+    `advance`. `constants`, the tracker's (one tuple, built once: `Tracker.__init__`): (Q, metric,
+    threshold, greedy, gated, float32_affinity, kitti, low, R, P0, rules, coast_penalty, scored:
+    the confidence as the score). Returns (the output tracks' columns: ids, velocities, hits, time since
+    update, age, heading (the state's, KITTI's ry with `kitti`), boxes, scores, extras; then the
+    table, covariances and extras kept, and the number of tracks born)."""
+    Q, metric, threshold, greedy, gated, float32_affinity, kitti, low, R, P0, rules, coast_penalty, scored = constants
     if predict_first and tracks.shape[0]:
         predict(tracks["x"], P, Q, tracks["time_since_update"], tracks["age"])
     n = det_boxes.shape[0]
@@ -315,6 +323,8 @@ def frame(
     else:
         if metric == GIVEN_AFFINITY:
             aff = given_affinity
+        elif metric >= _DIST_3D:
+            aff = -geometry.centre_distance_matrix(det_boxes, state_boxes(tracks["x"], kitti), metric > _DIST_3D)
         else:
             aff = geometry.overlap_matrix(det_boxes, state_boxes(tracks["x"], kitti), metric)
         if float32_affinity:
@@ -324,10 +334,17 @@ def frame(
     out, out_extras, kept, kept_P, kept_extras = advance(
         tracks, P, extras, pairs, births, meas, det_scores, det_extras, R, P0, first_id, early, rules
     )
-    scores = np.empty(out.shape[0])
-    for t in range(out.shape[0]):
-        if confidence_scores:
-            scores[t] = out[t]["confidence"]
+    k = out.shape[0]
+    ids, hits, since, age = np.empty(k, np.int64), np.empty(k, np.int64), np.empty(k, np.int64), np.empty(k, np.int64)
+    velocities, heading, scores = np.empty((k, 3)), np.empty(k), np.empty(k)
+    for t in range(k):
+        row = out[t]
+        ids[t], hits[t], since[t], age[t] = row["id"], row["hits"], row["time_since_update"], row["age"]
+        velocities[t] = row["x"][7:]
+        heading[t] = row["x"][3]
+        if scored:
+            scores[t] = row["confidence"]
         else:
-            scores[t] = out[t]["score"] - coast_penalty * out[t]["time_since_update"]
-    return out, out_extras, kept, kept_P, kept_extras, state_boxes(out["x"], kitti), scores, births.shape[0]
+            scores[t] = row["score"] - coast_penalty * row["time_since_update"]
+    columns = (ids, velocities, hits, since, age, heading, state_boxes(out["x"], kitti), scores, out_extras)
+    return columns, kept, kept_P, kept_extras, births.shape[0]
