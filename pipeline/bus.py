@@ -926,7 +926,10 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
 
     parser = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0])
     settings.add_arguments(parser, config_cls)
-    config = settings.from_namespace(config_cls, parser.parse_args(argv))
+    try:
+        config = settings.from_namespace(config_cls, parser.parse_args(argv))
+    except ValueError as exc:  # a config's own check of its values
+        parser.error(str(exc))
     setup_node_logging()
     signal.signal(signal.SIGTERM, _stop_requested)
     signal.signal(signal.SIGINT, _interrupt_requested)

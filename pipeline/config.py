@@ -163,7 +163,10 @@ def from_mapping(cls: type, mapping: dict[str, Any], where: str):
     missing = [k for k, o in options.items() if _default(o) is MISSING and k not in values]
     if missing:
         raise ValueError(f"{where}: missing required key(s) {', '.join(missing)}")
-    return _build(cls, values)
+    try:
+        return _build(cls, values)
+    except ValueError as exc:  # a config's own check of its values (__post_init__)
+        raise ValueError(f"{where}: {exc}") from None
 
 
 def _convert(option: _Option, value: Any, where: str) -> Any:

@@ -98,3 +98,16 @@ def test_the_kiss_icp_settings_are_options_of_the_ego_motion_node():
 def test_a_mutable_default_is_refused():
     with pytest.raises(TypeError):
         setting([], "a list")
+
+
+def test_a_config_that_checks_its_values_is_refused_with_the_key_or_by_the_parser(capsys):
+    from nodes.evaluator.settings import EvaluatorNodeConfig
+    from pipeline.bus import node_main
+
+    with pytest.raises(ValueError) as err:
+        config.from_mapping(EvaluatorNodeConfig, {"metrics_duty": 1.5}, "f.yaml: nodes[2]")
+    assert str(err.value) == "f.yaml: nodes[2]: metrics_duty must be in (0, 1] (a share of a core), found 1.5"
+    with pytest.raises(SystemExit) as exit_:
+        node_main("evaluator", "doc", EvaluatorNodeConfig, lambda c: 0, ["--metrics-duty", "0"])
+    assert exit_.value.code == 2 and "metrics_duty must be in (0, 1]" in capsys.readouterr().err
+    assert config.from_mapping(EvaluatorNodeConfig, {"metrics_duty": 0.25}, "f").metrics_duty == 0.25

@@ -145,3 +145,18 @@ def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(eva
         evaluator.frame_cadence.job_took(0.060)  # twice 60 ms fits no frame interval: they are given 80 ms
     assert evaluator.metrics_due(due - 0.15, wall)  # right after a frame's tracks: 98 ms left
     assert not evaluator.metrics_due(due - 0.15, wall + 0.02)  # 78 ms left
+
+
+@pytest.mark.pipeline
+def test_running_metrics_take_at_most_their_duty_of_a_core(evaluator):
+    """They cover every frame so far, so their computation grows with the streams; past
+    --metrics-duty (0.1) of --period (1 s) their period grows instead of their share of a core."""
+    assert evaluator.metrics_period(0.05) == 1.0 and evaluator.node.extra["metrics_period_s"] == 1.0
+    assert evaluator.metrics_period(0.3) == pytest.approx(3.0) and evaluator.node.extra["metrics_period_s"] == 3.0
+    for frame in range(3):
+        evaluator.handle(bus.Received("", groundtruth(frame)))
+        evaluator.handle(bus.Received("", tracks(frame)))
+    evaluator.publish_metrics(final=False)
+    took = evaluator.node.extra["metrics_s"]
+    assert evaluator._next_metrics - time.monotonic() <= max(1.0, took / 0.1)
+    assert evaluator.node.extra["metrics_period_s"] == 1.0  # these took far less than 0.1 s

@@ -15,8 +15,9 @@ replay ended the stream) cannot be evaluated: it is skipped with a warning and c
 (`frames_without_groundtruth`) and it is not in `frames_evaluated` (frames actually evaluated).
 Decided frames enter the engine in batches (before each metrics message, or every BATCH_FRAMES
 frames, and when a stream is done), which costs a fraction per frame of one engine call each.
-Running metrics go to mot/@metrics/<name> every --period seconds, the final ones (final=true)
-once every stream has ended; then the node exits. A running metrics message is computed in
+Running metrics go to mot/@metrics/<name> every --period seconds (less often when computing
+them takes more than --metrics-duty of that: they cover every frame so far), the final ones
+(final=true) once every stream has ended; then the node exits. A running metrics message is computed in
 the last two frame intervals before it is due, at a time when its computation (8-27 ms of a
 core over 387 frames, up to 50 ms on a slow host) ends before the next frame is due
 (pipeline/cadence.py, `clear_for`, on the frames' stamps): computed as the next frame went
@@ -453,9 +454,27 @@ class EvaluatorNode(bus.NodeLogic):
             self.node.publish(f"{bus.METRICS_PREFIX}/{self.node.name}/{source}", per_source, latest=True)
         self.node.extra["frames_without_tracks"] = sum(s.without_tracks for s in self.streams.values())
         end = time.monotonic()
-        self._next_metrics = end + self.config.period
+        self._next_metrics = end + self.metrics_period(end - start)
         self.frame_cadence.job_took(end - start)
         self.node.extra["metrics_s"] = round(end - start, 6)  # the last computation's, final included
+
+    def metrics_period(self, took_s: float) -> float:
+        """Seconds to the next running metrics after ones that took `took_s`: --period, or longer
+        when they take more than --metrics-duty of it. They are computed over every frame so far,
+        so their time grows with the streams (about 10 ms + 10-15 us per frame here: half a second
+        after an hour at 10 Hz), and at a fixed period they would take a growing share of a core that the
+        tracker and the hub share. The period in use is in the health extra `metrics_period_s`."""
+        period = max(self.config.period, took_s / self.config.metrics_duty)
+        if period > self.config.period and self.node.extra.get("metrics_period_s", 0.0) <= self.config.period:
+            log.info(
+                "running metrics every %.1f s instead of --period %.1f s: they take %.0f ms (at most %.0f%% of a core)",
+                period,
+                self.config.period,
+                took_s * 1e3,
+                self.config.metrics_duty * 100,
+            )
+        self.node.extra["metrics_period_s"] = round(period, 3)
+        return period
 
 
 def run(config: EvaluatorNodeConfig) -> int:

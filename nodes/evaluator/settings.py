@@ -14,7 +14,10 @@ class EvaluatorNodeConfig(NodeSettings):
     iou: str = setting("3d", "IoU kind", choices=("3d", "2d"))
     threshold: float | None = setting(None, "IoU threshold (none: 0.25 in 3D, 0.5 in 2D)")
     mode: str = setting("default", "evaluation mode", choices=("default", "reference"))
-    period: float = setting(1.0, "seconds between running metrics messages")
+    period: float = setting(1.0, "seconds between running metrics messages (more, see --metrics-duty)")
+    metrics_duty: float = setting(
+        0.1, "the most of a core the running metrics take: the period grows when computing them takes longer"
+    )
     tracks_from: str = setting(
         "tracker", "comma-separated nodes publishing the tracks and their end of stream", node_list=True
     )
@@ -30,6 +33,10 @@ class EvaluatorNodeConfig(NodeSettings):
         5.0, "s the trackers may publish tracks that never arrive before we warn (pipeline/watch.py)"
     )
     inbox: int = setting(4096, "messages buffered before zenoh delivery (and so the publishers) wait for us")
+
+    def __post_init__(self):
+        if not 0 < self.metrics_duty <= 1:
+            raise ValueError(f"metrics_duty must be in (0, 1] (a share of a core), found {self.metrics_duty}")
 
 
 CONFIG = EvaluatorNodeConfig
