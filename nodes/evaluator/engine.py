@@ -44,6 +44,7 @@ from dataclasses import dataclass, field, replace
 from itertools import repeat
 
 import numpy as np
+from numba import njit
 
 from nodes.evaluator.config import CLASS_SPECS, DONTCARE, KITTI_TYPES, EvalConfig
 from nodes.evaluator.matching import Matcher, PairGraph, concat_chunks
@@ -451,40 +452,83 @@ class _Passes:
         box_mean = means[self.res_track]
         kept = ~(box_mean < threshold)
         match, cost = self.matcher.match(kept)
-        matched = match >= 0
-        res_matched = np.zeros(len(kept), dtype=bool)
-        res_matched[match[matched]] = True
-        self.ever_matched |= res_matched
-        valid = self.ever_matched if self.config.sticky_matched else res_matched
-        ignored_res = kept & ~valid & self.res_ignorable
-        counted = matched & ~self.gt_ignored
-        overlap = 1.0 - cost
-        tp, itp = int(matched.sum()), int((matched & self.gt_ignored).sum())
-        n_tr, n_itr = int(kept.sum()), int(ignored_res.sum())
-        frames_tp = np.bincount(self.gt_frame[counted], minlength=self.n_frames)
-        frames_cost = np.bincount(self.gt_frame[counted], weights=overlap[counted], minlength=self.n_frames)
-        modp = np.where(frames_tp > 0, frames_cost / np.maximum(frames_tp, 1), 1.0)
-        track_of_gt = np.full(len(match), -1, dtype=np.int64)
-        track_of_gt[matched] = self.res_track[match[matched]]
+        t = _tally(
+            match, cost, kept, box_mean, self.res_track, self.res_ignorable, self.ever_matched,
+            self.config.sticky_matched, self.gt_ignored, self.gt_frame, self.n_frames,
+        )  # fmt: skip
+        tp, itp, fn, n_gt, n_igt, n_tr, n_itr, overlaps, counted, modp, track_of_gt, scores, ignored_res = t
         return _PassCounts(
             tp=tp,
             itp=itp,
             fp=n_tr - tp - n_itr,
-            fn=int((~matched & ~self.gt_ignored).sum()),
-            n_gt=int((~self.gt_ignored).sum()),
-            n_igt=int(self.gt_ignored.sum()),
+            fn=fn,
+            n_gt=n_gt,
+            n_igt=n_igt,
             n_tr=n_tr,
             n_itr=n_itr,
-            cost_all=float(overlap[matched].sum()),
-            cost_counted=float(overlap[counted].sum()),
+            cost_all=float(overlaps.sum()),  # numpy's sums (pairwise), as before the walk
+            cost_counted=float(overlaps[counted].sum()),
             modp_sum=float(modp.sum()),
             traj=self.layout.counts(track_of_gt),
-            tp_scores=box_mean[match[matched]],
-            tp_scores_counted=box_mean[match[counted]],
+            tp_scores=scores,
+            tp_scores_counted=scores[counted],
             match=match,
             kept=kept,
             ignored_res=ignored_res,
         )
+
+
+@njit(cache=True)
+def _tally(match, cost, kept, box_mean, res_track, res_ignorable, ever_matched, sticky, gt_ignored, gt_frame, n_frames):
+    """One pass's counts after its matching, in one walk over the ground truth and one over the
+    results (a dozen numpy calls per pass before, each over every row so far): the counts; per
+    match in ground-truth order its overlap (1 - cost), whether its ground truth counts (not
+    ignored) and its track's mean score; per frame the MODP term; per ground-truth row its
+    matched track (-1: none); per result row whether it is ignored. `ever_matched` (the results
+    matched at any pass so far) is updated in place; with `sticky` it, not this pass's matches,
+    keeps a result from being ignored."""
+    n_res = kept.shape[0]
+    res_matched = np.zeros(n_res, np.bool_)
+    n_matched = 0
+    for g in range(match.shape[0]):
+        if match[g] >= 0:
+            res_matched[match[g]] = True
+            n_matched += 1
+    n_tr = n_itr = 0
+    ignored_res = np.zeros(n_res, np.bool_)
+    for r in range(n_res):
+        ever_matched[r] |= res_matched[r]
+        valid = ever_matched[r] if sticky else res_matched[r]
+        if kept[r]:
+            n_tr += 1
+            if not valid and res_ignorable[r]:
+                ignored_res[r] = True
+                n_itr += 1
+    itp = fn = n_gt = n_igt = 0
+    overlaps, scores = np.empty(n_matched), np.empty(n_matched)
+    counted = np.zeros(n_matched, np.bool_)
+    frames_tp, frames_cost = np.zeros(n_frames, np.int64), np.zeros(n_frames)
+    track_of_gt = np.full(match.shape[0], -1, np.int64)
+    k = 0
+    for g in range(match.shape[0]):
+        m, ignored = match[g], gt_ignored[g]
+        n_igt += ignored
+        n_gt += not ignored
+        if m < 0:
+            fn += not ignored
+            continue
+        overlaps[k], scores[k], counted[k] = 1.0 - cost[g], box_mean[m], not ignored
+        track_of_gt[g] = res_track[m]
+        itp += ignored
+        if not ignored:
+            frames_tp[gt_frame[g]] += 1
+            frames_cost[gt_frame[g]] += overlaps[k]  # in row order, as np.bincount's weights
+        k += 1
+    modp = np.ones(n_frames)
+    for f in range(n_frames):
+        if frames_tp[f] > 0:
+            modp[f] = frames_cost[f] / frames_tp[f]
+    return n_matched, itp, fn, n_gt, n_igt, n_tr, n_itr, overlaps, counted, modp, track_of_gt, scores, ignored_res
 
 
 def _ratio(num, den, undefined):
