@@ -137,12 +137,12 @@ def test_recorder_process_records_every_message(tmp_path):
             wait_alive(endpoint, ["recorder"])
             session = bus.open_client(endpoint)
             sent = publish_frames(session, 300, points=20_000)
-            session.close()
             wait_until(
                 lambda: "recorded" in procs.log("recorder") or out.stat().st_size > 0, 10, "the recorder's first flush"
             )
             time.sleep(0.5)
             procs.stop("recorder")
+            session.close()  # after: a session closed at once drops what its queues still hold (the last frame)
     finally:
         procs.kill_all()
     got = recorded_payloads(out)
