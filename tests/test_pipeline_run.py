@@ -259,20 +259,24 @@ def intruder_messages() -> dict[str, codecs.Message]:
 
 
 def test_malformed_payloads_are_logged_counted_and_skipped(kitti_root, offline_tracks, tmp_path):
-    sent = []
+    sent, sessions = [], []
 
     def inject(launcher, collector):
         session = bus.open_client(launcher.endpoint)
+        sessions.append(session)  # closed after the run: closed at once it could drop what it still queues
         while len(collector.received["tracks"]) < 20:
             time.sleep(0.005)
         for key, good in intruder_messages().items():
             for reason in MALFORMED:
                 session.put(key, malformed(good, reason))
                 sent.append((key, reason))
-        session.close()
 
     options = RunOptions.for_dataset(data=str(kitti_root), seqs=SEQS, rate=200.0, log_dir=str(tmp_path / "logs"))
-    result = run_dataset(options, echo=False, on_start=inject)
+    try:
+        result = run_dataset(options, echo=False, on_start=inject)
+    finally:
+        for session in sessions:
+            session.close()
     assert result.exit_code == 0, result.launcher.events
     assert len(sent) == 2 * len(MALFORMED)
     health = result.collector.final_health()
