@@ -274,7 +274,7 @@ class Tracker:
         P0[7:, 7:] *= config.initial_velocity_covariance_factor
         self._P0 = _diagonal(config.initial_covariance_diag, P0)
         self._R = _diagonal(config.measurement_noise_diag, np.eye(MEAS_DIM) * config.measurement_noise)
-        self._rules = (  # steps.advance's constants
+        rules = (  # steps.advance's constants
             config.orientation == "turn_detection",
             config.min_hits,
             config.score_mode == "confidence",
@@ -295,7 +295,7 @@ class Tracker:
             np.nan if config.low_score_threshold is None else float(config.low_score_threshold),
             self._R,
             self._P0,
-            self._rules,
+            rules,
             float(config.coast_score_penalty),
             config.score_mode == "confidence",
         )
@@ -348,8 +348,8 @@ class Tracker:
     # -- per frame -------------------------------------------------------------------------
     def update(self, detections: FrameDetections, ego_pose: np.ndarray | None = None) -> TrackSet:
         """Advance one frame with this frame's detections; return the tracks to output. The
-        frame is one compiled call (`steps.frame`); only the ego compensation and the distance
-        metrics' affinity come before it here, after the prediction."""
+        frame is one compiled call (`steps.frame`); only the ego compensation and the Mahalanobis
+        affinity come before it here, after the prediction."""
         self.frame_count += 1
         dets = self._checked(detections)
         compensate = ego_pose is not None and self._last_pose is not None

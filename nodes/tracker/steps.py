@@ -298,7 +298,7 @@ def frame(
     given_affinity, first_id, early, constants,
 ):  # fmt: skip
     """One frame of one category in one compiled call (the core's `Tracker.update` after its
-    checks, ego compensation and, for the distance metrics, affinity): predict (`predict_first`),
+    checks, ego compensation and, for m_dis, affinity): predict (`predict_first`),
     measure the detections (KITTI headings with `kitti`: `det_kitti_ry` as given, else derived),
     associate (`metric` the index in METRICS of an overlap or a distance of the detections' and the
     tracks' boxes, or GIVEN_AFFINITY; in float32 with `float32_affinity`, as AB3DMOT; `two_stage` with `low`), then
