@@ -3,6 +3,7 @@
 import re
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -38,6 +39,24 @@ def test_sleep_overshoot_is_measured_per_sleep():
 
 
 @pytest.mark.pipeline
+def test_process_cpu_reads_the_cpu_time_between_two_instants():
+    from mot3d.benchmarks.streaming import ProcessCpu
+
+    by_hand = ProcessCpu()
+    by_hand.samples = [(0, 1.0), (10, 2.0), (20, 2.0)]
+    assert by_hand.seconds_between(2, 7) == pytest.approx(0.5)  # linear between samples
+    assert by_hand.seconds_between(5, 20) == pytest.approx(0.5)
+    assert by_hand.seconds_between(5, 25) is None  # after the last sample: unknown
+    with ProcessCpu() as sampler:
+        time.sleep(0.05)
+        start, cpu0 = time.time_ns(), time.process_time()
+        while time.process_time() - cpu0 < 0.3:  # 0.3 s of this process's CPU
+            pass
+        end = time.time_ns()
+        time.sleep(0.05)
+    assert sampler.seconds_between(start, end) == pytest.approx(0.3, abs=0.05)
+
+
 def test_bench_record_loses_nothing_with_point_clouds(kitti_root, tmp_path):
     done = subprocess.run(
         [
@@ -118,6 +137,10 @@ def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(
     assert out.startswith("load average ")
     assert re.search(r"pipeline / baseline: p50 \d+\.\dx, p99 \d+\.\dx", out), out
     assert re.search(r"run 1: [\d,]+ frames/s; CPU per frame: detector_replay [\d,]+ us, evaluator", out), out
+    assert re.search(
+        r"hub \+ collector \(this process\) [\d,]+ us; total [\d,]+ us, \d+% of the \d+ cores' time; \w+ \d+% of a core",
+        out,
+    ), out
     for hop in ("tracker: decode", "tracker: tracking", "tracker: put tracks", "ego_motion: KISS-ICP update"):
         assert re.search(rf"{hop}.* +\d+\.\d{{3}} +\d+\.\d{{3}} +\d+\.\d{{2}}\n", out), hop
     assert re.search(r"scan published -> tracks received: p50 [\d.]+ ms.*update: median [\d.]+ ms", out), out

@@ -182,10 +182,60 @@ class TimedRun:
             raise InputError(f"messages lost on the bus: {gaps}")
 
 
-def pipeline_run(options, expected_frames: int) -> TimedRun:
+def pipeline_run(options, expected_frames: int, sampler: ProcessCpu | None = None) -> TimedRun:
+    """`sampler`: samples this process's CPU time (the hub's and the collector's) while the run lasts."""
     from mot3d.dataset_run import run_dataset
 
-    return TimedRun(run_dataset(options, echo=False), expected_frames)
+    if sampler is None:
+        return TimedRun(run_dataset(options, echo=False), expected_frames)
+    with sampler:
+        result = run_dataset(options, echo=False)
+    return TimedRun(result, expected_frames)
+
+
+class ProcessCpu:
+    """This process's CPU time, sampled every PERIOD_S while a `with` block lasts: the hub (the
+    router runs in the launcher's process) and the collector, whose CPU no node's trace counts.
+    `seconds_between` reads off the CPU time spent between two wall-clock instants of the block
+    (linear between samples). Only the flat-out runs take it: its thread would add its wake-ups
+    to the latency runs' collector."""
+
+    PERIOD_S = 0.01
+
+    def __init__(self) -> None:
+        self.samples: list[tuple[int, float]] = []  # (time.time_ns(), user + system s)
+        self._stop = None
+        self._thread = None
+
+    def __enter__(self) -> ProcessCpu:
+        import threading
+
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, name="process-cpu", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _sample(self) -> None:
+        import time
+
+        while True:
+            t = os.times()
+            self.samples.append((time.time_ns(), t.user + t.system))
+            if self._stop.wait(self.PERIOD_S):
+                return
+
+    def seconds_between(self, start_ns: int, end_ns: int) -> float | None:
+        """CPU seconds from `start_ns` to `end_ns` (wall clock ns); None outside the samples."""
+        import numpy as np
+
+        if len(self.samples) < 2 or not self.samples[0][0] <= start_ns <= end_ns <= self.samples[-1][0]:
+            return None
+        at, cpu = np.array(self.samples, dtype=float).T
+        return float(np.interp(end_ns, at, cpu) - np.interp(start_ns, at, cpu))
 
 
 def throughput(layout, seqs: list[str], args, i: int) -> float:
@@ -205,9 +255,12 @@ def throughput(layout, seqs: list[str], args, i: int) -> float:
             log_dir=f"{tmp}/logs",
         )
         frames = sum(frames_of(layout, s) for s in seqs)
-        timed = pipeline_run(options, frames)
-    fps = frames / ((timed.received_ns.max() - timed.stamps_ns.min()) / 1e9)
-    cpu = cpu_per_frame(timed, frames)
+        sampler = ProcessCpu() if args.trace else None
+        timed = pipeline_run(options, frames, sampler)
+    start_ns, end_ns = timed.stamps_ns.min(), timed.received_ns.max()
+    fps = frames / ((end_ns - start_ns) / 1e9)
+    hub_s = sampler.seconds_between(start_ns, end_ns) if sampler is not None else None
+    cpu = cpu_per_frame(timed, frames, hub_s, (end_ns - start_ns) / 1e9)
     print(f"  run {i + 1}: {fps:,.0f} frames/s" + (f"; CPU per frame: {cpu}" if cpu else ""), flush=True)
     if args.with_evaluator:
         print(f"    {evaluator_lag(timed, frames)}", flush=True)
@@ -228,10 +281,24 @@ def evaluator_lag(run: TimedRun, frames: int) -> str:
     return f"the evaluator's final metrics {after_ms:,.0f} ms after the last tracks{took} ({to_metrics:,.0f} frames/s up to them)"
 
 
-def cpu_per_frame(run: TimedRun, frames: int) -> str:
-    """ "tracker N us, ..." from the nodes' traces (their CPU time since their first message), or ""."""
+def cpu_per_frame(run: TimedRun, frames: int, hub_s: float | None = None, wall_s: float | None = None) -> str:
+    """ "tracker N us, ..." from the nodes' traces (their CPU time since their first message), or "";
+    with `hub_s` (this process's CPU over the run: the hub and the collector) and `wall_s` (the
+    run's time), also the hub's and the total as a share of all the cores' time, and the busiest
+    node's share of one core (its work is one thread's): either near 1 bounds the rate, which
+    then cannot rise without less CPU per frame."""
     cpu = {node: h.extra["trace.cpu_s"] for node, h in run.health.items() if "trace.cpu_s" in h.extra}
-    return ", ".join(f"{node} {seconds / frames * 1e6:,.0f} us" for node, seconds in sorted(cpu.items()))
+    text = ", ".join(f"{node} {seconds / frames * 1e6:,.0f} us" for node, seconds in sorted(cpu.items()))
+    if not cpu or hub_s is None or not wall_s:
+        return text
+    total = sum(cpu.values()) + hub_s
+    cores = os.cpu_count() or 1
+    busiest = max(cpu, key=cpu.get)
+    return (
+        f"{text}, hub + collector (this process) {hub_s / frames * 1e6:,.0f} us; "
+        f"total {total / frames * 1e6:,.0f} us, {total / (wall_s * cores):.0%} of the {cores} cores' time; "
+        f"{busiest} {cpu[busiest] / wall_s:.0%} of a core"
+    )
 
 
 def paced_run(layout, seqs: list[str], args) -> TimedRun:
