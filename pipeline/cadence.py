@@ -28,6 +28,12 @@ computes them when such a job ends `jitter()` before the next frame is due (`cle
 too long to end so anywhere is given less, nodes/evaluator/node.py, so it starts right after a
 frame).
 
+The evaluator learns the frames' cadence from the tracks' stamps, which are regular (the sensor's
+clock) where arrival times carry the pipeline's jitter. But a stamp is the publishing host's wall
+clock, and across hosts the clocks may be seconds apart: `StampClock` maps a stream's stamps to
+this host's clock with the smallest (arrival - stamp) of its last `OFFSET_SAMPLES` messages, the
+clocks' offset plus the fastest delivery.
+
 The expected interval is the median of the last `INTERVALS` intervals between arrivals, as the
 keep-warm thread sees them: it looks every `period_s`, so the messages of one burst (a frame's
 detections and, in another key, its pose) count as one arrival, and a cadence faster than
@@ -45,6 +51,7 @@ WARM_UNTIL = 3  # expected intervals after the last arrival: they stop until the
 INTERVALS = 16  # the expected interval is the median of the last so many (and the jitter, the duration)
 JITTER_FLOOR_S = 0.001  # the jitter allowed for before an expected arrival is at least this
 LOOK_EARLY_S = 0.0005  # the look for the last warm-up is this much early: a sleep returns late
+OFFSET_SAMPLES = 64  # StampClock: the offset is the least (arrival - stamp) of the last so many
 
 
 def upper(values) -> float:
@@ -133,3 +140,20 @@ class ArrivalCadence:
             return True
         k, left = self._to_next_arrival(now - self.last)
         return k > WARM_UNTIL or (k == 1 and left - duration_s >= self.jitter())
+
+
+class StampClock:
+    """One stream's stamps (its publisher's wall clock) on this host's wall clock. `local(stamp,
+    arrival)`, fed every message of the stream with the local wall time it arrived at, is the
+    stamp plus the least (arrival - stamp) of the last OFFSET_SAMPLES messages: the two clocks'
+    offset plus the fastest delivery among them. On one host that is the stamp a delivery later
+    (about 1 ms here); with the stamping host's clock seconds ahead or behind, it is still the
+    time the message would have come at, so a cadence learnt from it says when the next frame
+    is due on this host's clock."""
+
+    def __init__(self) -> None:
+        self.deliveries: deque[float] = deque(maxlen=OFFSET_SAMPLES)  # arrival - stamp, s
+
+    def local(self, stamp_s: float, arrival_s: float) -> float:
+        self.deliveries.append(arrival_s - stamp_s)
+        return stamp_s + min(self.deliveries)

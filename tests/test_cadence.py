@@ -1,6 +1,6 @@
 """pipeline.cadence: the keep-warm window before a node's next message, by hand."""
 
-from pipeline.cadence import ArrivalCadence, upper
+from pipeline.cadence import OFFSET_SAMPLES, ArrivalCadence, StampClock, upper
 
 
 def observed(times, period_s=0.005):
@@ -88,3 +88,33 @@ def test_a_job_is_clear_when_it_ends_a_lead_before_the_next_arrival():
     assert not cadence.clear_for(1.3 + 0.15, 0.001)  # the next is late: it may come any moment
     assert cadence.clear_for(1.3 + 0.31, 0.025)  # three intervals without one: the stream stopped
     assert observed([1.0]).clear_for(1.05, 1.0)  # no cadence (yet): nothing to keep clear of
+
+
+def test_a_stamp_clock_adds_the_least_delivery_of_its_last_messages():
+    clock = StampClock()
+    # stamps from a clock 5 s ahead of this host's, delivered in 3, 1 and 2 ms
+    assert abs(clock.local(105.0, 100.003) - 100.003) < 1e-9
+    assert abs(clock.local(105.1, 100.101) - 100.101) < 1e-9
+    assert abs(clock.local(105.2, 100.202) - 100.201) < 1e-9  # the fastest delivery so far: 1 ms
+    for k in range(OFFSET_SAMPLES):  # later, every delivery 4 ms: the 1 ms one leaves the window
+        last = clock.local(105.3 + 0.1 * k, 100.304 + 0.1 * k)
+    assert abs(last - (105.3 + 0.1 * (OFFSET_SAMPLES - 1) - 5.0 + 0.004)) < 1e-9
+
+
+def test_a_job_is_placed_alike_whatever_the_stamping_hosts_clock_offset():
+    """The evaluator's running metrics, on stamps from a host 5 s ahead and one 3 s behind, are
+    placed as on stamps from its own clock; on the raw stamps they would not be."""
+    stamps = [1000.0 + 0.1 * f for f in range(20)]  # 10 Hz
+    arrivals = [s + 0.0015 + 0.0005 * (f % 3) for f, s in enumerate(stamps)]  # 1.5-2.5 ms to the evaluator
+
+    def placements(offset_s, mapped):
+        cadence, clock = ArrivalCadence(0.005), StampClock()
+        for s, a in zip(stamps, arrivals):
+            cadence.observe(clock.local(s + offset_s, a) if mapped else s + offset_s)
+        last = arrivals[-1]
+        return [cadence.clear_for(last + idle, 0.025) for idle in (0.002, 0.05, 0.07, 0.08, 0.15)]
+
+    local = placements(0.0, True)
+    assert local == [True, True, True, False, False]  # right after a frame, ..., into the next one, late
+    assert placements(5.0, True) == local and placements(-3.0, True) == local
+    assert placements(5.0, False) != local and placements(-3.0, False) != local

@@ -126,25 +126,30 @@ def test_kitti_precision_is_the_value_a_result_file_stores_bit_for_bit():
 
 
 @pytest.mark.pipeline
-def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(evaluator):
+@pytest.mark.parametrize("clock_offset_s", [0.0, 5.0, -3.0])
+def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(evaluator, clock_offset_s):
     """Computed while the next frame is on its way they delay it (pipeline/cadence.py): in the
     last two frame intervals before they are due, they come when they will end before it, and
-    ones too long to end before it anywhere come right after a frame's tracks."""
-    wall = time.time()
-    for frame in range(10):  # 10 Hz, the last frame stamped 2 ms ago
+    ones too long to end before it anywhere come right after a frame's tracks. Alike when the
+    stamps come from a host whose clock is seconds ahead or behind (cadence.StampClock)."""
+    start = time.time()
+    for frame in range(10):  # 10 Hz, each frame's tracks handled 2 ms after its time
+        at = start + frame * 0.1
+        time.sleep(max(0.0, at + 0.002 - time.time()))  # the cadence is learnt as the tracks arrive
         message = tracks(frame)
-        message.header.stamp_ns = int((wall - 0.002 - (9 - frame) * 0.1) * 1e9)
+        message.header.stamp_ns = int((at + clock_offset_s) * 1e9)  # the stamping host's clock
         evaluator.handle(bus.Received("", message))
+    wall = at + 0.002  # this host's clock, right after the last frame's tracks
     evaluator.frame_cadence.job_took(0.025)  # the last ones took 25 ms: they are given 50
     due = evaluator._next_metrics
-    assert evaluator.metrics_due(due - 0.15, wall)  # they would end 48 ms before the next frame
-    assert not evaluator.metrics_due(due - 0.15, wall + 0.05)  # 2 ms after it
+    assert evaluator.metrics_due(due - 0.15, wall)  # they would end 50 ms before the next tracks
+    assert not evaluator.metrics_due(due - 0.15, wall + 0.05)  # right when they come
     assert not evaluator.metrics_due(due - 0.25, wall)  # more than two frame intervals early
     assert evaluator.metrics_due(due, wall + 0.05)  # at --period they come anyway
     for _ in range(16):
         evaluator.frame_cadence.job_took(0.060)  # twice 60 ms fits no frame interval: they are given 80 ms
-    assert evaluator.metrics_due(due - 0.15, wall)  # right after a frame's tracks: 98 ms left
-    assert not evaluator.metrics_due(due - 0.15, wall + 0.02)  # 78 ms left
+    assert evaluator.metrics_due(due - 0.15, wall)  # right after a frame's tracks: 100 ms left
+    assert not evaluator.metrics_due(due - 0.15, wall + 0.025)  # 75 ms left
 
 
 @pytest.mark.pipeline
@@ -156,6 +161,7 @@ def test_running_metrics_take_at_most_their_duty_of_a_core(evaluator):
     for frame in range(3):
         evaluator.handle(bus.Received("", groundtruth(frame)))
         evaluator.handle(bus.Received("", tracks(frame)))
+    evaluator.publish_metrics(final=False)  # a process's first loads the solver and compiled code (0.5 s)
     evaluator.publish_metrics(final=False)
     took = evaluator.node.extra["metrics_s"]
     assert evaluator._next_metrics - time.monotonic() <= max(1.0, took / 0.1)

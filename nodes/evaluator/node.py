@@ -20,7 +20,8 @@ them takes more than --metrics-duty of that: they cover every frame so far), the
 (final=true) once every stream has ended; then the node exits. A running metrics message is computed in
 the last two frame intervals before it is due, at a time when its computation (8-27 ms of a
 core over 387 frames, up to 50 ms on a slow host) ends before the next frame is due
-(pipeline/cadence.py, `clear_for`, on the frames' stamps): computed as the next frame went
+(pipeline/cadence.py, `clear_for`, on the frames' stamps, which `StampClock` maps to this host's
+clock: the stamping host's may be seconds off): computed as the next frame went
 through the pipeline, it delayed that frame's delivery to the tracker by 3 ms at the median. A
 computation given more than METRICS_PLACEABLE of a frame interval is given that much: it then
 comes right after a frame's tracks, where the most time is left before the next one (a longer
@@ -85,6 +86,7 @@ class EvaluatedStream:
     batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]] = field(
         default_factory=list
     )  # decided consecutive frames not in the engine yet
+    stamp_clock: cadence.StampClock = field(default_factory=cadence.StampClock)  # its stamps on this host's clock
 
     def source_at(self, frame: int) -> tuple[int, str] | None:
         """(from frame, source) of the segment holding `frame`; None before any announcement."""
@@ -187,7 +189,7 @@ class EvaluatorNode(bus.NodeLogic):
         self.announced: list[str] = []  # the announced streams, in order: evaluated one after the other
         self.finished = False
         self._next_metrics = time.monotonic() + config.period
-        self.frame_cadence = cadence.ArrivalCadence(FRAME_BURST_S)  # of the tracks' stamps; its jobs: metrics
+        self.frame_cadence = cadence.ArrivalCadence(FRAME_BURST_S)  # of the tracks' stamps (local); its jobs: metrics
         self._next_timeout_check = 0.0  # tick's next look at the streams' time-outs
         self.first_source: str | None = None  # while every evaluated frame came from one source
         self.source_engines: dict[str, IncrementalEvaluator] = {}  # once a second source appeared
@@ -229,7 +231,7 @@ class EvaluatorNode(bus.NodeLogic):
             state.groundtruth[frame] = message
             state.groundtruth_up_to = max(state.groundtruth_up_to, frame)
         elif isinstance(message, codecs.Tracks):
-            self.frame_cadence.observe(message.header.stamp_ns / 1e9)
+            self.frame_cadence.observe(state.stamp_clock.local(message.header.stamp_ns / 1e9, time.time()))
             if frame >= state.next_frame:
                 state.tracks[frame] = message
                 state.tracked_up_to = max(state.tracked_up_to, frame)
@@ -404,8 +406,8 @@ class EvaluatorNode(bus.NodeLogic):
         """At --period s from the last metrics (`now`, monotonic), or up to METRICS_EARLY frame
         intervals earlier when their computation, given METRICS_MARGIN times the last ones'
         time but at most METRICS_PLACEABLE of an interval, ends before the next frame is due
-        (`wall`: the clock of the frames' stamps). Two intervals: one holds a frame's tracks,
-        after which the next frame is furthest away."""
+        (`wall`: this host's wall clock, which the streams' StampClocks map the stamps to). Two
+        intervals: one holds a frame's tracks, after which the next frame is furthest away."""
         if now >= self._next_metrics:
             return True
         interval = self.frame_cadence.expected_interval()
