@@ -57,6 +57,27 @@ def test_process_cpu_reads_the_cpu_time_between_two_instants():
     assert sampler.seconds_between(start, end) == pytest.approx(0.3, abs=0.05)
 
 
+def test_what_bounds_a_flat_out_rate_by_hand():
+    from mot3d.benchmarks.streaming import RunCpu, bound_by
+
+    def run(tracker_s, evaluator_s, hub_s):  # 1,000 frames in 1 s on 2 cores
+        return RunCpu(1000, 1.0, {"tracker": tracker_s, "evaluator": evaluator_s, "detector_replay": 0.15}, hub_s, 2)
+
+    busy = [run(0.78, 0.71, 0.32), run(0.8, 0.72, 0.33)]  # 1.96 and 2.00 of the 2 cores' 2 s
+    assert busy[0].cores_share() == pytest.approx(0.98) and busy[0].busiest() == "tracker"
+    assert bound_by(busy, 2500.0) == (
+        "the 2 cores, busy 98%-100% of the time, at 1,960-2,000 us of CPU per frame (2,500 frames/s allows 800)"
+    )
+    assert bound_by(busy).endswith("at 1,960-2,000 us of CPU per frame")  # a target met: no allowance
+    one_core = [run(0.97, 0.0, 0.15), run(0.98, 0.0, 0.14)]  # 64% of the cores, the tracker 97-98% of one
+    assert bound_by(one_core) == (
+        "the tracker's one core, busy 97%-98% of the time: its 970-980 us per frame allow at most 1,020-1,031 frames/s"
+    )
+    assert bound_by([run(0.6, 0.3, 0.2)]) == (
+        "neither the cores (62% busy) nor one node's core: the hand-offs between the processes"
+    )
+
+
 def test_bench_record_loses_nothing_with_point_clouds(kitti_root, tmp_path):
     done = subprocess.run(
         [
@@ -141,6 +162,7 @@ def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(
         r"hub \+ collector \(this process\) [\d,]+ us; total [\d,]+ us, \d+% of the \d+ cores' time; \w+ \d+% of a core",
         out,
     ), out
+    assert re.search(r"what bounds it: (the \d+ cores, busy|the \w+'s one core, busy|neither the cores)", out), out
     for hop in ("tracker: decode", "tracker: tracking", "tracker: put tracks", "ego_motion: KISS-ICP update"):
         assert re.search(rf"{hop}.* +\d+\.\d{{3}} +\d+\.\d{{3}} +\d+\.\d{{2}}\n", out), hop
     assert re.search(r"scan published -> tracks received: p50 [\d.]+ ms.*update: median [\d.]+ ms", out), out

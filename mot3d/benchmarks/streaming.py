@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from dataclasses import dataclass
 
 from nodes.tracker.settings import TrackerNodeConfig
 from pipeline import config as settings
@@ -114,7 +115,7 @@ def _run(args, wakeup_request: str) -> int:
     seqs = layout.resolve_sequences(args.seqs)
     frames = sum(frames_of(layout, s) for s in seqs)
     latency_seqs = first_sequences(layout, seqs, args.latency_frames)
-    fps = [throughput(layout, seqs, args, i) for i in range(args.repeats)]
+    runs = [throughput(layout, seqs, args, i) for i in range(args.repeats)]
     paced = paced_run(layout, latency_seqs, args)
     baseline_ms = echo.echo_latency_ms(args.rate, len(paced.latency_ms))
     lidar = lidar_run(args) if args.lidar_frames > 0 else None
@@ -122,7 +123,7 @@ def _run(args, wakeup_request: str) -> int:
 
     with_eval = " + evaluator" if args.with_evaluator else ""
     print(f"pipeline (detector_replay -> tracker{with_eval}, 3 classes), {len(seqs)} sequences, {frames} frames:")
-    print_throughput(fps, args.with_evaluator)
+    print_throughput(runs, args.with_evaluator)
     print_latency(paced, baseline_ms, args.rate, latency_seqs)
     if args.trace:
         print_hops(paced, DETECTION_HOPS)
@@ -238,8 +239,8 @@ class ProcessCpu:
         return float(np.interp(end_ns, at, cpu) - np.interp(start_ns, at, cpu))
 
 
-def throughput(layout, seqs: list[str], args, i: int) -> float:
-    """One flat-out run's frames/s; traced, it also prints each node's CPU per frame."""
+def throughput(layout, seqs: list[str], args, i: int) -> tuple[float, RunCpu | None]:
+    """One flat-out run's frames/s and, traced, its CPU (also printed per frame)."""
     import tempfile
 
     from mot3d.dataset_run import RunOptions
@@ -260,11 +261,14 @@ def throughput(layout, seqs: list[str], args, i: int) -> float:
     start_ns, end_ns = timed.stamps_ns.min(), timed.received_ns.max()
     fps = frames / ((end_ns - start_ns) / 1e9)
     hub_s = sampler.seconds_between(start_ns, end_ns) if sampler is not None else None
-    cpu = cpu_per_frame(timed, frames, hub_s, (end_ns - start_ns) / 1e9)
-    print(f"  run {i + 1}: {fps:,.0f} frames/s" + (f"; CPU per frame: {cpu}" if cpu else ""), flush=True)
+    cpu = (
+        RunCpu.of(timed, frames, hub_s, (end_ns - start_ns) / 1e9) if hub_s is not None and node_cpu_s(timed) else None
+    )
+    text = cpu.text() if cpu is not None else cpu_per_frame(timed, frames)
+    print(f"  run {i + 1}: {fps:,.0f} frames/s" + (f"; CPU per frame: {text}" if text else ""), flush=True)
     if args.with_evaluator:
         print(f"    {evaluator_lag(timed, frames)}", flush=True)
-    return fps
+    return fps, cpu
 
 
 def evaluator_lag(run: TimedRun, frames: int) -> str:
@@ -281,24 +285,88 @@ def evaluator_lag(run: TimedRun, frames: int) -> str:
     return f"the evaluator's final metrics {after_ms:,.0f} ms after the last tracks{took} ({to_metrics:,.0f} frames/s up to them)"
 
 
-def cpu_per_frame(run: TimedRun, frames: int, hub_s: float | None = None, wall_s: float | None = None) -> str:
-    """ "tracker N us, ..." from the nodes' traces (their CPU time since their first message), or "";
-    with `hub_s` (this process's CPU over the run: the hub and the collector) and `wall_s` (the
-    run's time), also the hub's and the total as a share of all the cores' time, and the busiest
-    node's share of one core (its work is one thread's): either near 1 bounds the rate, which
-    then cannot rise without less CPU per frame."""
-    cpu = {node: h.extra["trace.cpu_s"] for node, h in run.health.items() if "trace.cpu_s" in h.extra}
-    text = ", ".join(f"{node} {seconds / frames * 1e6:,.0f} us" for node, seconds in sorted(cpu.items()))
-    if not cpu or hub_s is None or not wall_s:
-        return text
-    total = sum(cpu.values()) + hub_s
-    cores = os.cpu_count() or 1
-    busiest = max(cpu, key=cpu.get)
-    return (
-        f"{text}, hub + collector (this process) {hub_s / frames * 1e6:,.0f} us; "
-        f"total {total / frames * 1e6:,.0f} us, {total / (wall_s * cores):.0%} of the {cores} cores' time; "
-        f"{busiest} {cpu[busiest] / wall_s:.0%} of a core"
-    )
+def cpu_per_frame(run: TimedRun, frames: int) -> str:
+    """ "tracker N us, ..." from the nodes' traces (their CPU time since their first message), or ""."""
+    return nodes_text(node_cpu_s(run), frames)
+
+
+def nodes_text(nodes_s: dict[str, float], frames: int) -> str:
+    return ", ".join(f"{node} {seconds / frames * 1e6:,.0f} us" for node, seconds in sorted(nodes_s.items()))
+
+
+def node_cpu_s(run: TimedRun) -> dict[str, float]:
+    return {node: h.extra["trace.cpu_s"] for node, h in run.health.items() if "trace.cpu_s" in h.extra}
+
+
+BUSY = 0.9  # a share of the cores' time (or of one node's core) at which it bounds a flat-out rate
+
+
+@dataclass(frozen=True)
+class RunCpu:
+    """A flat-out run's CPU: each node's (its trace: its CPU time since its first message), the
+    hub's and the collector's (this process, `ProcessCpu`), over the run's `wall_s` on `cores`."""
+
+    frames: int
+    wall_s: float
+    nodes_s: dict[str, float]
+    hub_s: float
+    cores: int
+
+    @staticmethod
+    def of(run: TimedRun, frames: int, hub_s: float, wall_s: float) -> RunCpu:
+        return RunCpu(frames, wall_s, node_cpu_s(run), hub_s, os.cpu_count() or 1)
+
+    def per_frame_us(self, seconds: float) -> float:
+        return seconds / self.frames * 1e6
+
+    def total_s(self) -> float:
+        return sum(self.nodes_s.values()) + self.hub_s
+
+    def cores_share(self) -> float:
+        """Of all the cores' time over the run, the share the processes used."""
+        return self.total_s() / (self.wall_s * self.cores)
+
+    def busiest(self) -> str:
+        """The node that used the most CPU (its work is one thread's: it can use one core)."""
+        return max(self.nodes_s, key=self.nodes_s.get)
+
+    def core_share(self, node: str) -> float:
+        return self.nodes_s[node] / self.wall_s
+
+    def text(self) -> str:
+        busiest = self.busiest()
+        return (
+            f"{nodes_text(self.nodes_s, self.frames)}, hub + collector (this process) "
+            f"{self.per_frame_us(self.hub_s):,.0f} us; total {self.per_frame_us(self.total_s()):,.0f} us, "
+            f"{self.cores_share():.0%} of the {self.cores} cores' time; {busiest} {self.core_share(busiest):.0%} of a core"
+        )
+
+
+def bound_by(runs: list[RunCpu], target_fps: float | None = None) -> str:
+    """What bounds the flat-out rate of `runs`: all the cores (busy at least BUSY of their time),
+    the busiest node's one core, or neither (the hand-offs between the processes); with
+    `target_fps` (a target not met), the CPU per frame it would allow."""
+    shares = [r.cores_share() for r in runs]
+    if min(shares) >= BUSY:
+        cores = runs[0].cores
+        used = [r.per_frame_us(r.total_s()) for r in runs]
+        allows = f" ({target_fps:,.0f} frames/s allows {cores / target_fps * 1e6:,.0f})" if target_fps else ""
+        return f"the {cores} cores, busy {span(shares, '{:.0%}')} of the time, at {span(used, '{:,.0f}')} us of CPU per frame{allows}"
+    busiest = runs[0].busiest()
+    core = [r.core_share(busiest) if r.busiest() == busiest else 0.0 for r in runs]
+    if min(core) >= BUSY:
+        node_us = [r.per_frame_us(r.nodes_s[busiest]) for r in runs]
+        return (
+            f"the {busiest}'s one core, busy {span(core, '{:.0%}')} of the time: its {span(node_us, '{:,.0f}')} us "
+            f"per frame allow at most {span([1e6 / u for u in node_us], '{:,.0f}')} frames/s"
+        )
+    return f"neither the cores ({span(shares, '{:.0%}')} busy) nor one node's core: the hand-offs between the processes"
+
+
+def span(values, fmt: str) -> str:
+    """ "low-high" of `values` formatted with `fmt`, or one value when both read the same."""
+    low, high = fmt.format(min(values)), fmt.format(max(values))
+    return low if low == high else f"{low}-{high}"
 
 
 def paced_run(layout, seqs: list[str], args) -> TimedRun:
@@ -344,15 +412,18 @@ def lidar_run(args) -> TimedRun:
         return pipeline_run(options, args.lidar_frames)
 
 
-def print_throughput(fps: list[float], with_evaluator: bool) -> None:
+def print_throughput(runs: list[tuple[float, RunCpu | None]], with_evaluator: bool) -> None:
     import statistics
 
-    median = statistics.median(fps)
+    median = statistics.median(fps for fps, _ in runs)
     target = TARGET_FPS_WITH_EVALUATOR if with_evaluator else TARGET_FPS
     print(
-        f"  end to end, as fast as possible: median {median:,.0f} frames/s over {len(fps)} runs "
+        f"  end to end, as fast as possible: median {median:,.0f} frames/s over {len(runs)} runs "
         f"(target >= {target:,.0f}{' with the evaluator' if with_evaluator else ''}: {median / target:.2f}x)"
     )
+    cpus = [cpu for _, cpu in runs if cpu is not None]
+    if len(cpus) == len(runs):
+        print(f"    what bounds it: {bound_by(cpus, target if median < target else None)}")
 
 
 def print_latency(paced: TimedRun, baseline_ms, rate: float, seqs: list[str]) -> None:
