@@ -149,7 +149,9 @@ class StampClock:
     offset plus the fastest delivery among them. On one host that is the stamp a delivery later
     (about 1 ms here); with the stamping host's clock seconds ahead or behind, it is still the
     time the message would have come at, so a cadence learnt from it says when the next frame
-    is due on this host's clock."""
+    is due on this host's clock. A stream whose stamps change clock (a switch to another
+    detector) needs a fresh one: a clock behind makes the deliveries look longer, and the least
+    of the window would be the old clock's until it leaves the window."""
 
     def __init__(self) -> None:
         self.deliveries: deque[float] = deque(maxlen=OFFSET_SAMPLES)  # arrival - stamp, s

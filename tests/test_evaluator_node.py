@@ -125,6 +125,20 @@ def test_kitti_precision_is_the_value_a_result_file_stores_bit_for_bit():
     np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))  # same bits, signed zeros too
 
 
+def feed_tracks_at_10_hz(evaluator, frames, clock_offset_s: float) -> float:
+    """Tracks of `frames` handled 2 ms after each frame's time, 100 ms apart in real time (the
+    cadence is learnt as they arrive), stamped by a clock `clock_offset_s` ahead of this host's;
+    returns this host's clock right after the last one."""
+    start = time.time()
+    for k, frame in enumerate(frames):
+        at = start + k * 0.1
+        time.sleep(max(0.0, at + 0.002 - time.time()))
+        message = tracks(frame)
+        message.header.stamp_ns = int((at + clock_offset_s) * 1e9)  # the stamping host's clock
+        evaluator.handle(bus.Received("", message))
+    return at + 0.002
+
+
 @pytest.mark.pipeline
 @pytest.mark.parametrize("clock_offset_s", [0.0, 5.0, -3.0])
 def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(evaluator, clock_offset_s):
@@ -132,14 +146,7 @@ def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(eva
     last two frame intervals before they are due, they come when they will end before it, and
     ones too long to end before it anywhere come right after a frame's tracks. Alike when the
     stamps come from a host whose clock is seconds ahead or behind (cadence.StampClock)."""
-    start = time.time()
-    for frame in range(10):  # 10 Hz, each frame's tracks handled 2 ms after its time
-        at = start + frame * 0.1
-        time.sleep(max(0.0, at + 0.002 - time.time()))  # the cadence is learnt as the tracks arrive
-        message = tracks(frame)
-        message.header.stamp_ns = int((at + clock_offset_s) * 1e9)  # the stamping host's clock
-        evaluator.handle(bus.Received("", message))
-    wall = at + 0.002  # this host's clock, right after the last frame's tracks
+    wall = feed_tracks_at_10_hz(evaluator, range(10), clock_offset_s)
     evaluator.frame_cadence.job_took(0.025)  # the last ones took 25 ms: they are given 50
     due = evaluator._next_metrics
     assert evaluator.metrics_due(due - 0.15, wall)  # they would end 50 ms before the next tracks
@@ -150,6 +157,20 @@ def test_running_metrics_come_early_only_when_they_end_before_the_next_frame(eva
         evaluator.frame_cadence.job_took(0.060)  # twice 60 ms fits no frame interval: they are given 80 ms
     assert evaluator.metrics_due(due - 0.15, wall)  # right after a frame's tracks: 100 ms left
     assert not evaluator.metrics_due(due - 0.15, wall + 0.025)  # 75 ms left
+
+
+@pytest.mark.pipeline
+def test_after_a_switch_to_a_detector_on_a_host_3_s_behind_the_metrics_are_placed_at_once(evaluator):
+    """Its deliveries look 3 s longer: without a fresh StampClock the least of the last 64 would
+    stay the first detector's, and the stream would look stopped for 6.4 s."""
+    feed_tracks_at_10_hz(evaluator, range(10), 0.0)
+    switch = codecs.SourceSwitch(header(codecs.SourceSwitch, 10, "tracker"), detector="remote", previous="pointrcnn")
+    evaluator.handle(bus.Received("", switch))
+    wall = feed_tracks_at_10_hz(evaluator, range(10, 13), -3.0)
+    evaluator.frame_cadence.job_took(0.025)
+    due = evaluator._next_metrics
+    assert evaluator.metrics_due(due - 0.15, wall)  # right after the last frame's tracks
+    assert not evaluator.metrics_due(due - 0.15, wall + 0.05)  # into the next one
 
 
 @pytest.mark.pipeline

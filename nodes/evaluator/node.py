@@ -238,6 +238,7 @@ class EvaluatorNode(bus.NodeLogic):
         elif isinstance(message, control.SourceSwitch):
             state.sources.append((frame, message.detector))
             state.sources.sort()
+            state.stamp_clock = cadence.StampClock()  # the next stamps may be another host's clock
         elif isinstance(message, codecs.EndOfStream):
             state.frames = message.frames
             self.expected_streams = list(message.streams)
