@@ -185,11 +185,11 @@ class TimedRun:
 
 def pipeline_run(options, expected_frames: int, sampler: ProcessCpu | None = None) -> TimedRun:
     """`sampler`: samples this process's CPU time (the hub's and the collector's) while the run lasts."""
+    from contextlib import nullcontext
+
     from mot3d.dataset_run import run_dataset
 
-    if sampler is None:
-        return TimedRun(run_dataset(options, echo=False), expected_frames)
-    with sampler:
+    with sampler or nullcontext():
         result = run_dataset(options, echo=False)
     return TimedRun(result, expected_frames)
 
@@ -261,10 +261,13 @@ def throughput(layout, seqs: list[str], args, i: int) -> tuple[float, RunCpu | N
     start_ns, end_ns = timed.stamps_ns.min(), timed.received_ns.max()
     fps = frames / ((end_ns - start_ns) / 1e9)
     hub_s = sampler.seconds_between(start_ns, end_ns) if sampler is not None else None
+    nodes_s = node_cpu_s(timed)
     cpu = (
-        RunCpu.of(timed, frames, hub_s, (end_ns - start_ns) / 1e9) if hub_s is not None and node_cpu_s(timed) else None
+        RunCpu(frames, (end_ns - start_ns) / 1e9, nodes_s, hub_s, os.cpu_count() or 1)
+        if hub_s is not None and nodes_s
+        else None
     )
-    text = cpu.text() if cpu is not None else cpu_per_frame(timed, frames)
+    text = cpu.text() if cpu is not None else nodes_text(nodes_s, frames)
     print(f"  run {i + 1}: {fps:,.0f} frames/s" + (f"; CPU per frame: {text}" if text else ""), flush=True)
     if args.with_evaluator:
         print(f"    {evaluator_lag(timed, frames)}", flush=True)
@@ -311,10 +314,6 @@ class RunCpu:
     nodes_s: dict[str, float]
     hub_s: float
     cores: int
-
-    @staticmethod
-    def of(run: TimedRun, frames: int, hub_s: float, wall_s: float) -> RunCpu:
-        return RunCpu(frames, wall_s, node_cpu_s(run), hub_s, os.cpu_count() or 1)
 
     def per_frame_us(self, seconds: float) -> float:
         return seconds / self.frames * 1e6
