@@ -133,52 +133,60 @@ class Array:
 
     def __post_init__(self):
         # what the well-formed case's checks compare with (decode), computed once per field
-        rest = list(self.shape[1:])
-        if not all(type(d) is int for d in rest) or len(self.shape) not in (1, 2):
+        if len(self.shape) not in (1, 2) or not all(type(d) is int for d in self.shape[1:]):
             raise ValueError(
                 f"Array shape {self.shape}: a symbolic or fixed first dimension and at most one fixed more"
             )
         np_dtype = DTYPES[self.dtype]
-        object.__setattr__(self, "_rest", rest)
-        object.__setattr__(self, "_row_bytes", np_dtype.itemsize * math.prod(rest))
+        first = self.shape[0]
+        object.__setattr__(self, "_ndim", len(self.shape))
+        object.__setattr__(self, "_width", self.shape[1] if len(self.shape) == 2 else None)
+        object.__setattr__(self, "_row_bytes", np_dtype.itemsize * math.prod(self.shape[1:]))
+        object.__setattr__(self, "_shared_rows", first == "N")  # the message's shared row count
+        object.__setattr__(self, "_fixed_rows", first if type(first) is int else None)
         object.__setattr__(self, "_np_dtype", np_dtype)
         object.__setattr__(self, "_floating", np_dtype.kind == "f")
 
-    def decode(self, name: str, obj, rows: dict) -> np.ndarray:
+    def decode(self, name: str, obj, rows: dict, unchecked: list | None = None) -> np.ndarray:
         """The field's array, a view of the payload's bytes. The well-formed case takes a few
         operations (every message of every node comes this way); anything else goes through
-        `_checked`, which accepts exactly the same and names what is wrong."""
-        try:
-            shape, data = obj["shape"], obj["data"]
-            well_formed = (
-                type(obj) is dict
-                and len(obj) == 3
-                and obj["dtype"] == self.dtype
+        `_checked`, which accepts exactly the same and names what is wrong. With `unchecked`, a
+        list, a float array's (name, array) is appended to it instead of being checked for
+        finite values here: `from_obj` checks a message's float arrays together
+        (`_refuse_non_finite`), in one reduction instead of one per field."""
+        if type(obj) is dict and len(obj) == 3:
+            shape, data = obj.get("shape"), obj.get("data")
+            if (
+                obj.get("dtype") == self.dtype
                 and type(shape) is list
-                and len(shape) == len(self.shape)
+                and len(shape) == self._ndim
                 and type(data) is bytes
                 and type(n := shape[0]) is int
                 and n >= 0
-                and shape[1:] == self._rest
-                and (len(shape) == 1 or type(shape[1]) is int)
+                and (self._width is None or (type(width := shape[1]) is int and width == self._width))
                 and len(data) == n * self._row_bytes
-            )
-        except (TypeError, KeyError, IndexError):
-            well_formed = False
-        if well_formed:
-            first = self.shape[0]
-            if first == "N":
-                known = rows.get("N")
-                if known is None:
-                    rows["N"] = (n, name)
-                well_formed = known is None or known[0] == n
-            else:
-                well_formed = first == n or type(first) is str
-        if well_formed:
-            arr = np.ndarray(shape, self._np_dtype, data)  # a view of the payload's bytes: no copy
-            if not self._floating or not n or _all_finite(arr):
-                return arr
+                and self._rows_agree(name, n, rows)
+            ):
+                arr = np.ndarray(shape, self._np_dtype, data)  # a view of the payload's bytes: no copy
+                if not self._floating or not n:
+                    return arr
+                if unchecked is not None:
+                    unchecked.append((name, arr))
+                    return arr
+                if _all_finite(arr):
+                    return arr
         return self._checked(name, obj, rows)
+
+    def _rows_agree(self, name: str, n: int, rows: dict) -> bool:
+        """Whether `n` rows are the field's (its fixed count, or the message's shared one, which
+        the first such field sets)."""
+        if self._shared_rows:
+            known = rows.get("N")
+            if known is None:
+                rows["N"] = (n, name)
+                return True
+            return known[0] == n
+        return self._fixed_rows is None or self._fixed_rows == n
 
     def _checked(self, name: str, obj, rows: dict) -> np.ndarray:
         """`decode`, one check after the other: the error of a malformed field."""
@@ -214,7 +222,7 @@ class Array:
             )
         arr = np.ndarray(shape, np_dtype, data)  # a view of the payload's bytes: no copy
         if np_dtype.kind == "f" and count and not _all_finite(arr):
-            raise MessageError("non_finite", f"field '{name}' contains NaN or infinite values")
+            raise _non_finite(name)
         return arr
 
 
@@ -226,6 +234,22 @@ def _all_finite(arr: np.ndarray) -> bool:
     """A finite sum means every value is finite (NaN and infinities propagate); only a sum that
     overflowed needs the element-wise check."""
     return math.isfinite(_SUM(arr, None)) or bool(np.isfinite(arr).all())
+
+
+def _refuse_non_finite(arrays: list[tuple[str, np.ndarray]], joined: np.dtype | None = None) -> None:
+    """Raise the error of the first of these (name, float array) that holds a NaN or an infinity.
+    With `joined`, their one dtype, the common case is one reduction over their bytes joined
+    (a copy of a few kB; the reduction's fixed cost is most of a small field's decoding)."""
+    if joined is not None and len(arrays) > 1:
+        if _all_finite(np.frombuffer(b"".join([arr for _, arr in arrays]), joined)):
+            return
+    for name, arr in arrays:
+        if not _all_finite(arr):
+            raise _non_finite(name)
+
+
+def _non_finite(name: str) -> MessageError:
+    return MessageError("non_finite", f"field '{name}' contains NaN or infinite values")
 
 
 _STR_TYPE = frozenset((str,))
@@ -316,6 +340,8 @@ def message(cls: type) -> type:
     cls = dataclass(cls)
     cls.FIELDS = {f.name: f.metadata["wire"] for f in fields(cls) if "wire" in f.metadata}
     cls.KEYS = frozenset(cls.FIELDS) | {"header"}
+    floats = {k._np_dtype for k in cls.FIELDS.values() if isinstance(k, Array) and k._floating}
+    cls.FLOATS_JOINED = floats.pop() if len(floats) == 1 else None  # from_obj's finiteness check
     return cls
 
 
@@ -330,6 +356,7 @@ class Message:
     PER_FRAME: ClassVar[bool] = False  # about one frame of a stream (header.frame >= 0)
     FIELDS: ClassVar[dict]
     KEYS: ClassVar[frozenset]  # the keys a payload's map may have
+    FLOATS_JOINED: ClassVar[np.dtype | None]  # the one dtype of its float arrays (None: several)
     header: Header
 
 
@@ -623,13 +650,22 @@ def from_obj(cls: type, obj: dict) -> Message:
     if not obj.keys() <= cls.KEYS:
         unknown = set(obj) - cls.KEYS
         raise MessageError("unknown_field", f"unknown field(s) {', '.join(sorted(map(str, unknown)))} in {cls.SCHEMA}")
-    values, rows = {}, {}
-    for name, kind in cls.FIELDS.items():
-        if name not in obj:
-            if kind.optional:
-                continue
-            raise MessageError("missing_field", f"field '{name}' is missing from {cls.SCHEMA}")
-        values[name] = kind.decode(name, obj[name], rows)
+    values, rows, unchecked = {}, {}, []  # unchecked: the float arrays, checked for finite values together
+    try:
+        for name, kind in cls.FIELDS.items():
+            if name not in obj:
+                if kind.optional:
+                    continue
+                raise MessageError("missing_field", f"field '{name}' is missing from {cls.SCHEMA}")
+            if type(kind) is Array:
+                values[name] = kind.decode(name, obj[name], rows, unchecked)
+            else:
+                values[name] = kind.decode(name, obj[name], rows)
+    except MessageError:
+        _refuse_non_finite(unchecked)  # a non-finite field before the faulty one is the fault, field by field
+        raise
+    if unchecked:
+        _refuse_non_finite(unchecked, cls.FLOATS_JOINED)
     return cls(header=header, **values)
 
 

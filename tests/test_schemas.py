@@ -222,3 +222,54 @@ def test_a_fixed_first_dimension_is_checked_on_the_fast_path_too():
     with pytest.raises(codecs.MessageError) as err:
         kind.decode("matrix", array(np.eye(4)[:3]), {})
     assert err.value.reason == "bad_shape"
+
+
+FIELD_FAULTS = {  # a fault of one array field of a two-row detections map, or none
+    "none": lambda o: None,
+    "nan": lambda o: o.update(data=np.full(len(o["data"]) // 8, np.nan).tobytes()),
+    "infinity": lambda o: o.update(data=np.full(len(o["data"]) // 8, -np.inf).tobytes()),
+    "sum overflows": lambda o: o.update(data=np.full(len(o["data"]) // 8, 1e308).tobytes()),
+    "short data": lambda o: o.update(data=o["data"][:-8]),
+    "other dtype": lambda o: o.update(dtype="float32"),
+}
+
+
+def field_by_field(cls, obj) -> tuple:
+    """What decoding gave before a message's float fields were checked together: each field
+    decoded and checked in full (`Array._checked`), in order, the first fault the error."""
+    rows = {}
+    try:
+        for name, kind in cls.FIELDS.items():
+            if name in obj:
+                (kind._checked if isinstance(kind, codecs.Array) else kind.decode)(name, obj[name], rows)
+    except codecs.MessageError as err:
+        return err.reason, str(err)
+    return ("ok",)
+
+
+@pytest.mark.parametrize("first, second", [("boxes", "scores"), ("scores", "alpha"), ("boxes", "alpha")])
+def test_a_message_refuses_its_first_faulty_field_as_field_by_field_checks_do(first, second):
+    """from_obj checks the float fields of a message for NaN and infinities in one go, after their
+    structure: a message is still refused for the first faulty field in the schema's order
+    (boxes, scores, classes, bbox2d, alpha), whatever the later ones hold."""
+    outcomes = set()
+    for fault_a in FIELD_FAULTS:
+        for fault_b in FIELD_FAULTS:
+            obj = golden_obj("detections")
+            FIELD_FAULTS[fault_a](obj[first])
+            FIELD_FAULTS[fault_b](obj[second])
+            with np.errstate(over="ignore", invalid="ignore"):  # sums that overflow, or add inf and -inf
+                expected = field_by_field(codecs.Detections, obj)
+                try:
+                    codecs.from_obj(codecs.Detections, obj)
+                    got = ("ok",)
+                except codecs.MessageError as err:
+                    got = err.reason, str(err)
+            assert got == expected, (fault_a, fault_b)
+            outcomes.add(got[0])
+    assert outcomes == {"ok", "non_finite", "bad_shape", "bad_type"}
+    obj = golden_obj("detections")
+    obj["classes"] = ["Car"]  # a malformed field that is not an array, after a non-finite one
+    FIELD_FAULTS["nan"](obj["scores"])
+    with pytest.raises(codecs.MessageError, match="field 'scores' contains NaN"):
+        codecs.from_obj(codecs.Detections, obj)
