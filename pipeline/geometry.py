@@ -157,11 +157,44 @@ OVERLAP_KINDS = ("iou_bev", "giou_bev", "iou_3d", "giou_3d", "image_iou", "image
 BOX_OVERLAP_KINDS = OVERLAP_KINDS[:4]
 
 
+# how far below the floor a pair's bound must be for overlap_matrix to skip the pair: far beyond
+# the rounding of the exact value (~1e-15), which must be below the floor too
+SKIP_MARGIN = 1e-6
+
+
 @njit(cache=True)
-def overlap_matrix(a, b, kind):
+def apart_bound(a, b, kind):
+    """An upper bound of the `kind` overlap of boxes a and b when their footprints are apart (their
+    circumscribed circles do not meet), else +inf (none). Apart, the intersection is empty: the
+    IoUs are 0 and a GIoU is U / C - 1, with U the boxes' area (volume) and C their convex hull's
+    area (times the union's height), here bounded below by the hull of the footprints' inscribed
+    circles of the smaller radius, a stadium of area pi r^2 + 2 r d (d the centres' distance)."""
+    if not min(a[3], a[4], a[5], b[3], b[4], b[5]) > 0.0:  # also NaN: no bound
+        return math.inf
+    d = math.hypot(a[0] - b[0], a[1] - b[1])
+    if not d > 0.5 * (math.hypot(a[3], a[4]) + math.hypot(b[3], b[4])):
+        return math.inf
+    if kind == 0 or kind == 2:
+        return 0.0
+    r = 0.5 * min(a[3], a[4], b[3], b[4])
+    stadium = math.pi * r * r + 2.0 * r * d
+    if kind == 1:
+        return (a[3] * a[4] + b[3] * b[4]) / stadium - 1.0
+    height = max(a[2] + 0.5 * a[5], b[2] + 0.5 * b[5]) - min(a[2] - 0.5 * a[5], b[2] - 0.5 * b[5])
+    return (a[3] * a[4] * a[5] + b[3] * b[4] * b[5]) / (stadium * height) - 1.0
+
+
+@njit(cache=True)
+def overlap_matrix(a, b, kind, floor=-math.inf):
     """The compiled pairwise overlaps (N, M) of boxes a and b; `kind` the index of iou_bev, giou_bev,
-    iou_3d or giou_3d in BOX_OVERLAP_KINDS (callable from other compiled code: the tracker's frame)."""
+    iou_3d or giou_3d in BOX_OVERLAP_KINDS (callable from other compiled code: the tracker's frame).
+    With a `floor`, a pair whose overlap is provably below it (`apart_bound` at least SKIP_MARGIN
+    below it) is not computed: it holds that bound instead, for a caller to whom every value below
+    the floor is the same (the default mode's gated association: a pair below its threshold is
+    forbidden, whatever its value). Most pairs of a frame are far apart, and a GIoU's hull is the
+    costliest part of it."""
     n, m = a.shape[0], b.shape[0]
+    skip_below = floor - SKIP_MARGIN
     out = np.empty((n, m))
     ca = np.empty((n, 4, 2))
     cb = np.empty((m, 4, 2))
@@ -177,6 +210,11 @@ def overlap_matrix(a, b, kind):
         area_a = a[i, 3] * a[i, 4]
         za0, za1 = a[i, 2] - a[i, 5] * 0.5, a[i, 2] + a[i, 5] * 0.5
         for j in range(m):
+            if skip_below > -math.inf:
+                bound = apart_bound(a[i], b[j], kind)
+                if bound < skip_below:
+                    out[i, j] = bound
+                    continue
             area_b = b[j, 3] * b[j, 4]
             inter = _intersection_area(ca[i], cb[j], buf_in, buf_out)
             if kind <= 1:

@@ -167,3 +167,39 @@ def test_blockwise_overlaps_are_the_pairwise_functions_of_each_block_bit_for_bit
             want = np.concatenate([PAIRWISE[kind](a[s:e], b[u:w]).ravel() for s, e, u, w in zip(a0, a1, b0, b1)])
         got = g.blockwise_overlaps(a, b, a0, a1, b0, b1, kind)
         assert got.view(np.int64).tolist() == want.view(np.int64).tolist()
+
+
+def test_apart_bound_by_hand():
+    """Two unit cubes 3 m apart along x: apart (their circumscribed circles, radius 0.71 m, do not
+    meet), so both IoUs are 0 and the GIoUs U / C - 1 = 2 / 4 - 1 = -0.5 (the hull is 4 x 1 m,
+    1 m high); the bound takes the stadium of the inscribed circles, pi / 4 + 3 m^2."""
+    a = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0])
+    b = np.array([3.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0])
+    bound = 2 / (np.pi / 4 + 3) - 1  # -0.4716
+    assert [g.apart_bound(a, b, kind) for kind in range(4)] == pytest.approx([0.0, bound, 0.0, bound], abs=1e-15)
+    assert g.boxes_giou_bev(a[None], b[None])[0, 0] == pytest.approx(-0.5)
+    assert g.boxes_giou3d(a[None], b[None])[0, 0] == pytest.approx(-0.5)
+    b[0] = 1.4  # the circles meet: no bound
+    assert all(g.apart_bound(a, b, kind) == np.inf for kind in range(4))
+    b[0], b[5] = 3.0, 0.0  # a flat box: no bound either
+    assert g.apart_bound(a, b, 3) == np.inf
+
+
+@pytest.mark.parametrize("kind", range(4))
+def test_a_floor_changes_only_pairs_below_it_into_their_bound(kind):
+    """overlap_matrix with a floor (the tracker's gated association) skips only pairs whose bound
+    proves them below it: every such pair is below the floor either way, the bound is at least
+    the exact value, every other pair is exact bit for bit, and most far pairs are skipped."""
+    rng = np.random.default_rng(kind)
+    a, b = random_boxes(rng, 60, spread=25.0), random_boxes(rng, 50, spread=25.0)
+    exact = g.overlap_matrix(a, b, kind)
+    for floor in (-0.8, -0.6, -0.2, 0.01, 0.3):
+        floored = g.overlap_matrix(a, b, kind, floor)
+        bounds = np.array([[g.apart_bound(x, y, kind) for y in b] for x in a])
+        skipped = bounds < floor - g.SKIP_MARGIN
+        assert np.array_equal(floored[~skipped], exact[~skipped])
+        assert np.array_equal(floored[skipped], bounds[skipped])
+        assert (exact[skipped] < floor).all() and (bounds[skipped] >= exact[skipped]).all()
+        assert (exact[np.isfinite(bounds)] <= bounds[np.isfinite(bounds)] + 1e-12).all()
+        if floor > -0.6 and (kind in (1, 3) or floor > 0):
+            assert skipped.mean() > 0.5, floor  # boxes 25 m around: most pairs are far apart

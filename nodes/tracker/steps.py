@@ -326,7 +326,8 @@ def frame(
         elif metric >= _DIST_3D:
             aff = -geometry.centre_distance_matrix(det_boxes, state_boxes(tracks["x"], kitti), metric > _DIST_3D)
         else:
-            aff = geometry.overlap_matrix(det_boxes, state_boxes(tracks["x"], kitti), metric)
+            floor = threshold if gated else -math.inf  # gated, every pair below the threshold is forbidden alike
+            aff = geometry.overlap_matrix(det_boxes, state_boxes(tracks["x"], kitti), metric, floor)
         if float32_affinity:
             pairs, births = two_stage(aff.astype(np.float32), np.float32(threshold), greedy, gated, det_scores, low)
         else:
