@@ -165,23 +165,27 @@ SKIP_MARGIN = 1e-6
 @njit(cache=True)
 def apart_bound(a, b, kind):
     """An upper bound of the `kind` overlap of boxes a and b when their footprints are apart (their
-    circumscribed circles do not meet), else +inf (none). Apart, the intersection is empty: the
-    IoUs are 0 and a GIoU is U / C - 1, with U the boxes' area (volume) and C their convex hull's
-    area (times the union's height), here bounded below by the hull of the footprints' inscribed
-    circles of the smaller radius, a stadium of area pi r^2 + 2 r d (d the centres' distance)."""
+    circumscribed circles, radii R_a and R_b, do not meet), else +inf (none). Apart, the
+    intersection is empty: the IoUs are 0 and a GIoU is U / C - 1, with U the boxes' area (volume)
+    and C their convex hull's area (times the union's height). The hull holds the hull of the
+    footprints' inscribed circles of the smaller radius r, a stadium of area pi r^2 + 2 r d (d the
+    centres' distance), and so also both footprints and the stadium's strip between the
+    circumscribed circles, which meets neither: C >= max(stadium, U_bev + 2 r (d - R_a - R_b))."""
     if not min(a[3], a[4], a[5], b[3], b[4], b[5]) > 0.0:  # also NaN: no bound
         return math.inf
     d = math.hypot(a[0] - b[0], a[1] - b[1])
-    if not d > 0.5 * (math.hypot(a[3], a[4]) + math.hypot(b[3], b[4])):
+    gap = d - 0.5 * (math.hypot(a[3], a[4]) + math.hypot(b[3], b[4]))
+    if not gap > 0.0:
         return math.inf
     if kind == 0 or kind == 2:
         return 0.0
     r = 0.5 * min(a[3], a[4], b[3], b[4])
-    stadium = math.pi * r * r + 2.0 * r * d
+    area = a[3] * a[4] + b[3] * b[4]
+    hull = max(math.pi * r * r + 2.0 * r * d, area + 2.0 * r * gap)
     if kind == 1:
-        return (a[3] * a[4] + b[3] * b[4]) / stadium - 1.0
+        return area / hull - 1.0
     height = max(a[2] + 0.5 * a[5], b[2] + 0.5 * b[5]) - min(a[2] - 0.5 * a[5], b[2] - 0.5 * b[5])
-    return (a[3] * a[4] * a[5] + b[3] * b[4] * b[5]) / (stadium * height) - 1.0
+    return (a[3] * a[4] * a[5] + b[3] * b[4] * b[5]) / (hull * height) - 1.0
 
 
 @njit(cache=True)

@@ -172,13 +172,18 @@ def test_blockwise_overlaps_are_the_pairwise_functions_of_each_block_bit_for_bit
 def test_apart_bound_by_hand():
     """Two unit cubes 3 m apart along x: apart (their circumscribed circles, radius 0.71 m, do not
     meet), so both IoUs are 0 and the GIoUs U / C - 1 = 2 / 4 - 1 = -0.5 (the hull is 4 x 1 m,
-    1 m high); the bound takes the stadium of the inscribed circles, pi / 4 + 3 m^2."""
+    1 m high); the bound takes the larger of the stadium of the inscribed circles, pi / 4 + 3 m^2,
+    and the footprints with the strip between the circles, 2 + (3 - 2 * 0.71) m^2."""
     a = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0])
     b = np.array([3.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0])
-    bound = 2 / (np.pi / 4 + 3) - 1  # -0.4716
+    bound = 2 / max(np.pi / 4 + 3, 2 + 3 - np.sqrt(2)) - 1  # -0.4716 (the stadium)
     assert [g.apart_bound(a, b, kind) for kind in range(4)] == pytest.approx([0.0, bound, 0.0, bound], abs=1e-15)
     assert g.boxes_giou_bev(a[None], b[None])[0, 0] == pytest.approx(-0.5)
     assert g.boxes_giou3d(a[None], b[None])[0, 0] == pytest.approx(-0.5)
+    long_a, long_b = a * [1, 1, 1, 4, 1, 1, 1], b * [2, 1, 1, 4, 1, 1, 1]  # 4 x 1 m, 6 m apart, end to end
+    strip = 8 / (8 + (6 - np.sqrt(17))) - 1  # -0.19 (the stadium's, pi / 4 + 6 m^2, would give +0.18)
+    assert g.apart_bound(long_a, long_b, 1) == pytest.approx(strip, abs=1e-15)
+    assert g.boxes_giou_bev(long_a[None], long_b[None])[0, 0] == pytest.approx(8 / 10 - 1)
     b[0] = 1.4  # the circles meet: no bound
     assert all(g.apart_bound(a, b, kind) == np.inf for kind in range(4))
     b[0], b[5] = 3.0, 0.0  # a flat box: no bound either
