@@ -173,8 +173,9 @@ def apart_bound(a, b, kind):
     circumscribed circles, which meets neither: C >= max(stadium, U_bev + 2 r (d - R_a - R_b))."""
     if not min(a[3], a[4], a[5], b[3], b[4], b[5]) > 0.0:  # also NaN: no bound
         return math.inf
-    d = math.hypot(a[0] - b[0], a[1] - b[1])
-    gap = d - 0.5 * (math.hypot(a[3], a[4]) + math.hypot(b[3], b[4]))
+    dx, dy = a[0] - b[0], a[1] - b[1]
+    d = math.sqrt(dx * dx + dy * dy)  # not math.hypot: a libm call, 20 ns against 3
+    gap = d - 0.5 * (math.sqrt(a[3] * a[3] + a[4] * a[4]) + math.sqrt(b[3] * b[3] + b[4] * b[4]))
     if not gap > 0.0:
         return math.inf
     if kind == 0 or kind == 2:
