@@ -1,8 +1,10 @@
 """The one place that opens Zenoh sessions and moves mot3d messages over them.
 
 Topology: the launcher runs the hub, a router-mode session listening on `endpoint`
-(default tcp/127.0.0.1:7447); every node is a client session connected to it. Multicast
-scouting is off, so only the configured endpoint is used (set it to reach a hub on another host).
+(default tcp/127.0.0.1:7447); every node is a client session connected to it. On loopback the hub
+also listens on a Unix socket (`local_endpoint`), which the nodes its launcher starts connect to
+instead. Multicast scouting is off, so only the configured endpoint is used (set it to reach a hub
+on another host).
 
 Delivery. `reliable=True` publishers use RELIABLE + BLOCK: nothing is dropped and a publisher
 waits when a subscriber is slow — every subscriber of that key then goes at the pace of the
@@ -175,16 +177,33 @@ def _config(mode: str, endpoint: str, extra: dict | None = None):
     return config
 
 
-def open_hub(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
+def open_hub(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None, local: str | None = None):
     """The router session every node connects to. Listening when this returns; an endpoint it
-    cannot listen on (port taken, unknown address) is an InputError naming it."""
+    cannot listen on (port taken, unknown address) is an InputError naming it. With `local`
+    (`local_endpoint`), it also listens there, for the nodes its own launcher starts."""
     from pipeline.errors import InputError
 
     zenoh = _zenoh()
+    listen = {"listen/endpoints": [endpoint, local]} if local else {}
     try:
-        return zenoh.open(_config("router", endpoint, extra))
+        return zenoh.open(_config("router", endpoint, {**(extra or {}), **listen}))
     except zenoh.ZError as exc:
         raise InputError(f"the hub cannot listen on {endpoint}: {zenoh_reason(exc)}") from None
+
+
+def local_endpoint(endpoint: str) -> str | None:
+    """A Unix socket beside a hub's loopback TCP endpoint, for the nodes on its own host that its
+    launcher starts (None for any other endpoint). Why: flat out, the TCP loopback stack was most
+    of the hub's CPU and a good part of each node's (README, "Latency"); over a Unix socket the
+    same messages cost less in the kernel. Anything else (an external detector, the monitor, a
+    node started by hand) still connects over TCP, and a multi-host run keeps its TLS links. The
+    path names this process and the port, so no earlier run's socket file is in the way."""
+    host, _, port = endpoint.removeprefix("tcp/").rpartition(":")
+    if not endpoint.startswith("tcp/") or host != "127.0.0.1" or not port.isdigit():
+        return None
+    import tempfile
+
+    return f"unixsock-stream/{tempfile.gettempdir()}/mot3d-hub-{os.getpid()}-{port}.sock"
 
 
 def zenoh_reason(exc: Exception) -> str:

@@ -414,6 +414,7 @@ class Launcher:
             self.endpoint = config.hosts.endpoint(host)
         else:
             self.endpoint = bus.free_endpoint() if config.endpoint == "auto" else config.endpoint
+        self.node_endpoint = self.endpoint  # what its nodes connect to (open_hub: a Unix socket beside it)
         self.hub = hub
         self.echo = echo
         self.children = {spec.name: ChildState(spec) for spec in config.nodes_of(host)}
@@ -440,7 +441,7 @@ class Launcher:
         if self.host is not None:  # its router's TLS and lease settings
             env[bus.BUS_CONFIG_ENV] = json.dumps(self.config.hosts.client_settings(child.spec.name))
         child.process = subprocess.Popen(
-            child.spec.command(self.endpoint),
+            child.spec.command(self.node_endpoint),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             env=env,
@@ -490,9 +491,13 @@ class Launcher:
         self.emit("launcher", text)
 
     def open_hub(self):
-        """This launch's router: on loopback, or (with `hosts`) this host's, connected to the others."""
+        """This launch's router: on loopback, with a Unix socket beside it for its own nodes
+        (`bus.local_endpoint`), or (with `hosts`) this host's, connected to the others."""
         if self.host is None:
-            return bus.open_hub(self.endpoint)
+            local = bus.local_endpoint(self.endpoint)
+            hub = bus.open_hub(self.endpoint, local=local)
+            self.node_endpoint = local or self.endpoint
+            return hub
         missing = [n.name for n in self.config.nodes_of(self.host) if n.access is None and self.config.hosts.secure]
         if missing:  # the launch file was loaded without the nodes' settings, which give their keys
             raise InputError(f"no keys known for the access control of {', '.join(missing)}")
@@ -509,7 +514,8 @@ class Launcher:
         own_hub = self.hub is None
         if own_hub:
             self.hub = self.open_hub()
-        self._event(f"hub listening on {self.endpoint}")
+        local = f" (its nodes on {self.node_endpoint})" if self.node_endpoint != self.endpoint else ""
+        self._event(f"hub listening on {self.endpoint}{local}")
         store = StateStore(self.hub)
         self._progress = ProgressWatch(self.hub)
         if self.host is not None:

@@ -4,8 +4,10 @@ rejected payloads, order across subscriptions under back-pressure, liveliness, f
 from __future__ import annotations
 
 import logging
+import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -478,3 +480,46 @@ def test_a_node_processs_callback_threads_keep_their_thread_state(hub, mode):
         assert 1 <= fresh <= 8  # one per zenoh receive thread that delivered (ZENOH_RUNTIME: 8)
     else:
         assert fresh == 40
+
+
+def test_the_local_endpoint_is_a_unix_socket_beside_a_loopback_hub_only():
+    path = f"{tempfile.gettempdir()}/mot3d-hub-{os.getpid()}-7447.sock"
+    assert bus.local_endpoint("tcp/127.0.0.1:7447") == f"unixsock-stream/{path}"
+    for other in (
+        "tcp/10.231.0.2:7447",
+        "tls/127.0.0.1:7447",
+        "tcp/localhost:7447",
+        "tcp/127.0.0.1:x",
+        "udp/127.0.0.1:1",
+    ):
+        assert bus.local_endpoint(other) is None, other
+
+
+def test_a_hub_with_a_local_endpoint_serves_clients_on_both():
+    """A launcher's nodes connect over the Unix socket, anything else over TCP: a message goes both
+    ways between the two, and the socket file is gone with the hub."""
+    tcp = bus.free_endpoint()
+    local = bus.local_endpoint(tcp)
+    hub = bus.open_hub(tcp, local=local)
+    socket_file = Path(local.removeprefix("unixsock-stream"))
+    assert socket_file.exists()
+    sessions = {"tcp": bus.open_client(tcp), "unix": bus.open_client(local)}
+    got = {name: [] for name in sessions}
+    subscribers = [
+        session.declare_subscriber(
+            f"test/to_{name}", lambda sample, name=name: got[name].append(sample.payload.to_bytes())
+        )
+        for name, session in sessions.items()
+    ]
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not all(got.values()):
+        sessions["tcp"].put("test/to_unix", b"from tcp")
+        sessions["unix"].put("test/to_tcp", b"from unix")
+        time.sleep(0.05)
+    assert got["unix"][0] == b"from tcp" and got["tcp"][0] == b"from unix", got
+    for subscriber in subscribers:
+        subscriber.undeclare()
+    for session in sessions.values():
+        session.close()
+    hub.close()
+    assert not socket_file.exists()

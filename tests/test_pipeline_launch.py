@@ -9,6 +9,7 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -137,6 +138,10 @@ def test_launch_runs_the_nodes_with_prefixed_logs_and_writes_the_outputs_of_a_ru
     assert "[evaluator] " in out and "final metrics published: 1 stream(s), 145 frames, 0 without tracks" in out
     assert "[tracker] " in out and "[detector_replay] " in out
     assert "[launcher] evaluator finished" in out
+    # its nodes reach the hub over a Unix socket beside its TCP endpoint (bus.local_endpoint)
+    hub = re.search(r"\[launcher\] hub listening on tcp/127\.0\.0\.1:(\d+) \(its nodes on (\S+)\)", out)
+    assert hub and hub[2] == f"unixsock-stream/{tempfile.gettempdir()}/mot3d-hub-{proc.pid}-{hub[1]}.sock", out
+    assert not Path(hub[2].removeprefix("unixsock-stream")).exists()  # gone with the hub
     run = tmp_path / "run"
     assert "published sequence 0017: 145 frames" in (run / "logs" / "detector_replay.log").read_text()
     assert f"mot3d launch: 145 tracks messages over 1 sequence(s) -> {run / 'data_0'}; final metrics: yes" in out

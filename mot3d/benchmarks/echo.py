@@ -3,8 +3,9 @@
 A source process publishes a detections-sized payload carrying its publish time at the replay
 rate; an echo process republishes every payload it receives; a subscriber on the hub session
 takes the echoes. Source -> hub -> echo -> hub -> subscriber is the path of
-detector_replay -> hub -> tracker -> hub -> collector, with the same sessions, delivery
-(RELIABLE + BLOCK) and rate, so the difference between the two latencies is what the pipeline
+detector_replay -> hub -> tracker -> hub -> collector, with the same sessions, transport (the
+Unix socket beside the hub that a launcher's nodes connect to), delivery (RELIABLE + BLOCK) and
+rate, so the difference between the two latencies is what the pipeline
 itself adds. `sleep_overshoot` measures the scheduling delays of the machine, in one process.
 """
 
@@ -27,8 +28,9 @@ PAYLOAD_BYTES = 2_000  # about a detections message of a KITTI frame (three clas
 
 def echo_latency_ms(rate: float, frames: int) -> np.ndarray:
     """Per payload, publish -> echo received on the hub session, in ms."""
-    endpoint = bus.free_endpoint()
-    hub = bus.open_hub(endpoint)
+    tcp = bus.free_endpoint()
+    endpoint = bus.local_endpoint(tcp)  # how the pipeline's nodes connect (Launcher.open_hub)
+    hub = bus.open_hub(tcp, local=endpoint)
     import zenoh  # after the bus opened a session: it set zenoh's runtime up
 
     latencies: list[float] = []
