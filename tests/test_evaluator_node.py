@@ -1,5 +1,6 @@
 """The evaluator node's frame bookkeeping, fed messages directly (its session is on a real hub)."""
 
+import dataclasses
 import time
 
 import numpy as np
@@ -104,6 +105,68 @@ def test_decided_frames_are_evaluated_in_batches_before_each_metrics_message(eva
     assert 0 < evaluator.node.extra["metrics_s"] <= took  # health: the last computation's seconds
     car = evaluator.engine.metrics().metrics["car"]
     assert (car["TP"], car["FP"], car["FN"], car["IDS"]) == (5, 0, 0, 0)
+
+
+def on_stream(message, stream: str, streams: list[str] | None = None):
+    """`message` of stream `stream` (an end of stream or announcement listing `streams`)."""
+    message.header = dataclasses.replace(message.header, stream=stream)
+    if streams is not None:
+        message.streams = streams
+    return message
+
+
+def stream_frames(evaluator, stream: str, frames: int, streams: list[str]) -> None:
+    """Each frame's ground truth and tracks of `stream`, then the tracker's end of it."""
+    for frame in range(frames):
+        evaluator.handle(bus.Received("", on_stream(groundtruth(frame), stream)))
+        evaluator.handle(bus.Received("", on_stream(tracks(frame), stream)))
+    evaluator.handle(bus.Received("", on_stream(end_of_stream(frames), stream, streams)))
+
+
+@pytest.mark.pipeline
+def test_announced_streams_are_evaluated_in_their_order_whatever_order_their_frames_arrive(evaluator):
+    run = ["0001", "0000"]
+    start = codecs.StreamStart(header(codecs.StreamStart, -1, "detector_replay"), frames=3, streams=run)
+    evaluator.handle(bus.Received("", on_stream(start, "0001")))
+    stream_frames(evaluator, "0000", 3, run)  # all of the second stream first: it waits for the first
+    assert evaluator.streams["0000"].next_frame == 0 and evaluator.engine.n_frames == 0
+    stream_frames(evaluator, "0099", 2, ["0099"])  # a stream nobody announced is evaluated as it comes
+    assert evaluator.streams["0099"].done and evaluator.streams["0099"].next_frame == 2
+    stream_frames(evaluator, "0001", 2, run)  # the first one ends: the second goes right after it
+    assert [(evaluator.streams[s].done, evaluator.streams[s].next_frame) for s in run] == [(True, 2), (True, 3)]
+    assert evaluator.done() and evaluator.engine.n_frames == 7
+    again = codecs.StreamStart(header(codecs.StreamStart, -1, "detector_replay"), frames=1, streams=["0002"])
+    evaluator.handle(bus.Received("", on_stream(again, "0002")))  # a new announcement: its streams in order
+    stream_frames(evaluator, "0002", 1, ["0002"])
+    assert evaluator.streams["0002"].done and evaluator.done()
+
+
+def test_groundtruth_objects_put_each_frames_dontcare_regions_after_its_objects():
+    from nodes.evaluator.node import groundtruth_objects
+
+    def frame(f: int, ids: list[int], regions: int) -> codecs.GroundTruth:
+        n = len(ids)
+        return codecs.GroundTruth(
+            header(codecs.GroundTruth, f, "detector_replay"),
+            ids=np.array(ids, dtype=np.int64),
+            boxes=np.array([[f, i, 0.0, 4.0, 1.8, 1.6, 0.0] for i in ids]).reshape(n, 7),
+            classes=["Pedestrian" if i % 2 else "Car" for i in ids],
+            truncation=np.full(n, 1.0),
+            occlusion=np.full(n, 2.0),
+            alpha=np.zeros(n),
+            bbox2d=np.array([[f, i, f + 10.0, i + 10.0] for i in ids]).reshape(n, 4),
+            dontcare_bbox2d=np.array([[f, 100.0 + r, f + 5.0, 105.0 + r] for r in range(regions)]).reshape(regions, 4),
+        )
+
+    objects = groundtruth_objects(
+        [(4, frame(4, [7, 8], 1), None), (5, frame(5, [], 2), None), (6, frame(6, [3], 0), None)]
+    )
+    assert objects.frame.tolist() == [4, 4, 4, 5, 5, 6]
+    assert objects.track_id.tolist() == [7, 8, -1, -1, -1, 3]
+    assert objects.obj_type.tolist() == ["pedestrian", "car", "dontcare", "dontcare", "dontcare", "pedestrian"]
+    assert objects.bbox2d[:, :2].tolist() == [[4, 7], [4, 8], [4, 100], [5, 100], [5, 101], [6, 3]]
+    assert objects.boxes[:, :2].tolist() == [[4, 7], [4, 8], [0, 0], [0, 0], [0, 0], [6, 3]]
+    assert objects.truncated.tolist() == [1, 1, 0, 0, 0, 1] and objects.occluded.tolist() == [2, 2, 0, 0, 0, 2]
 
 
 def test_kitti_precision_is_the_value_a_result_file_stores_bit_for_bit():

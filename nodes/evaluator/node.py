@@ -152,27 +152,31 @@ def result_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | No
 
 def groundtruth_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks | None]]) -> Objects:
     """The ground truth of a batch of (frame, ground truth, tracks), DontCare regions after each
-    frame's objects, sorted by frame."""
-    ids, classes, bbox2d, boxes, truncated, occluded, frames = [], [], [], [], [], [], []
-    for f, gt, _ in batch:
-        m = len(gt.dontcare_bbox2d)
-        ids += [gt.ids, np.full(m, -1)]
-        classes += list(gt.classes) + ["DontCare"] * m
-        bbox2d += [gt.bbox2d, gt.dontcare_bbox2d]
-        boxes += [gt.boxes, np.zeros((m, 7))]
-        truncated += [gt.truncation, np.zeros(m)]
-        occluded += [gt.occlusion, np.zeros(m)]
-        frames.append(np.full(len(gt.ids) + m, f, dtype=np.int64))
+    frame's objects, sorted by frame: every column joined over the batch at once, objects then
+    regions, and put in frame order by one stable sort."""
+    gts = [gt for _, gt, _ in batch]
+    frames = np.array([f for f, _, _ in batch], dtype=np.int64)
+    regions = np.concatenate([gt.dontcare_bbox2d for gt in gts])
+    m = len(regions)
+    row_frames = np.concatenate(
+        [np.repeat(frames, [len(gt.ids) for gt in gts]), np.repeat(frames, [len(gt.dontcare_bbox2d) for gt in gts])]
+    )
+    order = np.argsort(row_frames, kind="stable")  # within a frame, its objects come first, as joined
+
+    def column(field: str, region_rows: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.concatenate([getattr(gt, field) for gt in gts]), region_rows])[order]
+
+    classes = np.array([c for gt in gts for c in gt.classes] + ["DontCare"] * m, dtype=object)[order]
     objects = Objects.of_frame(
         0,
-        np.concatenate(ids),
+        column("ids", np.full(m, -1)),
         classes,
-        np.concatenate(bbox2d),
-        np.concatenate(boxes),
-        truncated=np.concatenate(truncated),
-        occluded=np.concatenate(occluded),
+        column("bbox2d", regions),
+        column("boxes", np.zeros((m, 7))),
+        truncated=column("truncation", np.zeros(m)),
+        occluded=column("occlusion", np.zeros(m)),
     )
-    objects.frame = np.concatenate(frames)
+    objects.frame = row_frames[order]
     return objects
 
 
@@ -187,6 +191,8 @@ class EvaluatorNode(bus.NodeLogic):
         self.streams: dict[str, EvaluatedStream] = {}
         self.expected_streams: list[str] | None = None
         self.announced: list[str] = []  # the announced streams, in order: evaluated one after the other
+        self.announced_names: frozenset[str] = frozenset()
+        self.first_open = 0  # index in `announced` of the first stream not done (those before it are)
         self.finished = False
         self._next_metrics = time.monotonic() + config.period
         self.frame_cadence = cadence.ArrivalCadence(FRAME_BURST_S)  # of the tracks' stamps (local); its jobs: metrics
@@ -222,6 +228,7 @@ class EvaluatorNode(bus.NodeLogic):
         message = received.message
         if isinstance(message, codecs.StreamStart):
             self.expected_streams = self.announced = list(message.streams)
+            self.announced_names, self.first_open = frozenset(self.announced), 0
             return
         if message.header.source in self.trackers:
             self.tracker_heard = time.monotonic()
@@ -246,23 +253,31 @@ class EvaluatorNode(bus.NodeLogic):
                 state.tracker_ended = True
             elif state.replay_ended_at is None:
                 state.replay_ended_at = time.monotonic()
-        self.advance_all()
+        self.advance_announced()  # a message decides frames of its own stream only (time-outs: tick)
+        if state.name not in self.announced_names:
+            self.advance(state)
 
     def advance_all(self) -> None:
-        """Evaluate what is decided: announced streams one after the other, in their announced
-        order (the order of the offline evaluation, so that its sums are added up in the same
-        order however the tracks of two streams interleave, e.g. after a tracker restart), then
-        any stream not announced."""
-        for name in self.announced:
-            state = self.streams.get(name)
+        """Evaluate what is decided: the announced streams (`advance_announced`), then any stream
+        not announced."""
+        self.advance_announced()
+        for state in self.streams.values():
+            if state.name not in self.announced_names:
+                self.advance(state)
+
+    def advance_announced(self) -> None:
+        """Evaluate the announced streams' decided frames one stream after the other, in their
+        announced order (the order of the offline evaluation, so that its sums are added up in the
+        same order however the tracks of two streams interleave, e.g. after a tracker restart),
+        from the first one not done."""
+        while self.first_open < len(self.announced):
+            state = self.streams.get(self.announced[self.first_open])
             if state is None:
-                break
+                return
             self.advance(state)
             if not state.done:
-                break
-        for state in self.streams.values():
-            if state.name not in self.announced:
-                self.advance(state)
+                return
+            self.first_open += 1
 
     def advance(self, state: EvaluatedStream) -> None:
         """Evaluate the frames of `state` that are decided, in order."""
@@ -313,7 +328,7 @@ class EvaluatorNode(bus.NodeLogic):
     def evaluate_batches(self) -> None:
         """Every stream's decided frames into the engine: the announced streams in their order."""
         order = [self.streams[n] for n in self.announced if n in self.streams]
-        for state in order + [s for s in self.streams.values() if s.name not in self.announced]:
+        for state in order + [s for s in self.streams.values() if s.name not in self.announced_names]:
             self.evaluate_batch(state)
 
     def per_source(self, state: EvaluatedStream, batch: list) -> bool:
@@ -393,11 +408,10 @@ class EvaluatorNode(bus.NodeLogic):
         TIMEOUT_CHECK_S: `handle` has just advanced the streams a message concerns), and running
         metrics."""
         now = time.monotonic()
-        if now >= self._next_timeout_check and any(
-            s.replay_ended_at is not None and not s.done for s in self.streams.values()
-        ):
+        if now >= self._next_timeout_check:
             self._next_timeout_check = now + TIMEOUT_CHECK_S
-            self.advance_all()
+            if any(s.replay_ended_at is not None and not s.done for s in self.streams.values()):
+                self.advance_all()
         if self.metrics_due(now, time.time()):
             self.publish_metrics(final=False)
         if self.input_watch is not None:
