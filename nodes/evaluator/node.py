@@ -98,7 +98,11 @@ class EvaluatedStream:
 
 
 BATCH_FRAMES = 256  # decided frames of a stream evaluated in one engine call at most
-COALESCE_S = 0.002  # after the inbox ran empty, the loop waits this long for more (bus.NodeLogic.coalesce_s)
+# after the inbox ran empty, the loop waits this long for more (bus.NodeLogic.coalesce_s). Flat out
+# with the evaluator, 10 ms rather than 2: its CPU per frame 346 us against 368 and 1,980 frames/s
+# against 1,856 (medians of 8 alternating pairs, lower or faster in 6 of them); 25 ms was no better.
+# At 10 Hz it only delays when frames are evaluated, not where the metrics are placed (tick).
+COALESCE_S = 0.010
 TIMEOUT_CHECK_S = 0.1  # how often tick looks for streams whose tracks time out (they wait seconds)
 FRAME_BURST_S = 0.005  # tracks stamped closer than this are one burst of the frames' cadence (flat out: no cadence)
 METRICS_EARLY = 2  # frame intervals before they are due, running metrics may come when clear of the next frame
