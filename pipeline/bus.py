@@ -191,6 +191,13 @@ def open_hub(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None, local:
         raise InputError(f"the hub cannot listen on {endpoint}: {zenoh_reason(exc)}") from None
 
 
+def open_hub_for_local_nodes(endpoint: str, extra: dict | None = None):
+    """`open_hub` for a launcher's own nodes: the hub, listening on `local_endpoint` too when
+    there is one, and the endpoint those nodes connect to (that socket, else `endpoint`)."""
+    local = local_endpoint(endpoint)
+    return open_hub(endpoint, extra, local=local), local or endpoint
+
+
 def local_endpoint(endpoint: str) -> str | None:
     """A Unix socket beside a hub's loopback TCP endpoint, for the nodes on its own host that its
     launcher starts (None for any other endpoint). Why: flat out, the TCP loopback stack was most

@@ -492,11 +492,9 @@ class Launcher:
 
     def open_hub(self):
         """This launch's router: on loopback, with a Unix socket beside it for its own nodes
-        (`bus.local_endpoint`), or (with `hosts`) this host's, connected to the others."""
+        (`bus.open_hub_for_local_nodes`), or (with `hosts`) this host's, connected to the others."""
         if self.host is None:
-            local = bus.local_endpoint(self.endpoint)
-            hub = bus.open_hub(self.endpoint, local=local)
-            self.node_endpoint = local or self.endpoint
+            hub, self.node_endpoint = bus.open_hub_for_local_nodes(self.endpoint)
             return hub
         missing = [n.name for n in self.config.nodes_of(self.host) if n.access is None and self.config.hosts.secure]
         if missing:  # the launch file was loaded without the nodes' settings, which give their keys

@@ -28,9 +28,7 @@ PAYLOAD_BYTES = 2_000  # about a detections message of a KITTI frame (three clas
 
 def echo_latency_ms(rate: float, frames: int) -> np.ndarray:
     """Per payload, publish -> echo received on the hub session, in ms."""
-    tcp = bus.free_endpoint()
-    endpoint = bus.local_endpoint(tcp)  # how the pipeline's nodes connect (Launcher.open_hub)
-    hub = bus.open_hub(tcp, local=endpoint)
+    hub, endpoint = bus.open_hub_for_local_nodes(bus.free_endpoint())  # as a launcher's nodes connect
     import zenoh  # after the bus opened a session: it set zenoh's runtime up
 
     latencies: list[float] = []

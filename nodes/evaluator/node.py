@@ -161,10 +161,9 @@ def groundtruth_objects(batch: list[tuple[int, codecs.GroundTruth, codecs.Tracks
     gts = [gt for _, gt, _ in batch]
     frames = np.array([f for f, _, _ in batch], dtype=np.int64)
     regions = np.concatenate([gt.dontcare_bbox2d for gt in gts])
+    region_counts = [len(gt.dontcare_bbox2d) for gt in gts]
     m = len(regions)
-    row_frames = np.concatenate(
-        [np.repeat(frames, [len(gt.ids) for gt in gts]), np.repeat(frames, [len(gt.dontcare_bbox2d) for gt in gts])]
-    )
+    row_frames = np.concatenate([np.repeat(frames, [len(gt.ids) for gt in gts]), np.repeat(frames, region_counts)])
     order = np.argsort(row_frames, kind="stable")  # within a frame, its objects come first, as joined
 
     def column(field: str, region_rows: np.ndarray) -> np.ndarray:
