@@ -163,6 +163,58 @@ def test_stream_tracker_ids_are_unique_across_categories():
     assert out["Car"].ids.tolist() == [1] and len(out["Pedestrian"]) == 2  # pedestrians coast (max_age 4)
 
 
+def same_tracks(a, b) -> bool:
+    """Two TrackSets equal column by column, dtypes too."""
+    names = ("ids", "boxes", "velocities", "scores", "extras", "hits", "time_since_update", "age", "kitti_ry")
+    pairs = [(getattr(a, n), getattr(b, n)) for n in names]
+    return all((x is None and y is None) or (x.dtype == y.dtype and np.array_equal(x, y)) for x, y in pairs)
+
+
+@pytest.mark.parametrize("cyclist_metric", ["dist_3d", "m_dis"])  # m_dis: each category its own call
+def test_a_frame_as_one_table_is_every_categorys_frame_joined(cyclist_metric):
+    """update_rows (the node's path: one compiled call for the whole frame, rows in any class order,
+    some of no tracked class) gives what update gives per category, joined in category order, with
+    each track's category; and the ids are shared across the categories in that order."""
+    configs = [
+        ab3dmot("Car"),
+        ab3dmot("Pedestrian"),
+        replace(ab3dmot("Cyclist"), metric=cyclist_metric, threshold=-2.0),
+    ]
+    per_category = StreamTracker(configs, extra_dim=2)
+    one_table = StreamTracker(configs, extra_dim=2)
+    rng = np.random.default_rng(3)
+    for k in range(8):
+        rows = [  # (category index, box); 3: a class nobody tracks
+            (1, box(5 + 0.2 * k, 2, l=0.8, w=0.6, h=1.7)),
+            (0, box(10 + 0.5 * k, 0)),
+            (3, box(20, 4)),
+            (2, box(15 - 0.3 * k, -3, l=1.8, w=0.6, h=1.7)),
+            (0, box(30 + 0.5 * k, 3)),
+        ][: 5 - k % 3]
+        category = np.array([c for c, _ in rows])
+        table = FrameDetections(
+            np.array([b for _, b in rows]), rng.uniform(1, 5, len(rows)), rng.normal(size=(len(rows), 2))
+        )
+        tracks, track_category = one_table.update_rows(table, category)
+        expected = per_category.update(
+            {c.category: FrameDetections(table.boxes[category == i], table.scores[category == i], table.extras[category == i])
+             for i, c in enumerate(configs)}
+        )  # fmt: skip
+        sets = [expected[c.category] for c in configs]
+        assert track_category.tolist() == [i for i, s in enumerate(sets) for _ in range(len(s))]
+        joined = {
+            n: np.concatenate([getattr(s, n) for s in sets])
+            for n in ("ids", "boxes", "scores", "extras", "hits", "age")
+        }
+        assert all(np.array_equal(getattr(tracks, n), v) for n, v in joined.items()), k
+        assert tracks.kitti_ry is None and len(set(tracks.ids.tolist())) == len(tracks) > 0
+    assert one_table.ids.next_id == per_category.ids.next_id > 5
+    with pytest.raises(ValueError, match="out of range"):
+        one_table.update_rows(dets(box(1, 1)), np.array([4]))
+    with pytest.raises(ValueError, match="category index"):
+        one_table.update_rows(dets(box(1, 1)), np.array([0, 1]))
+
+
 def test_bad_detection_arrays_are_rejected():
     tracker = Tracker(ab3dmot("Car"))
     with pytest.raises(ValueError, match=r"boxes \(N, 7\)"):

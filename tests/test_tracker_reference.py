@@ -4,8 +4,11 @@ new track's ry outside [-pi, pi] (0000 frame 101: -3.307500)."""
 
 import pytest
 from reference_compare import compare_results
+from test_tracker_core import same_tracks
 
-from nodes.tracker.offline import load_sequence, results_text, track_sequence
+from nodes.tracker.core import StreamTracker, join_track_sets
+from nodes.tracker.frames import EXTRA_DIM, detection_rows, split_by_class
+from nodes.tracker.offline import load_sequence, results_text, sequence_configs, track_sequence
 from pipeline.formats import kitti
 from pipeline.formats.dataset import CATEGORIES, KittiLayout
 
@@ -41,3 +44,25 @@ def test_reference_mode_matches_ab3dmot(kitti_root, tmp_path, ego):
 @pytest.mark.parametrize("ego", ["none", "orbslam3"])
 def test_reference_mode_matches_ab3dmot_full_split(kitti_root, tmp_path, ego):
     run_and_compare(kitti_root, tmp_path, ego, ALL_SEQS)
+
+
+@pytest.mark.parametrize("mode", ["default", "reference"])
+@pytest.mark.parametrize("ego", ["none", "orbslam3"])
+def test_one_compiled_call_per_frame_is_the_per_category_frames_bit_for_bit(kitti_root, mode, ego):
+    """The node's and `mot3d track`'s path (StreamTracker.update_rows: the frame's every category in
+    one compiled call) against each category's own frame (update) joined, on a real sequence with
+    its three classes: the same tracks, bit for bit, frame by frame."""
+    layout = KittiLayout(kitti_root)
+    inp = load_sequence(layout, "0017", "pointrcnn", list(CATEGORIES), ego, layout.frame_counts()["0017"])
+    body, back = (inp.ego.body_from_ego, inp.ego.ego_from_body) if inp.ego is not None else (None, None)
+    configs = sequence_configs(list(CATEGORIES), mode, inp.ego is not None)
+    one_call, per_category = (StreamTracker(configs, EXTRA_DIM, body, 1, back) for _ in range(2))
+    shown = 0
+    for f, frame in enumerate(inp.frames):
+        pose = None if inp.ego is None else inp.ego.matrices[f]
+        tracks, category = one_call.update_rows(*detection_rows(frame, list(CATEGORIES))[:2], pose)
+        sets = per_category.update(split_by_class(frame, list(CATEGORIES)), pose)
+        expected, expected_category = join_track_sets([sets[c] for c in CATEGORIES])
+        assert same_tracks(tracks, expected) and category.tolist() == expected_category.tolist(), f
+        shown += len(tracks)
+    assert shown > 500

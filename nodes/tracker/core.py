@@ -230,7 +230,33 @@ TRACK_DTYPE = np.dtype(
 
 
 def _diagonal(values, default: np.ndarray) -> np.ndarray:
-    return default if values is None else np.diag(np.asarray(values, float))
+    return np.ascontiguousarray(default if values is None else np.diag(np.asarray(values, float)), float)
+
+
+def checked_detections(d: FrameDetections, extra_dim: int) -> FrameDetections:
+    """The detections with float arrays of the shapes the core needs (extras zeros when absent),
+    or a ValueError naming the shapes."""
+    boxes, scores, extras = d.boxes, d.scores, d.extras
+    if extras is None:
+        extras = np.zeros((len(boxes), extra_dim))
+    shapes_ok = (
+        isinstance(boxes, np.ndarray)
+        and boxes.ndim == 2
+        and boxes.shape[1] == 7
+        and isinstance(scores, np.ndarray)
+        and scores.shape == (len(boxes),)
+        and isinstance(extras, np.ndarray)
+        and extras.shape == (len(boxes), extra_dim)
+        and (d.kitti_ry is None or np.shape(d.kitti_ry) == (len(boxes),))
+    )
+    if not shapes_ok:
+        raise ValueError(
+            f"detections need boxes (N, 7), scores (N,) and extras (N, {extra_dim}) arrays; got "
+            f"{np.shape(boxes)}, {np.shape(scores)}, {np.shape(extras)}"
+        )
+    return FrameDetections(
+        boxes.astype(float, copy=False), scores.astype(float, copy=False), extras.astype(float, copy=False), d.kitti_ry
+    )
 
 
 class Tracker:
@@ -276,22 +302,22 @@ class Tracker:
         self._R = _diagonal(config.measurement_noise_diag, np.eye(MEAS_DIM) * config.measurement_noise)
         rules = (  # steps.advance's constants
             config.orientation == "turn_detection",
-            config.min_hits,
+            int(config.min_hits),
             config.score_mode == "confidence",
             config.min_hits <= 1,
             np.nan if config.birth_score is None else float(config.birth_score),
-            config.confidence_decay if config.score_mode == "confidence" else 0.0,
-            config.max_age,
-            config.output_coasted,
+            float(config.confidence_decay) if config.score_mode == "confidence" else 0.0,
+            int(config.max_age),
+            bool(config.output_coasted),
         )
-        self._constants = (  # steps.frame's
+        self.constants = (  # steps.frame's (of one type for every category: steps.stream_frame)
             self._Q,
             self._metric,
             float(config.threshold),
             config.algorithm == "greedy",
             config.mode != "reference",
             config.mode == "reference",
-            config.kitti_heading,
+            bool(config.kitti_heading),
             np.nan if config.low_score_threshold is None else float(config.low_score_threshold),
             self._R,
             self._P0,
@@ -350,16 +376,8 @@ class Tracker:
         """Advance one frame with this frame's detections; return the tracks to output. The
         frame is one compiled call (`steps.frame`); only the ego compensation and the Mahalanobis
         affinity come before it here, after the prediction."""
-        self.frame_count += 1
-        dets = self._checked(detections)
-        compensate = ego_pose is not None and self._last_pose is not None
-        predicted = bool(len(self.tracks)) and (compensate or self._metric == steps.GIVEN_AFFINITY)
-        if predicted:
-            self._predict()
-            if compensate:
-                self._compensate_ego(np.asarray(ego_pose, float))
-        if ego_pose is not None:
-            self._last_pose = np.asarray(ego_pose, float)
+        dets = checked_detections(detections, self.extra_dim)
+        predicted = self.start_frame(ego_pose)
         if not len(self.tracks) and not len(dets):
             return self._no_tracks
         given = _NO_AFFINITY
@@ -369,38 +387,40 @@ class Tracker:
         columns, self.tracks, self.P, self.extras, born = steps.frame(
             self.tracks, self.P, self.extras, not predicted, dets.boxes, dets.scores, dets.extras,
             _NO_ROWS_F if ry is None else np.asarray(ry, float), ry is not None, given, self.ids.next_id,
-            self.frame_count <= self.config.min_hits, self._constants,
+            self.early(), self.constants,
         )  # fmt: skip
         self.ids.next_id += born
+        return self.track_set(columns)
+
+    def start_frame(self, ego_pose: np.ndarray | None) -> bool:
+        """A frame's steps before the compiled frame: count it; with an ego pose after another,
+        predict and move the tracks into the new ego frame (also predict first for m_dis, whose
+        affinity is computed here). Returns whether the tracks were predicted."""
+        self.frame_count += 1
+        compensate = ego_pose is not None and self._last_pose is not None
+        predicted = bool(len(self.tracks)) and (compensate or self._metric == steps.GIVEN_AFFINITY)
+        if predicted:
+            self._predict()
+            if compensate:
+                self._compensate_ego(np.asarray(ego_pose, float))
+        if ego_pose is not None:
+            self._last_pose = np.asarray(ego_pose, float)
+        return predicted
+
+    def early(self) -> bool:
+        """Whether this frame is among the first `min_hits`, whose tracks are output unconfirmed."""
+        return self.frame_count <= self.config.min_hits
+
+    @property
+    def compiled_affinity(self) -> bool:
+        """Whether the compiled frame computes the affinity (every metric but m_dis)."""
+        return self._metric != steps.GIVEN_AFFINITY
+
+    def track_set(self, columns: tuple) -> TrackSet:
+        """The output of the compiled frame's columns (`steps.frame`)."""
         ids, velocities, hits, since, age, heading, boxes, scores, extras = columns
         kitti_ry = heading if self.config.kitti_heading else None
         return TrackSet(ids, boxes, velocities, scores, extras, hits, since, age, kitti_ry)
-
-    def _checked(self, d: FrameDetections) -> FrameDetections:
-        boxes, scores, extras = d.boxes, d.scores, d.extras
-        if extras is None:
-            extras = np.zeros((len(boxes), self.extra_dim))
-        shapes_ok = (
-            isinstance(boxes, np.ndarray)
-            and boxes.ndim == 2
-            and boxes.shape[1] == 7
-            and isinstance(scores, np.ndarray)
-            and scores.shape == (len(boxes),)
-            and isinstance(extras, np.ndarray)
-            and extras.shape == (len(boxes), self.extra_dim)
-            and (d.kitti_ry is None or np.shape(d.kitti_ry) == (len(boxes),))
-        )
-        if not shapes_ok:
-            raise ValueError(
-                f"detections need boxes (N, 7), scores (N,) and extras (N, {self.extra_dim}) arrays; got "
-                f"{np.shape(boxes)}, {np.shape(scores)}, {np.shape(extras)}"
-            )
-        return FrameDetections(
-            boxes.astype(float, copy=False),
-            scores.astype(float, copy=False),
-            extras.astype(float, copy=False),
-            d.kitti_ry,
-        )
 
     def _predict(self) -> None:
         t = self.tracks
@@ -482,11 +502,21 @@ class StreamTracker:
         first_id: int = 1,
         reference_ego_from_body: np.ndarray | None = None,
     ):
+        if not configs:
+            raise ValueError("a stream tracker needs at least one category")
         self.ids = IdCounter(first_id)
+        self.extra_dim = extra_dim
         self.trackers = {
             c.category: Tracker(c, self.ids, extra_dim, reference_body_from_ego, reference_ego_from_body)
             for c in configs
         }
+        self.categories = list(self.trackers)
+        ordered = list(self.trackers.values())
+        # one compiled call for the whole frame, when the compiled frame computes every category's
+        # affinity (m_dis is numpy's, so each category's frame is its own call then)
+        self._compiled = all(t.compiled_affinity for t in ordered)
+        self._constants = tuple(t.constants for t in ordered)
+        self._kitti_ry_out = all(t.config.kitti_heading for t in ordered)
 
     def update(self, detections: dict[str, FrameDetections], ego_pose: np.ndarray | None = None) -> dict[str, TrackSet]:
         """Advance every category one frame (categories without detections get none)."""
@@ -494,3 +524,66 @@ class StreamTracker:
             category: tracker.update(detections.get(category) or FrameDetections.empty(tracker.extra_dim), ego_pose)
             for category, tracker in self.trackers.items()
         }
+
+    def update_rows(
+        self, detections: FrameDetections, category: np.ndarray, ego_pose: np.ndarray | None = None
+    ) -> tuple[TrackSet, np.ndarray]:
+        """Advance every category one frame with the frame's detections as one table, `category`
+        each row's index in `categories` (len(categories): tracked by none). Returns the tracks of
+        every category, the categories in their order, and each track's category index: what
+        `update` gives, joined. One compiled call (`steps.stream_frame`) for the whole frame, as
+        the node's frame path: per category, a frame's Python around its compiled step was about
+        as costly as the step itself."""
+        dets = checked_detections(detections, self.extra_dim)
+        category = np.asarray(category, np.int64)
+        if category.shape != (len(dets),):
+            raise ValueError(f"each of the {len(dets)} detections needs a category index, got {category.shape}")
+        if not self._compiled:
+            groups = group_by_category(dets, category, len(self.categories))
+            sets = self.update(dict(zip(self.categories, groups)), ego_pose)
+            return join_track_sets([sets[c] for c in self.categories])
+        ordered = self.trackers.values()
+        predict_first = tuple([not t.start_frame(ego_pose) for t in ordered])
+        ry = dets.kitti_ry
+        columns, out_category, kept, kept_P, kept_extras, counts, born = steps.stream_frame(
+            tuple([t.tracks for t in ordered]), tuple([t.P for t in ordered]), tuple([t.extras for t in ordered]),
+            predict_first, np.array(dets.boxes, float), np.array(dets.scores, float), np.array(dets.extras, float),
+            category, _NO_ROWS_F if ry is None else np.array(ry, float), ry is not None, self.ids.next_id,
+            tuple([t.early() for t in ordered]), self._constants,
+        )  # fmt: skip
+        self.ids.next_id += born
+        start = 0
+        for tracker, count in zip(ordered, counts.tolist()):
+            end = start + count
+            tracker.tracks, tracker.P, tracker.extras = kept[start:end], kept_P[start:end], kept_extras[start:end]
+            start = end
+        ids, velocities, hits, since, age, heading, boxes, scores, extras = columns
+        kitti_ry = heading if self._kitti_ry_out else None
+        return TrackSet(ids, boxes, velocities, scores, extras, hits, since, age, kitti_ry), out_category
+
+
+def group_by_category(detections: FrameDetections, category: np.ndarray, n_categories: int) -> list[FrameDetections]:
+    """Per category index 0..n_categories-1, the rows of `detections` of that category, in their
+    order."""
+    order, starts = steps.group_rows(np.asarray(category, np.int64), n_categories)
+    ry = detections.kitti_ry
+    boxes, scores, extras = detections.boxes[order], detections.scores[order], detections.extras[order]
+    ry = None if ry is None else np.asarray(ry, float)[order]
+    return [
+        FrameDetections(boxes[a:b], scores[a:b], extras[a:b], None if ry is None else ry[a:b])
+        for a, b in zip(starts[:-2].tolist(), starts[1:-1].tolist())
+    ]
+
+
+def join_track_sets(sets: list[TrackSet]) -> tuple[TrackSet, np.ndarray]:
+    """The categories' tracks of one frame as one TrackSet, in the order given, and each row's
+    index in that order."""
+    with_ry = all(s.kitti_ry is not None for s in sets)
+    joined = TrackSet(
+        *(np.concatenate([getattr(s, name) for s in sets]) for name in _TRACK_COLUMNS),
+        kitti_ry=np.concatenate([s.kitti_ry for s in sets]) if with_ry else None,
+    )
+    return joined, np.repeat(np.arange(len(sets)), [len(s) for s in sets])
+
+
+_TRACK_COLUMNS = ("ids", "boxes", "velocities", "scores", "extras", "hits", "time_since_update", "age")

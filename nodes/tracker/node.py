@@ -40,7 +40,7 @@ import numpy as np
 from nodes.tracker import snapshot
 from nodes.tracker.core import FrameDetections, StreamTracker, TrackerConfig
 from nodes.tracker.ego import EgoPoseChain
-from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
+from nodes.tracker.frames import EXTRA_DIM, track_frame
 from nodes.tracker.settings import TrackerNodeConfig
 from pipeline import bus, codecs, control, roles
 from pipeline.formats.dataset import parse_categories
@@ -248,9 +248,9 @@ class TrackerNode(bus.NodeLogic):
         dets = codecs.decode(codecs.Detections, self._scratch_payload[1])
         self.node.guard.check_content(key, dets)
         time.sleep(0)  # an arriving message may take the interpreter here (bus.BusNode.keep_warm)
-        outputs = self._scratch_tracker.update(split_by_class(dets, self.categories))
+        tracks, _ = track_frame(self._scratch_tracker, dets, dets.header)
         time.sleep(0)
-        codecs.encode(tracks_message(dets.header, outputs, self.categories))
+        codecs.encode(tracks)
         return True
 
     def handle(self, received: bus.Received) -> None:
@@ -369,19 +369,16 @@ class TrackerNode(bus.NodeLogic):
                 first_id=first_id,
                 reference_ego_from_body=back,
             )
-        per_category = split_by_class(dets, self.categories)
-        ignored = len(dets.classes) - sum(len(d) for d in per_category.values())
+        h = dets.header
+        tracks, ignored = track_frame(
+            state.tracker, dets, self.node.header(codecs.Tracks, h.stream, h.frame, h.stamp_ns), matrix
+        )
         if ignored:
             self.node.count("ignored_detections", ignored)
-        outputs = state.tracker.update(per_category, matrix)
         state.frames_tracked += 1
-        h = dets.header
         if state.announce_previous is not None:
             self.announce_source(state, h.frame, h.stamp_ns)
         state.last_tracked = h.frame
-        tracks = tracks_message(
-            self.node.header(codecs.Tracks, h.stream, h.frame, h.stamp_ns), outputs, self.categories
-        )
         self.node.publish(bus.tracks_key(h.stream), tracks)
         if time.monotonic() >= state.snapshot_due:
             self.save(state)
@@ -429,8 +426,8 @@ class TrackerNode(bus.NodeLogic):
 
 def warm_up(configs: list[TrackerConfig]) -> None:
     """Run the core once on made-up frames, so its compiled steps are loaded before the first real
-    frame (which would otherwise wait for them): with several tracks, then one (a one-row table
-    is a contiguous array to numba, another compiled variant), then none; with an ego pose."""
+    frame (which would otherwise wait for them): with several tracks per category, then one, then
+    none; with an ego pose."""
     boxes = np.array(
         [
             [10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0],
@@ -438,13 +435,14 @@ def warm_up(configs: list[TrackerConfig]) -> None:
             [30.0, 5.0, 0.0, 1.0, 0.6, 1.7, 1.0],
         ]
     )
+    category = np.arange(len(configs))
     for rows in (3, 1):
         tracker = StreamTracker(configs, extra_dim=EXTRA_DIM)
         for shift in range(4):
-            moved = boxes[:rows] + [0.3 * shift, 0, 0, 0, 0, 0, 0]
-            dets = FrameDetections(moved, np.ones(rows), np.zeros((rows, EXTRA_DIM)))
-            tracker.update({c.category: dets for c in configs}, np.eye(4))
-        tracker.update({}, np.eye(4))
+            moved = np.tile(boxes[:rows] + [0.3 * shift, 0, 0, 0, 0, 0, 0], (len(configs), 1))
+            dets = FrameDetections(moved, np.ones(len(moved)), np.zeros((len(moved), EXTRA_DIM)))
+            tracker.update_rows(dets, np.repeat(category, rows), np.eye(4))
+        tracker.update_rows(FrameDetections.empty(EXTRA_DIM), category[:0], np.eye(4))
 
 
 def run(config: TrackerNodeConfig) -> int:

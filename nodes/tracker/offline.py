@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass
 
 from nodes.tracker.core import StreamTracker, TrackerConfig
-from nodes.tracker.frames import EXTRA_DIM, split_by_class, tracks_message
+from nodes.tracker.frames import EXTRA_DIM, track_frame
 from pipeline import codecs
 from pipeline.formats import kitti
 from pipeline.formats.dataset import DetectionFrame, EgoPoses, KittiLayout, read_detection_frames, read_ego_poses
@@ -57,9 +57,7 @@ def track_sequence(
     for f in range(inp.n_frames):
         pose = None if inp.ego is None else inp.ego.matrices[f]
         header = codecs.Header(codecs.Tracks.SCHEMA, codecs.Tracks.VERSION, inp.seq, f, 0, f, "offline", "ego")
-        outputs.append(
-            tracks_message(header, tracker.update(split_by_class(inp.frames[f], categories), pose), categories)
-        )
+        outputs.append(track_frame(tracker, inp.frames[f], header, pose)[0])
     return outputs, time.perf_counter() - start
 
 

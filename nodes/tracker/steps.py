@@ -6,8 +6,10 @@ forget the dead). As numpy calls each costs a microsecond or more of Python over
 few boxes per frame is most of the tracker's time; here each step is one compiled call over the
 track table's columns (views of its record array), and `frame` chains them: a category's whole
 frame after the core's checks (predict, measure, the overlap or centre-distance affinity,
-associate, advance) is one compiled call. The arithmetic is the one the core had in numpy,
-operation for operation, but for the Kalman update's sums (nodes/tracker/kalman.py): the result
+associate, advance) is one compiled call, and `stream_frame` runs every category's frame of a
+stream in one call (the rows grouped by category, the outputs joined): the node's and `mot3d
+track`'s path, since a category's Python around its call cost about as much as the call. The
+arithmetic is the one the core had in numpy, operation for operation, but for the Kalman update's sums (nodes/tracker/kalman.py): the result
 files are the same, byte for byte (the centre distances sum their squares in the order numpy's
 einsum did: `geometry.centre_distance_matrix`). Only the Mahalanobis affinity stays in numpy (the
 core's `affinity`).
@@ -349,3 +351,86 @@ def frame(
             scores[t] = row["score"] - coast_penalty * row["time_since_update"]
     columns = (ids, velocities, hits, since, age, heading, state_boxes(out["x"], kitti), scores, out_extras)
     return columns, kept, kept_P, kept_extras, births.shape[0]
+
+
+@njit(cache=True)
+def group_rows(category, n_categories):
+    """The rows of a frame in category order, each category's in their own order (a stable
+    counting sort; `category` the rows' indices, `n_categories` for a row tracked by none), and
+    where each category's rows start (n_categories + 2 offsets)."""
+    starts = np.zeros(n_categories + 2, np.int64)
+    for i in range(category.shape[0]):
+        if not 0 <= category[i] <= n_categories:
+            raise ValueError("a detection's category index is out of range")
+        starts[category[i] + 1] += 1
+    for k in range(n_categories + 1):
+        starts[k + 1] += starts[k]
+    order = np.empty(category.shape[0], np.int64)
+    fill = starts[:-1].copy()
+    for i in range(category.shape[0]):
+        order[fill[category[i]]] = i
+        fill[category[i]] += 1
+    return order, starts
+
+
+@njit(cache=True)
+def _rows(values, order, start, end):
+    out = np.empty((end - start,) + values.shape[1:], values.dtype)
+    for j in range(end - start):
+        out[j] = values[order[start + j]]
+    return out
+
+
+@njit(cache=True)
+def stream_frame(
+    tracks, P, extras, predict_first, det_boxes, det_scores, det_extras, det_category, det_kitti_ry,
+    kitti_ry_given, first_id, early, constants,
+):  # fmt: skip
+    """One frame of every category of a stream in one compiled call (`StreamTracker.update_rows`):
+    the frame's rows grouped by category (`det_category`, `group_rows`), each category's `frame`
+    in turn (its ids after the previous category's births), and their outputs joined in category
+    order. `tracks`, `P`, `extras`, `predict_first`, `early` and `constants` are tuples of the
+    categories' own (`frame`'s arguments). Returns (the output columns as `frame`'s, all
+    categories', and each output row's category; the tables, covariances and extras kept, all
+    categories' in turn, and how many rows of them each category has; the tracks born)."""
+    n_cat = len(tracks)
+    order, starts = group_rows(det_category, n_cat)
+    results = []
+    no_affinity = np.zeros((0, 0))  # every metric here is frame's own (not m_dis)
+    next_id = first_id
+    n_out = n_kept = 0
+    for k in range(n_cat):
+        a, b = starts[k], starts[k + 1]
+        ry = _rows(det_kitti_ry, order, a, b) if kitti_ry_given else det_kitti_ry
+        result = frame(
+            tracks[k], P[k], extras[k], predict_first[k], _rows(det_boxes, order, a, b), _rows(det_scores, order, a, b),
+            _rows(det_extras, order, a, b), ry, kitti_ry_given, no_affinity, next_id, early[k], constants[k],
+        )  # fmt: skip
+        results.append(result)
+        next_id += result[4]
+        n_out += result[0][0].shape[0]
+        n_kept += result[1].shape[0]
+    n_extra = det_extras.shape[1]
+    ids, hits = np.empty(n_out, np.int64), np.empty(n_out, np.int64)
+    since, age = np.empty(n_out, np.int64), np.empty(n_out, np.int64)
+    velocities, heading, boxes, scores = np.empty((n_out, 3)), np.empty(n_out), np.empty((n_out, 7)), np.empty(n_out)
+    out_extras, out_category = np.empty((n_out, n_extra)), np.empty(n_out, np.int64)
+    kept = np.empty(n_kept, tracks[0].dtype)
+    kept_P = np.empty((n_kept, P[0].shape[1], P[0].shape[2]))
+    kept_extras = np.empty((n_kept, n_extra))
+    kept_counts = np.empty(n_cat, np.int64)
+    o = q = 0
+    for k in range(n_cat):
+        columns, table, table_P, table_extras, _ = results[k]
+        c_ids, c_velocities, c_hits, c_since, c_age, c_heading, c_boxes, c_scores, c_extras = columns
+        for t in range(c_ids.shape[0]):
+            ids[o], hits[o], since[o], age[o] = c_ids[t], c_hits[t], c_since[t], c_age[t]
+            velocities[o], heading[o], boxes[o], scores[o] = c_velocities[t], c_heading[t], c_boxes[t], c_scores[t]
+            out_extras[o], out_category[o] = c_extras[t], k
+            o += 1
+        for t in range(table.shape[0]):
+            kept[q], kept_P[q], kept_extras[q] = table[t], table_P[t], table_extras[t]
+            q += 1
+        kept_counts[k] = table.shape[0]
+    columns = (ids, velocities, hits, since, age, heading, boxes, scores, out_extras)
+    return columns, out_category, kept, kept_P, kept_extras, kept_counts, next_id - first_id
