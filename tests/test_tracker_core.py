@@ -209,8 +209,10 @@ def test_a_frame_as_one_table_is_every_categorys_frame_joined(cyclist_metric):
         assert all(np.array_equal(getattr(tracks, n), v) for n, v in joined.items()), k
         assert tracks.kitti_ry is None and len(set(tracks.ids.tolist())) == len(tracks) > 0
     assert one_table.ids.next_id == per_category.ids.next_id > 5
+    frames = one_table.trackers["Car"].frame_count
     with pytest.raises(ValueError, match="out of range"):
         one_table.update_rows(dets(box(1, 1)), np.array([4]))
+    assert one_table.trackers["Car"].frame_count == frames  # a refused frame changes nothing
     with pytest.raises(ValueError, match="category index"):
         one_table.update_rows(dets(box(1, 1)), np.array([0, 1]))
 

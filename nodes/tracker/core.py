@@ -535,11 +535,13 @@ class StreamTracker:
         the node's frame path: per category, a frame's Python around its compiled step was about
         as costly as the step itself."""
         dets = checked_detections(detections, self.extra_dim)
-        category = np.asarray(category, np.int64)
+        category, n = np.asarray(category, np.int64), len(self.categories)
         if category.shape != (len(dets),):
             raise ValueError(f"each of the {len(dets)} detections needs a category index, got {category.shape}")
+        if len(category) and not (category.min() >= 0 and category.max() <= n):  # before any state changes
+            raise ValueError(f"a detection's category index is out of range 0..{n}")
         if not self._compiled:
-            groups = group_by_category(dets, category, len(self.categories))
+            groups = group_by_category(dets, category, n)
             sets = self.update(dict(zip(self.categories, groups)), ego_pose)
             return join_track_sets([sets[c] for c in self.categories])
         ordered = self.trackers.values()
