@@ -11,6 +11,7 @@ $(STAMP): pyproject.toml scripts/setup-system.sh
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	$(VENV)/bin/mot3d compile  # numba's cache: no node's first start waits for the compiler
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -23,6 +23,7 @@ from mot3d.commands import (
     tune,
     viz,
 )
+from mot3d.commands import compile as compile_command
 from mot3d.commands import eval as eval_command
 from pipeline.errors import InputError
 
@@ -42,6 +43,7 @@ COMMANDS = (
     conformance,
     node,
     certs,
+    compile_command,
 )
 
 

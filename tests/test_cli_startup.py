@@ -43,3 +43,14 @@ def test_building_the_command_line_loads_none_of_the_dependencies():
     assert "mot3d.commands.run" in loaded and "nodes.viewer.settings" in loaded  # the parser was built
     heavy = sorted({m.split(".")[0] for m in loaded} & set(dependencies))
     assert heavy == [], {m: dependencies[m] for m in heavy}
+
+
+def test_mot3d_compile_puts_the_kernels_in_numbas_cache():
+    """`make setup` runs it, so that no node's first start waits for numba's compiler: afterwards
+    the tracker's frame kernel is in numba's on-disk cache beside its source."""
+    done = subprocess.run([sys.executable, "-m", "mot3d.cli", "compile"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert re.fullmatch(
+        r"mot3d compile: the tracker's kernels in \d+\.\d s, the evaluator's in \d+\.\d s\n", done.stdout
+    )
+    assert list((REPO / "nodes" / "tracker" / "__pycache__").glob("steps.stream_frame-*.nbi"))
