@@ -1,9 +1,9 @@
 """`mot3d compile`: the tracker's and the evaluator's compiled kernels into numba's on-disk cache,
 once, at set-up (`make setup` runs it). A node compiles whatever is not cached yet at its first
 start, before it announces itself: on a fresh machine the tracker's kernels took 51 s here, and a
-replay waiting for the tracker gives up after 60 s (`--wait-timeout`); with two trackers
-compiling at once on two cores, one `make test` in a fresh clone did. Sources that change later
-are compiled again by their first user, as before."""
+replay waiting for the tracker gives up after 60 s (`--wait-timeout`): in one of three `make
+test` runs in a fresh clone, the suite's first tracker (the bench fleet test's, started at load
+0.8) took longer than that. Sources that change later are compiled again by their first user."""
 
 from __future__ import annotations
 
