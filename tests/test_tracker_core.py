@@ -196,10 +196,10 @@ def test_a_frame_as_one_table_is_every_categorys_frame_joined(cyclist_metric):
             np.array([b for _, b in rows]), rng.uniform(1, 5, len(rows)), rng.normal(size=(len(rows), 2))
         )
         tracks, track_category = one_table.update_rows(table, category)
+        columns = (table.boxes, table.scores, table.extras)
         expected = per_category.update(
-            {c.category: FrameDetections(table.boxes[category == i], table.scores[category == i], table.extras[category == i])
-             for i, c in enumerate(configs)}
-        )  # fmt: skip
+            {c.category: FrameDetections(*(column[category == i] for column in columns)) for i, c in enumerate(configs)}
+        )
         sets = [expected[c.category] for c in configs]
         assert track_category.tolist() == [i for i, s in enumerate(sets) for _ in range(len(s))]
         joined = {

@@ -381,7 +381,7 @@ class Tracker:
         if not len(self.tracks) and not len(dets):
             return self._no_tracks
         given = _NO_AFFINITY
-        if predicted and len(dets) and self._metric == steps.GIVEN_AFFINITY:
+        if predicted and len(dets) and not self.compiled_affinity:
             given = self.affinity(dets.boxes)
         ry = dets.kitti_ry
         columns, self.tracks, self.P, self.extras, born = steps.frame(
@@ -398,7 +398,7 @@ class Tracker:
         affinity is computed here). Returns whether the tracks were predicted."""
         self.frame_count += 1
         compensate = ego_pose is not None and self._last_pose is not None
-        predicted = bool(len(self.tracks)) and (compensate or self._metric == steps.GIVEN_AFFINITY)
+        predicted = bool(len(self.tracks)) and (compensate or not self.compiled_affinity)
         if predicted:
             self._predict()
             if compensate:

@@ -9,10 +9,10 @@ frame after the core's checks (predict, measure, the overlap or centre-distance 
 associate, advance) is one compiled call, and `stream_frame` runs every category's frame of a
 stream in one call (the rows grouped by category, the outputs joined): the node's and `mot3d
 track`'s path, since a category's Python around its call cost about as much as the call. The
-arithmetic is the one the core had in numpy, operation for operation, but for the Kalman update's sums (nodes/tracker/kalman.py): the result
-files are the same, byte for byte (the centre distances sum their squares in the order numpy's
-einsum did: `geometry.centre_distance_matrix`). Only the Mahalanobis affinity stays in numpy (the
-core's `affinity`).
+arithmetic is the one the core had in numpy, operation for operation, but for the Kalman update's
+sums (nodes/tracker/kalman.py): the result files are the same, byte for byte (the centre distances
+sum their squares in the order numpy's einsum did: `geometry.centre_distance_matrix`). Only the
+Mahalanobis affinity stays in numpy (the core's `affinity`).
 """
 
 from __future__ import annotations
