@@ -6,6 +6,13 @@ Every message is a msgpack map `{"header": {...}, <fields>}`. Numeric arrays are
 counts, row counts shared by the arrays of a message, finite floats) and raises `MessageError`
 with a short reason a node counts in its health message. The schemas stay the reference: tests
 validate every encoded message against them with `validate_against_schema`.
+
+Decoding takes two paths that accept exactly the same payloads (tests/test_schemas.py compares
+them over every golden payload changed in ~150 ways). A well-formed payload is decoded by msgspec
+into a typed structure generated from the fields' declarations (`_wire_decoder`): its keys, types
+and header values are checked in C as it is read, its arrays' bytes are views of the payload,
+and only what no type can say (byte and row counts, finite floats) is checked in Python. Anything
+that path refuses goes through `from_obj`, the field-by-field checks, which name the fault.
 """
 
 from __future__ import annotations
@@ -17,9 +24,10 @@ import struct
 from dataclasses import dataclass, field, fields
 from functools import cache
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal, Union
 
 import msgpack
+import msgspec
 import numpy as np
 
 SCHEMA_DIR = Path(__file__).resolve().parents[1] / "schemas"
@@ -156,26 +164,39 @@ class Array:
         (`_refuse_non_finite`), in one reduction instead of one per field."""
         if type(obj) is dict and len(obj) == 3:
             shape, data = obj.get("shape"), obj.get("data")
-            if (
-                obj.get("dtype") == self.dtype
-                and type(shape) is list
-                and len(shape) == self._ndim
-                and type(data) is bytes
-                and type(n := shape[0]) is int
-                and n >= 0
-                and (self._width is None or (type(width := shape[1]) is int and width == self._width))
-                and len(data) == n * self._row_bytes
-                and self._rows_agree(name, n, rows)
-            ):
-                arr = np.ndarray(shape, self._np_dtype, data)  # a view of the payload's bytes: no copy
-                if not self._floating or not n:
-                    return arr
-                if unchecked is not None:
-                    unchecked.append((name, arr))
-                    return arr
-                if _all_finite(arr):
+            if obj.get("dtype") == self.dtype and type(shape) is list and type(data) is bytes:
+                arr = self._view(name, shape, data, rows, unchecked)
+                if arr is not None:
                     return arr
         return self._checked(name, obj, rows)
+
+    def _view(self, name: str, shape: list, data, rows: dict, unchecked: list | None) -> np.ndarray | None:
+        """The array of a well-formed field's shape and data (bytes or a memoryview of the payload),
+        a view of those bytes; None if anything is not as `decode` accepts it."""
+        if (
+            len(shape) == self._ndim
+            and type(n := shape[0]) is int
+            and n >= 0
+            and (self._width is None or (type(width := shape[1]) is int and width == self._width))
+            and len(data) == n * self._row_bytes
+            and self._rows_agree(name, n, rows)
+        ):
+            arr = np.ndarray(shape, self._np_dtype, data)  # a view of the payload's bytes: no copy
+            if not self._floating or not n:
+                return arr
+            if unchecked is not None:
+                unchecked.append((name, arr))
+                return arr
+            if _all_finite(arr):
+                return arr
+        return None
+
+    def wire_type(self) -> type:
+        return _array_wire(self.dtype)
+
+    def from_wire(self, name: str, wire, rows: dict, unchecked: list):
+        arr = self._view(name, wire.shape, wire.data, rows, unchecked)
+        return _REFUSED if arr is None else arr
 
     def _rows_agree(self, name: str, n: int, rows: dict) -> bool:
         """Whether `n` rows are the field's (its fixed count, or the message's shared one, which
@@ -237,15 +258,23 @@ def _all_finite(arr: np.ndarray) -> bool:
 
 
 def _refuse_non_finite(arrays: list[tuple[str, np.ndarray]], joined: np.dtype | None = None) -> None:
-    """Raise the error of the first of these (name, float array) that holds a NaN or an infinity.
+    """Raise the error of the first of these (name, float array) that holds a NaN or an infinity."""
+    name = _first_non_finite(arrays, joined)
+    if name is not None:
+        raise _non_finite(name)
+
+
+def _first_non_finite(arrays: list[tuple[str, np.ndarray]], joined: np.dtype | None) -> str | None:
+    """The name of the first of these (name, float array) that holds a NaN or an infinity, if any.
     With `joined`, their one dtype, the common case is one reduction over their bytes joined
     (a copy of a few kB; the reduction's fixed cost is most of a small field's decoding)."""
     if joined is not None and len(arrays) > 1:
         if _all_finite(np.frombuffer(b"".join([arr for _, arr in arrays]), joined)):
-            return
+            return None
     for name, arr in arrays:
         if not _all_finite(arr):
-            raise _non_finite(name)
+            return name
+    return None
 
 
 def _non_finite(name: str) -> MessageError:
@@ -253,6 +282,21 @@ def _non_finite(name: str) -> MessageError:
 
 
 _STR_TYPE = frozenset((str,))
+
+# the well-formed payload's types, checked by msgspec as it decodes (`decode`, `_wire_decoder`)
+_NON_NEGATIVE = Annotated[int, msgspec.Meta(ge=0)]
+_NON_EMPTY_STR = Annotated[str, msgspec.Meta(min_length=1)]
+_REFUSED = object()  # a field kind's from_wire: not as `from_obj` accepts it (from_obj then names the fault)
+
+
+@cache
+def _array_wire(dtype: str) -> type:
+    """An array map of `dtype`: exactly its three keys; its data a view of the payload (no copy)."""
+    return msgspec.defstruct(
+        f"ArrayWire_{dtype}",
+        [("dtype", Literal[dtype]), ("shape", list[_NON_NEGATIVE]), ("data", memoryview)],
+        forbid_unknown_fields=True,
+    )
 
 
 def _shape_text(shape) -> str:
@@ -280,6 +324,12 @@ class Names:
             )
         return obj
 
+    def wire_type(self) -> type:
+        return list[_NON_EMPTY_STR]
+
+    def from_wire(self, name: str, wire: list, rows: dict, unchecked: list):
+        return wire if rows.setdefault("N", (len(wire), name))[0] == len(wire) else _REFUSED
+
 
 @dataclass(frozen=True)
 class Value:
@@ -306,6 +356,14 @@ class Value:
             raise MessageError("non_finite", f"field '{name}' is {obj}")
         return obj
 
+    def wire_type(self) -> type | None:
+        """None for a map or a list: msgspec's `dict` and `list` take map keys (integers, nested)
+        that msgpack's strict map keys refuse, so those fields have no exact wire type."""
+        return None if {dict, list} & set(self.types) else Union[self.types]  # noqa: UP007 (a runtime tuple)
+
+    def from_wire(self, name: str, wire, rows: dict, unchecked: list):
+        return _REFUSED if self.finite and type(wire) is float and not math.isfinite(wire) else wire
+
 
 @dataclass(frozen=True)
 class Counters:
@@ -322,6 +380,12 @@ class Counters:
         ):
             raise MessageError("bad_type", f"field '{name}' must map names to non-negative integers")
         return obj
+
+    def wire_type(self) -> type:
+        return dict[str, _NON_NEGATIVE]
+
+    def from_wire(self, name: str, wire: dict, rows: dict, unchecked: list):
+        return wire
 
 
 # ----------------------------------------------------------------------------------------------
@@ -342,7 +406,31 @@ def message(cls: type) -> type:
     cls.KEYS = frozenset(cls.FIELDS) | {"header"}
     floats = {k._np_dtype for k in cls.FIELDS.values() if isinstance(k, Array) and k._floating}
     cls.FLOATS_JOINED = floats.pop() if len(floats) == 1 else None  # from_obj's finiteness check
+    cls.WIRE_DECODER = _wire_decoder(cls)
     return cls
+
+
+def _wire_decoder(cls: type) -> msgspec.msgpack.Decoder | None:
+    """msgspec's decoder of `cls`'s payloads, which checks in C what `from_obj` checks of the
+    map's structure and values (its keys, their types, the header's literals and non-negative
+    counts), generated from the header's and the fields' declarations. None if a field has no
+    exact wire type (`Value.wire_type`)."""
+    literal = {
+        "schema": Literal[cls.SCHEMA],
+        "version": Literal[(cls.VERSION, *cls.READS_VERSIONS)],
+        "stamp_ns": _NON_NEGATIVE,
+        "seq": _NON_NEGATIVE,
+        "frame_id": Literal[FRAME_IDS if cls.FRAME_ID is None else cls.FRAME_ID],
+    }
+    header = [(name, literal.get(name, typ)) for name, typ in _HEADER_FIELDS]
+    wire_fields = [("header", msgspec.defstruct(f"{cls.__name__}HeaderWire", header, forbid_unknown_fields=True))]
+    for name, kind in cls.FIELDS.items():
+        typ = kind.wire_type()
+        if typ is None:
+            return None
+        wire_fields.append((name, typ | msgspec.UnsetType, msgspec.UNSET) if kind.optional else (name, typ))
+    wire = msgspec.defstruct(f"{cls.__name__}Wire", wire_fields, kw_only=True, forbid_unknown_fields=True)
+    return msgspec.msgpack.Decoder(wire)
 
 
 class Message:
@@ -357,6 +445,7 @@ class Message:
     FIELDS: ClassVar[dict]
     KEYS: ClassVar[frozenset]  # the keys a payload's map may have
     FLOATS_JOINED: ClassVar[np.dtype | None]  # the one dtype of its float arrays (None: several)
+    WIRE_DECODER: ClassVar[msgspec.msgpack.Decoder | None]  # `decode`'s well-formed case
     header: Header
 
 
@@ -670,8 +759,37 @@ def from_obj(cls: type, obj: dict) -> Message:
 
 
 def decode(cls: type, payload: bytes) -> Message:
-    """Decode and check a payload that must be a `cls` message; raises MessageError."""
+    """Decode and check a payload that must be a `cls` message; raises MessageError. A
+    well-formed payload takes `_decode_well_formed`; anything it refuses goes through `from_obj`,
+    which accepts exactly the same and names the fault."""
+    if cls.WIRE_DECODER is not None:
+        message = _decode_well_formed(cls, payload if type(payload) is bytes else bytes(payload))
+        if message is not None:
+            return message
     return from_obj(cls, unpack(payload))
+
+
+def _decode_well_formed(cls: type, payload: bytes) -> Message | None:
+    """The message of a well-formed payload, its arrays views of `payload`; None if anything is
+    not as `from_obj` accepts it. msgspec checks the map's structure and types as it decodes;
+    what no type can say (byte and row counts, finite floats) is each kind's `from_wire`."""
+    try:
+        wire = cls.WIRE_DECODER.decode(payload)
+    except msgspec.DecodeError:  # its ValidationError too
+        return None
+    values, rows, unchecked = {}, {}, []
+    for name, kind in cls.FIELDS.items():
+        value = getattr(wire, name)
+        if value is not msgspec.UNSET:
+            value = kind.from_wire(name, value, rows, unchecked)
+            if value is _REFUSED:
+                return None
+            values[name] = value
+    if unchecked and _first_non_finite(unchecked, cls.FLOATS_JOINED) is not None:
+        return None
+    h = wire.header
+    header = Header(h.schema, h.version, h.stream, h.frame, h.stamp_ns, h.seq, h.source, h.frame_id)
+    return cls(header=header, **values)
 
 
 def decode_any(payload: bytes) -> Message:

@@ -273,3 +273,135 @@ def test_a_message_refuses_its_first_faulty_field_as_field_by_field_checks_do(fi
     FIELD_FAULTS["nan"](obj["scores"])
     with pytest.raises(codecs.MessageError, match="field 'scores' contains NaN"):
         codecs.from_obj(codecs.Detections, obj)
+
+
+def _field_mutations(kind, value) -> dict:
+    """Changes of one field's value: (label -> new value), each something a sender might get wrong."""
+    changes = {"nil": None, "a string": "x", "a boolean": True, "an integer": 3, "a float": 1.5, "a map": {}}
+    if isinstance(kind, codecs.Array):
+        rows = value["shape"][0]
+        changes |= {
+            f"array {label}": (lambda o, change=change: change(o) or o)(dict(value))
+            for label, change in ARRAY_MUTATIONS.items()
+            if label not in ("nan", "infinity", "sum overflows", "boolean dimension")  # written for (2, 7)
+        }
+        item = codecs.DTYPES[value["dtype"]].itemsize
+        changes |= {
+            "array a row more": dict(value, shape=[rows + 1, *value["shape"][1:]], data=value["data"] * 2),
+            "array all nan": dict(value, data=np.full(len(value["data"]) // item, np.nan, value["dtype"]).tobytes())
+            if value["dtype"].startswith("float") and rows
+            else value,
+            "array a float shape": dict(value, shape=[float(s) for s in value["shape"]]),
+        }
+    elif isinstance(kind, codecs.Names):
+        changes |= {
+            "names an empty one": [*value[:-1], ""],
+            "names one more": [*value, "Car"],
+            "names a number": [1] * len(value),
+            "names bytes": [b"Car"] * len(value),
+        }
+    else:
+        changes |= {"nan": float("nan"), "infinity": float("inf"), "an integer float": 1.0, "bytes": b"x"}
+    return changes
+
+
+def _header_mutations(header: dict) -> dict:
+    changes = {f"header without {name}": {k: v for k, v in header.items() if k != name} for name in header}
+    for name in header:
+        for label, new in (
+            ("nil", None),
+            ("a string", "7"),
+            ("a boolean", True),
+            ("an integer", 7),
+            ("negative", -1),
+            ("a float", 7.0),
+            ("bytes", b"ego"),
+            ("other frame", "world"),
+            ("version 2", 2),
+        ):
+            changes[f"header {name} {label}"] = dict(header, **{name: new})
+    changes["header an extra key"] = dict(header, colour="red")
+    return changes
+
+
+def _duplicated(obj: dict, name: str, second) -> bytes:
+    """A msgpack map of `obj` whose key `name` comes twice, the second time with `second`."""
+    packer = msgpack.Packer(use_bin_type=True)
+    out = packer.pack_map_header(len(obj) + 1)
+    for key, value in [*obj.items(), (name, second)]:
+        out += packer.pack(key) + packer.pack(value)
+    return out
+
+
+def _payload_variants(name: str) -> dict:
+    """A golden payload as it is, and changed in many ways (label -> payload)."""
+    obj = golden_obj(name)
+    cls = codecs.MESSAGE_TYPES[obj["header"]["schema"]]
+    pack = codecs._pack
+    variants = {
+        "as it is": pack(obj),
+        "a byte more": pack(obj) + b"\x00",
+        "in a list": msgpack.packb([obj]),
+        "an extra field": pack(dict(obj, colour="red")),
+        "bin keys": msgpack.packb({k.encode(): v for k, v in obj.items()}, use_bin_type=True),
+    }
+    for label, header in _header_mutations(obj["header"]).items():
+        variants[label] = pack(dict(obj, header=header))
+    for field_name, kind in cls.FIELDS.items():
+        if field_name not in obj:
+            continue
+        variants[f"without {field_name}"] = pack({k: v for k, v in obj.items() if k != field_name})
+        for label, new in _field_mutations(kind, obj[field_name]).items():
+            variants[f"{field_name} {label}"] = pack(dict(obj, **{field_name: new}))
+            variants[f"{field_name} twice, then {label}"] = _duplicated(obj, field_name, new)
+    return variants
+
+
+def _outcome(decode, payload: bytes):
+    """What decoding gives: the message's exact bytes and its arrays' flags, or the refusal."""
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            message = decode(payload)
+    except codecs.MessageError as err:
+        return err.reason, str(err)
+    if message is None:
+        return None
+    arrays = {
+        n: (v.dtype.str, v.shape, v.flags.writeable) for n, v in vars(message).items() if isinstance(v, np.ndarray)
+    }
+    return "ok", codecs.encode(message), arrays
+
+
+WIRE_DECODED = [n for n in GOLDEN if codecs.decode_any((EXAMPLES / f"{n}.msgpack").read_bytes()).WIRE_DECODER]
+
+
+def test_every_message_type_has_a_wire_decoder_but_those_with_free_maps_or_lists():
+    assert WIRE_DECODED == [
+        "detections",
+        "detections_empty",
+        "ego_pose",
+        "groundtruth",
+        "point_cloud",
+        "source_switch",
+        "tracks",
+    ]
+
+
+@pytest.mark.parametrize("name", WIRE_DECODED)
+def test_the_wire_decoder_accepts_exactly_what_the_checking_path_does_with_the_same_message(name):
+    """codecs.decode takes a payload through msgspec's typed decoder first
+    (`_decode_well_formed`), and through `from_obj` (the field-by-field checks, which name the
+    fault) only when that one refuses it. Over every golden payload changed in 128-584 ways, the
+    first accepts exactly what the second accepts, with the same message to the byte, its
+    arrays read-only views; and decode gives the second's outcome every time."""
+    cls = codecs.MESSAGE_TYPES[golden_obj(name)["header"]["schema"]]
+    accepted = set()
+    for label, payload in _payload_variants(name).items():
+        checked = _outcome(lambda p: codecs.from_obj(cls, codecs.unpack(p)), payload)
+        wire = _outcome(lambda p: codecs._decode_well_formed(cls, p), payload)
+        assert wire == (checked if checked[0] == "ok" else None), label
+        assert _outcome(lambda p: codecs.decode(cls, p), payload) == checked, label
+        if checked[0] == "ok":
+            accepted.add(label)
+            assert all(not writeable for _, _, writeable in checked[2].values()), label
+    assert "as it is" in accepted and len(accepted) < 0.4 * len(_payload_variants(name)), sorted(accepted)
