@@ -8,7 +8,7 @@ with a short reason a node counts in its health message. The schemas stay the re
 validate every encoded message against them with `validate_against_schema`.
 
 Decoding takes two paths that accept exactly the same payloads (tests/test_schemas.py compares
-them over every golden payload changed in ~150 ways). A well-formed payload is decoded by msgspec
+them over every golden payload changed in 128-584 ways). A well-formed payload is decoded by msgspec
 into a typed structure generated from the fields' declarations (`_wire_decoder`): its keys, types
 and header values are checked in C as it is read, its arrays' bytes are views of the payload,
 and only what no type can say (byte and row counts, finite floats) is checked in Python. Anything

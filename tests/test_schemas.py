@@ -6,6 +6,7 @@ import json
 
 import jsonschema
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 
@@ -405,3 +406,64 @@ def test_the_wire_decoder_accepts_exactly_what_the_checking_path_does_with_the_s
             accepted.add(label)
             assert all(not writeable for _, _, writeable in checked[2].values()), label
     assert "as it is" in accepted and len(accepted) < 0.4 * len(_payload_variants(name)), sorted(accepted)
+
+
+KIND_VALUES = [
+    None,
+    True,
+    False,
+    0,
+    3,
+    -1,
+    2**64 - 1,
+    1.5,
+    1.0,
+    float("nan"),
+    float("inf"),
+    "",
+    "Car",
+    b"Car",
+    [],
+    ["Car", "Van"],
+    ["Car", ""],
+    [1],
+    {},
+    {"a": 1},
+    {"a": -1},
+    {"a": True},
+    {"a": 1.0},
+    {b"a": 1},
+    {1: 1},
+]
+KINDS = {
+    "counters": codecs.Counters(),
+    "boolean": codecs.Value((bool,)),
+    "number": codecs.Value((int, float)),
+    "integer": codecs.Value((int,)),
+    "string": codecs.Value((str,)),
+    "names": codecs.Names(),
+}
+
+
+@pytest.mark.parametrize("kind_name", sorted(KINDS))
+def test_each_field_kinds_wire_type_accepts_exactly_what_its_decode_does(kind_name):
+    """A field kind's msgspec type and from_wire (the wire decoder's part) against its decode (the
+    checking path's), value by value: the same value of the same type, or both refuse. Counters
+    too, which no message type with a wire decoder holds yet."""
+    kind = KINDS[kind_name]
+    decoder = msgspec.msgpack.Decoder(kind.wire_type())
+    accepted = 0
+    for value in KIND_VALUES:
+        payload = msgpack.packb(value, use_bin_type=True)
+        try:
+            checked = ("ok", kind.decode("f", codecs.unpack(msgpack.packb({"f": value}))["f"], {}))
+        except (codecs.MessageError, ValueError):
+            checked = None
+        try:
+            wire = kind.from_wire("f", decoder.decode(payload), {}, [])
+            wire = None if wire is codecs._REFUSED else ("ok", wire)
+        except msgspec.DecodeError:
+            wire = None
+        assert repr(wire) == repr(checked), value  # repr: 1, 1.0 and True differ
+        accepted += checked is not None
+    assert 0 < accepted < len(KIND_VALUES)
