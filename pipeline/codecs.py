@@ -769,6 +769,12 @@ def decode(cls: type, payload: bytes) -> Message:
     return from_obj(cls, unpack(payload))
 
 
+# a payload's header.schema, the rest of the map skipped unread (decode_any)
+_SCHEMA_PEEK = msgspec.msgpack.Decoder(
+    msgspec.defstruct("SchemaPeek", [("header", msgspec.defstruct("HeaderSchemaPeek", [("schema", str)]))])
+)
+
+
 def _decode_well_formed(cls: type, payload: bytes) -> Message | None:
     """The message of a well-formed payload, its arrays views of `payload`; None if anything is
     not as `from_obj` accepts it. msgspec checks the map's structure and types as it decodes;
@@ -793,7 +799,18 @@ def _decode_well_formed(cls: type, payload: bytes) -> Message | None:
 
 
 def decode_any(payload: bytes) -> Message:
-    """Decode a payload of any known message type (by its header's schema name)."""
+    """Decode a payload of any known message type (by its header's schema name). A payload whose
+    header names a known schema is that type's `decode` (a recorded scan is not copied); any
+    other goes through `_decode_any_checked`, which names the fault."""
+    try:
+        cls = MESSAGE_TYPES.get(_SCHEMA_PEEK.decode(payload).header.schema)
+    except msgspec.DecodeError:
+        cls = None
+    return decode(cls, payload) if cls is not None else _decode_any_checked(payload)
+
+
+def _decode_any_checked(payload: bytes) -> Message:
+    """decode_any, one check after the other: the error of a payload that names no known schema."""
     obj = unpack(payload)
     header = obj.get("header")
     name = header.get("schema") if isinstance(header, dict) else None

@@ -394,7 +394,8 @@ def test_the_wire_decoder_accepts_exactly_what_the_checking_path_does_with_the_s
     (`_decode_well_formed`), and through `from_obj` (the field-by-field checks, which name the
     fault) only when that one refuses it. Over every golden payload changed in 128-584 ways, the
     first accepts exactly what the second accepts, with the same message to the byte, its
-    arrays read-only views; and decode gives the second's outcome every time."""
+    arrays read-only views; decode gives the second's outcome every time, and decode_any its
+    checking path's."""
     cls = codecs.MESSAGE_TYPES[golden_obj(name)["header"]["schema"]]
     accepted = set()
     for label, payload in _payload_variants(name).items():
@@ -402,6 +403,7 @@ def test_the_wire_decoder_accepts_exactly_what_the_checking_path_does_with_the_s
         wire = _outcome(lambda p: codecs._decode_well_formed(cls, p), payload)
         assert wire == (checked if checked[0] == "ok" else None), label
         assert _outcome(lambda p: codecs.decode(cls, p), payload) == checked, label
+        assert _outcome(codecs.decode_any, payload) == _outcome(codecs._decode_any_checked, payload), label
         if checked[0] == "ok":
             accepted.add(label)
             assert all(not writeable for _, _, writeable in checked[2].values()), label
