@@ -10,7 +10,7 @@ validate every encoded message against them with `validate_against_schema`.
 Decoding takes two paths that accept exactly the same payloads (tests/test_schemas.py compares
 them over every golden payload changed in 128-584 ways). A well-formed payload is decoded by msgspec
 into a typed structure generated from the fields' declarations (`_wire_decoder`): its keys, types
-and header values are checked in C as it is read, its arrays' bytes are views of the payload,
+and header values are checked in C as it is read, its arrays are views of their bin's bytes,
 and only what no type can say (byte and row counts, finite floats) is checked in Python. Anything
 that path refuses goes through `from_obj`, the field-by-field checks, which name the fault.
 """
@@ -171,8 +171,8 @@ class Array:
         return self._checked(name, obj, rows)
 
     def _view(self, name: str, shape: list, data, rows: dict, unchecked: list | None) -> np.ndarray | None:
-        """The array of a well-formed field's shape and data (bytes or a memoryview of the payload),
-        a view of those bytes; None if anything is not as `decode` accepts it."""
+        """The array of a well-formed field's shape and data (its bin's bytes), a view of those
+        bytes; None if anything is not as `decode` accepts it."""
         if (
             len(shape) == self._ndim
             and type(n := shape[0]) is int
@@ -291,10 +291,13 @@ _REFUSED = object()  # a field kind's from_wire: not as `from_obj` accepts it (f
 
 @cache
 def _array_wire(dtype: str) -> type:
-    """An array map of `dtype`: exactly its three keys; its data a view of the payload (no copy)."""
+    """An array map of `dtype`: exactly its three keys. Its data is a bytes object of its own, as
+    msgpack gives it, not a memoryview of the payload: a view would be at the bin's offset in the
+    payload, and a float64 array there is mostly unaligned (slower numpy loops, and another type
+    for numba)."""
     return msgspec.defstruct(
         f"ArrayWire_{dtype}",
-        [("dtype", Literal[dtype]), ("shape", list[_NON_NEGATIVE]), ("data", memoryview)],
+        [("dtype", Literal[dtype]), ("shape", list[_NON_NEGATIVE]), ("data", bytes)],
         forbid_unknown_fields=True,
     )
 
@@ -776,7 +779,7 @@ _SCHEMA_PEEK = msgspec.msgpack.Decoder(
 
 
 def _decode_well_formed(cls: type, payload: bytes) -> Message | None:
-    """The message of a well-formed payload, its arrays views of `payload`; None if anything is
+    """The message of a well-formed payload, its arrays views of their bins' bytes; None if anything is
     not as `from_obj` accepts it. msgspec checks the map's structure and types as it decodes;
     what no type can say (byte and row counts, finite floats) is each kind's `from_wire`."""
     try:
@@ -800,7 +803,7 @@ def _decode_well_formed(cls: type, payload: bytes) -> Message | None:
 
 def decode_any(payload: bytes) -> Message:
     """Decode a payload of any known message type (by its header's schema name). A payload whose
-    header names a known schema is that type's `decode` (a recorded scan is not copied); any
+    header names a known schema is that type's `decode` (msgspec's typed decoding); any
     other goes through `_decode_any_checked`, which names the fault."""
     try:
         cls = MESSAGE_TYPES.get(_SCHEMA_PEEK.decode(payload).header.schema)

@@ -368,7 +368,9 @@ def _outcome(decode, payload: bytes):
     if message is None:
         return None
     arrays = {
-        n: (v.dtype.str, v.shape, v.flags.writeable) for n, v in vars(message).items() if isinstance(v, np.ndarray)
+        n: (v.dtype.str, v.shape, v.flags.writeable, v.flags.aligned)
+        for n, v in vars(message).items()
+        if isinstance(v, np.ndarray)
     }
     return "ok", codecs.encode(message), arrays
 
@@ -394,7 +396,7 @@ def test_the_wire_decoder_accepts_exactly_what_the_checking_path_does_with_the_s
     (`_decode_well_formed`), and through `from_obj` (the field-by-field checks, which name the
     fault) only when that one refuses it. Over every golden payload changed in 128-584 ways, the
     first accepts exactly what the second accepts, with the same message to the byte, its
-    arrays read-only views; decode gives the second's outcome every time, and decode_any its
+    arrays read-only and aligned; decode gives the second's outcome every time, and decode_any its
     checking path's."""
     cls = codecs.MESSAGE_TYPES[golden_obj(name)["header"]["schema"]]
     accepted = set()
@@ -406,7 +408,7 @@ def test_the_wire_decoder_accepts_exactly_what_the_checking_path_does_with_the_s
         assert _outcome(codecs.decode_any, payload) == _outcome(codecs._decode_any_checked, payload), label
         if checked[0] == "ok":
             accepted.add(label)
-            assert all(not writeable for _, _, writeable in checked[2].values()), label
+            assert all(aligned and not writeable for _, _, writeable, aligned in checked[2].values()), label
     assert "as it is" in accepted and len(accepted) < 0.4 * len(_payload_variants(name)), sorted(accepted)
 
 
