@@ -766,7 +766,7 @@ def decode(cls: type, payload: bytes) -> Message:
     well-formed payload takes `_decode_well_formed`; anything it refuses goes through `from_obj`,
     which accepts exactly the same and names the fault."""
     if cls.WIRE_DECODER is not None:
-        message = _decode_well_formed(cls, payload if type(payload) is bytes else bytes(payload))
+        message = _decode_well_formed(cls, payload)
         if message is not None:
             return message
     return from_obj(cls, unpack(payload))
