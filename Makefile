@@ -23,7 +23,10 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
+# mot3d compile first: after an edit of a compiled kernel its cache is stale, and the suite's first tracker
+# would compile it (about a minute) while a replay waits for it at most --wait-timeout (60 s); cached, 1-2 s
 test: lint
+	$(VENV)/bin/mot3d compile
 	$(PY) -m pytest -q
 
 # the development lane: no node processes, no full reproduction matrix (about a minute)

@@ -54,3 +54,30 @@ def test_mot3d_compile_puts_the_kernels_in_numbas_cache():
         r"mot3d compile: the tracker's kernels in \d+\.\d s, the evaluator's in \d+\.\d s\n", done.stdout
     )
     assert list((REPO / "nodes" / "tracker" / "__pycache__").glob("steps.stream_frame-*.nbi"))
+
+
+def test_a_tracker_whose_warm_up_took_long_says_it_compiled_and_what_runs_that_ahead(monkeypatch, caplog):
+    """A tracker starting on a stale numba cache compiles its kernels in its warm-up (about a
+    minute), before it announces itself: its log says so. Here the threshold is lowered so that
+    the cached warm-up (about 0.5 s) counts as long."""
+    from nodes.tracker import node as tracker_node
+    from nodes.tracker.settings import TrackerNodeConfig
+    from pipeline import bus
+
+    endpoint = bus.free_endpoint()
+    hub = bus.open_hub(endpoint)
+    node = bus.BusNode("tracker", endpoint, announce=False)
+    try:
+        logic = tracker_node.TrackerNode(TrackerNodeConfig(endpoint=endpoint, keep_warm_ms=0), node)
+        monkeypatch.setattr(tracker_node, "SLOW_WARM_UP_S", 0.0)
+        with caplog.at_level("WARNING", logger="mot3d.tracker"):
+            logic.subscribe()
+    finally:
+        node.close()
+        hub.close()
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warnings) == 1 and re.fullmatch(
+        r"warm-up took \d+ s: numba compiled the kernels \(its cache was missing or stale; "
+        r"`mot3d compile` does this once, before any node starts\)",
+        warnings[0],
+    ), warnings

@@ -292,3 +292,27 @@ def test_malformed_payloads_are_logged_counted_and_skipped(kitti_root, offline_t
     for seq in SEQS:
         assert (tmp_path / "data_0" / f"{seq}.txt").read_text() == (offline_tracks / f"{seq}.txt").read_text()
     assert result.collector.metrics()[-1].classes == offline_metrics(kitti_root, offline_tracks)
+
+
+def test_a_replay_whose_consumer_never_comes_up_stops_after_its_wait_timeout_and_says_why(kitti_root):
+    """A consumer may be slow to announce itself the first time (the tracker compiles its kernels
+    first when their cache is stale): the replay waits --wait-timeout s, then exits non-zero with
+    the node it waited for and what to do about a slow first start."""
+    endpoint = bus.free_endpoint()
+    hub = bus.open_hub(endpoint)
+    try:
+        started = time.monotonic()
+        done = subprocess.run(
+            [sys.executable, "-m", "nodes.detector_replay", "--endpoint", endpoint, "--data", str(kitti_root)]
+            + ["--seqs", "0000", "--wait-for", "nobody", "--wait-timeout", "1"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        hub.close()
+    assert done.returncode != 0
+    assert "node(s) nobody did not come up within 1 s (--wait-timeout)" in done.stdout + done.stderr
+    assert "`mot3d compile` does that once, ahead" in done.stdout + done.stderr
+    assert time.monotonic() - started < 60

@@ -50,6 +50,7 @@ from pipeline.watch import InputWatch
 log = logging.getLogger("mot3d.tracker")
 IDS_PER_RESTART = 1_000_000
 OTHER_SOURCE_FRAMES = 16  # frames kept per inactive detection source, for a switch to start from
+SLOW_WARM_UP_S = 5.0  # a warm-up longer than this compiled the kernels (loading them from the cache takes ~0.5 s)
 
 
 @dataclass
@@ -134,7 +135,14 @@ class TrackerNode(bus.NodeLogic):
         self.input_watch = InputWatch(
             self.node, codecs.Detections.SCHEMA, [self.config.eos_from], self.config.input_timeout
         )
+        started = time.monotonic()
         warm_up(self.configs)
+        if (took := time.monotonic() - started) > SLOW_WARM_UP_S:
+            log.warning(
+                "warm-up took %.0f s: numba compiled the kernels (its cache was missing or stale; "
+                "`mot3d compile` does this once, before any node starts)",
+                took,
+            )
         if self.config.keep_warm_ms > 0:
             self.node.keep_warm(self.track_scratch, self.config.keep_warm_ms / 1e3)
         log.info("ids from %d", self.first_id)
