@@ -201,7 +201,7 @@ def open_hub_for_local_nodes(endpoint: str, extra: dict | None = None):
 def local_endpoint(endpoint: str) -> str | None:
     """A Unix socket beside a hub's loopback TCP endpoint, for the nodes on its own host that its
     launcher starts (None for any other endpoint). Why: flat out, the TCP loopback stack was most
-    of the hub's CPU and a good part of each node's (README, "Latency"); over a Unix socket the
+    of the hub's CPU and a good part of each node's (docs/latency.md); over a Unix socket the
     same messages cost less in the kernel. Anything else (an external detector, the monitor, a
     node started by hand) still connects over TCP, and a multi-host run keeps its TLS links. The
     path names this process and the port, so no earlier run's socket file is in the way."""
@@ -640,7 +640,7 @@ class BusNode:
         from a thread of its own, until the node closes: a node whose work is idle between frames
         runs it on scratch data so that the next frame finds that work's code and data in the
         CPU's caches. On this host a frame after 100 ms idle took 1.0 ms to track, 0.44 ms with a
-        warm-up every 5 ms (README, "Latency"). Flat out nothing is idle and it does not run;
+        warm-up every 5 ms (docs/latency.md). Flat out nothing is idle and it does not run;
         once a stream pauses or ends it stops until the next message.
         `warm` must not touch the node's state; it yields the interpreter between its steps
         (`time.sleep(0)`), where an arriving message may take it (CPython does not promise the

@@ -1,8 +1,8 @@
 """When a node's next message is due: the window in which keeping its code warm pays.
 
 A node fed at a steady rate (a 10 Hz sensor) idles most of each period, and while it idles the
-host refills the CPU's caches with other work: its next message then runs cold (README,
-"Latency"). Running the message path on scratch data every few milliseconds while idle
+host refills the CPU's caches with other work: its next message then runs cold
+(docs/latency.md). Running the message path on scratch data every few milliseconds while idle
 (`bus.BusNode.keep_warm`) brings the next message's latency down to the hot figure, but doing it
 for the whole period costs a tenth of a core at 10 Hz, and for ever once the stream has ended.
 Only the last part of a period matters: the caches need to be warm when the message arrives, not
