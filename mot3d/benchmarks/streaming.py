@@ -10,7 +10,8 @@ right after it: the same path and rate with no work (mot3d/benchmarks/echo.py), 
 1 ms sleep wakes up. The LiDAR path: the synthetic scenario with its point clouds through
 replay -> ego_motion (KISS-ICP) -> tracker at 10 Hz, scan published -> tracks received next to
 the ego_motion node's own median update time. Figures taken while other jobs load the machine
-are not comparable: the load average is printed first, with a warning above 1.
+are not comparable: the load average is printed first, with a warning above 1, then the host's
+phase (mot3d/benchmarks/frame_path.py: the tracker's frame in this process, hot).
 """
 
 from __future__ import annotations
@@ -100,7 +101,7 @@ def run(args) -> int:
 def _run(args, wakeup_request: str) -> int:
     from pathlib import Path
 
-    from mot3d.benchmarks import echo
+    from mot3d.benchmarks import echo, frame_path
     from pipeline.formats.dataset import KittiLayout
 
     print_load()
@@ -113,6 +114,7 @@ def _run(args, wakeup_request: str) -> int:
     data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "kitti"
     layout = KittiLayout(data)
     seqs = layout.resolve_sequences(args.seqs)
+    print(frame_path.line(layout, seqs[0]), flush=True)
     frames = sum(frames_of(layout, s) for s in seqs)
     latency_seqs = first_sequences(layout, seqs, args.latency_frames)
     runs = [throughput(layout, seqs, args, i) for i in range(args.repeats)]
