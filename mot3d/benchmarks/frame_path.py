@@ -34,12 +34,7 @@ def frame_path_us(layout: KittiLayout, seq: str) -> np.ndarray:
         codecs.encode(
             codecs.Detections(
                 codecs.Header(codecs.Detections.SCHEMA, codecs.Detections.VERSION, seq, f, 1, f, DETECTOR, "ego"),
-                d.boxes,
-                d.scores,
-                d.classes,
-                bbox2d=d.bbox2d,
-                alpha=d.alpha,
-                kitti_ry=d.kitti_ry,
+                **vars(d),  # a DetectionFrame's fields are the message's
             )
         )
         for f, d in enumerate(read_detection_frames(layout, seq, DETECTOR, list(CATEGORIES), layout.count_frames(seq)))
