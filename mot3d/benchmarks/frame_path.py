@@ -6,7 +6,8 @@ up to half between sessions (docs/latency.md), and a pipeline figure alone canno
 change or the host moved it. This one can: a detections message decoded, its three classes
 tracked in the node's one compiled call (`frames.track_frame`) and the tracks encoded, frame
 after frame of one sequence, with no other process, no hub and no idle time between frames. The
-sequence is tracked twice on fresh trackers; the second pass is timed, so code and data are warm.
+sequence is tracked twice on fresh trackers; the second pass is timed, so code and data are warm
+(the first loads the compiled kernels).
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ import numpy as np
 
 from nodes.tracker import frames
 from nodes.tracker.core import StreamTracker, TrackerConfig
-from nodes.tracker.node import warm_up
 from pipeline import codecs
 from pipeline.formats.dataset import KittiLayout, read_detection_frames
 
@@ -29,7 +29,6 @@ def frame_path_us(layout: KittiLayout, seq: str) -> np.ndarray:
     """Per frame of `seq`, the microseconds of its decode, tracking and encode, in the second of
     two passes."""
     configs = [TrackerConfig.for_category(c) for c in CATEGORIES]
-    warm_up(configs)
     payloads = [
         codecs.encode(
             codecs.Detections(
