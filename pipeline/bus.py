@@ -83,6 +83,11 @@ METRICS_PREFIX = "mot/@metrics"
 FLUSH_PREFIX = "mot/@flush"  # queried (nobody answers) to know the hub routed all we published
 RUN_STREAM = "@all"  # header.stream of run-wide messages (health, metrics)
 HEALTH_PERIOD_S = 1.0
+# why a node may come up late the first time: the error of a wait for it (BusNode.wait_for) says so
+SLOW_START_HINT = (
+    "a node's first start after its compiled code changed compiles it before it announces itself "
+    "(the tracker's kernels take about a minute here); `mot3d compile` does that once, ahead"
+)
 RESTARTS_ENV = "MOT3D_RESTARTS"  # set by the launcher: how many times this node was restarted
 LAUNCHER_PID_ENV = "MOT3D_LAUNCHER_PID"  # set by the launcher: a node whose launcher died stops
 STOP_GRACE_S = 10.0  # after SIGTERM (or its launcher's death), a node still running is ended hard
@@ -772,16 +777,21 @@ class BusNode:
         replies = self.session.liveliness().get(f"{ALIVE_PREFIX}/*", timeout=1.0)
         return {str(r.ok.key_expr).rsplit("/", 1)[1] for r in replies if r.ok is not None}
 
-    def wait_for(self, names: list[str], timeout: float) -> None:
+    def wait_for(self, names: list[str], timeout: float, setting: str = "") -> None:
         """Block until every named node announced itself (its subscriptions are declared
-        before its token, so it will receive what is published from now on)."""
+        before its token, so it will receive what is published from now on). After `timeout` s
+        a TimeoutError names the missing nodes, the `setting` that gave the time-out (the
+        caller's option) and SLOW_START_HINT."""
         deadline = time.monotonic() + timeout
         while True:
             missing = set(names) - self.alive_nodes()
             if not missing:
                 return
             if time.monotonic() > deadline:
-                raise TimeoutError(f"node(s) {', '.join(sorted(missing))} did not come up within {timeout:.0f} s")
+                raise TimeoutError(
+                    f"node(s) {', '.join(sorted(missing))} did not come up within {timeout:.0f} s"
+                    f"{f' ({setting})' if setting else ''}: {SLOW_START_HINT}"
+                )
             time.sleep(0.02)
 
     def wait_gone(self, names: list[str], timeout: float) -> bool:
@@ -944,7 +954,8 @@ def _handle_and_tick(node: BusNode, logic: NodeLogic, received: Received) -> Non
 
 def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None) -> int:
     """Entry point of a node process: its options from its config dataclass (pipeline/config.py),
-    logging, SIGTERM and SIGINT handling, and `run(config)`; bad input is one error line and exit code 2."""
+    logging, SIGTERM and SIGINT handling, and `run(config)`; bad input is one error line and exit code 2, a
+    wait that timed out one error line and exit code 1."""
     import argparse
 
     from pipeline import config as settings
@@ -965,6 +976,9 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
     except InputError as exc:
         log.error("%s: error: %s", prog, exc)
         return 2
+    except TimeoutError as exc:  # a wait that gave up (BusNode.wait_for): what it waited for says it all
+        log.error("%s: error: %s", prog, exc)
+        return 1
     except StopRequested:
         log.info("stopped (SIGTERM)")
         return 0

@@ -20,6 +20,7 @@ from nodes.evaluator.engine import IncrementalEvaluator
 from nodes.evaluator.loading import load_ground_truth, load_results
 from nodes.evaluator.offline import evaluate_kitti
 from nodes.evaluator.report import json_ready
+from nodes.recorder.mcap_writer import RecordingWriter
 from pipeline import bus, codecs
 
 pytestmark = pytest.mark.pipeline
@@ -294,17 +295,32 @@ def test_malformed_payloads_are_logged_counted_and_skipped(kitti_root, offline_t
     assert result.collector.metrics()[-1].classes == offline_metrics(kitti_root, offline_tracks)
 
 
-def test_a_replay_whose_consumer_never_comes_up_stops_after_its_wait_timeout_and_says_why(kitti_root):
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["-m", "nodes.detector_replay", "--data", "{data}", "--seqs", "0000"],
+        ["-m", "nodes.viewer", "--port", "0"],
+        ["-m", "mot3d.cli", "replay", "{recording}"],
+    ],
+    ids=["detector_replay", "viewer", "mot3d replay"],
+)
+def test_a_waiter_whose_node_never_comes_up_stops_after_its_wait_timeout_and_says_why(kitti_root, tmp_path, command):
     """A consumer may be slow to announce itself the first time (the tracker compiles its kernels
-    first when their cache is stale): the replay waits --wait-timeout s, then exits non-zero with
-    the node it waited for and what to do about a slow first start."""
+    first when their cache is stale): each program that waits for nodes (--wait-for) waits
+    --wait-timeout s, then exits 1 with one error line: the node it waited for, the option, and
+    what to do about a slow first start (bus.SLOW_START_HINT); no traceback."""
+    recording = tmp_path / "one.mcap"
+    writer = RecordingWriter(recording)
+    writer.write("mot/0000/detections/a", b"\x80", log_time_ns=10**18)
+    writer.close()
     endpoint = bus.free_endpoint()
     hub = bus.open_hub(endpoint)
     try:
         started = time.monotonic()
         done = subprocess.run(
-            [sys.executable, "-m", "nodes.detector_replay", "--endpoint", endpoint, "--data", str(kitti_root)]
-            + ["--seqs", "0000", "--wait-for", "nobody", "--wait-timeout", "1"],
+            [sys.executable]
+            + [part.format(data=kitti_root, recording=recording) for part in command]
+            + ["--endpoint", endpoint, "--wait-for", "nobody", "--wait-timeout", "1"],
             cwd=REPO,
             capture_output=True,
             text=True,
@@ -312,7 +328,9 @@ def test_a_replay_whose_consumer_never_comes_up_stops_after_its_wait_timeout_and
         )
     finally:
         hub.close()
-    assert done.returncode != 0
-    assert "node(s) nobody did not come up within 1 s (--wait-timeout)" in done.stdout + done.stderr
-    assert "`mot3d compile` does that once, ahead" in done.stdout + done.stderr
+    output = done.stdout + done.stderr
+    assert done.returncode == 1, output
+    assert "error: node(s) nobody did not come up within 1 s (--wait-timeout)" in output
+    assert "`mot3d compile` does that once, ahead" in output
+    assert "Traceback" not in output
     assert time.monotonic() - started < 60

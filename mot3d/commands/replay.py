@@ -113,7 +113,7 @@ def replay(config: RecordingReplayConfig) -> tuple[int, int]:
     try:
         wait_for = [n for n in config.wait_for.split(",") if n]
         if wait_for:
-            node.wait_for(wait_for, config.wait_timeout)
+            node.wait_for(wait_for, config.wait_timeout, setting="--wait-timeout")
         start_wall = first_log = None
         for m in recording.messages():
             if not selected(m.topic):

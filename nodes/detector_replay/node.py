@@ -48,11 +48,6 @@ from pipeline.formats.dataset import (
 from pipeline.formats.velodyne import read_scan
 
 log = logging.getLogger("mot3d.detector_replay")
-# why a consumer may be slow to come up the first time (the replay's --wait-timeout error)
-COMPILE_HINT = (
-    "a node's first start after its compiled code changed compiles it before it announces itself "
-    "(the tracker's kernels take about a minute here); `mot3d compile` does that once, ahead"
-)
 # A frame's ground truth goes out this many frame periods after its other messages, stamped like them:
 # nothing waits for it in real time, and sent with them it made the evaluator decode it while the
 # tracker worked on the frame, on the same two cores. Late in the period, after the frame's tracks
@@ -150,10 +145,7 @@ class Replay(bus.NodeLogic):
     def subscribe(self) -> None:
         """Nothing to subscribe to: wait for the consumers, before anything (health included) is published."""
         if self.wait_for:
-            try:
-                self.node.wait_for(self.wait_for, self.config.wait_timeout)
-            except TimeoutError as exc:
-                raise TimeoutError(f"{exc} (--wait-timeout): {COMPILE_HINT}") from None
+            self.node.wait_for(self.wait_for, self.config.wait_timeout, setting="--wait-timeout")
             log.info("nodes up: %s", ", ".join(self.wait_for))
 
     def announce_streams(self) -> None:

@@ -80,7 +80,7 @@ class Viewer(bus.NodeLogic):
     def subscribe(self) -> None:
         wait_for = [n for n in self.config.wait_for.split(",") if n]
         if wait_for:
-            self.node.wait_for(wait_for, self.config.wait_timeout)
+            self.node.wait_for(wait_for, self.config.wait_timeout, setting="--wait-timeout")
         for key_expr, cls in SUBSCRIPTIONS:
             self.node.subscribe(key_expr, cls, reliable=False)
         self.all_gone = UntilGone(
