@@ -158,11 +158,15 @@ def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(
     assert done.returncode == 0, out + done.stderr
     assert out.startswith("load average ")
     frames = KittiLayout(kitti_root).count_frames("0003")
-    assert re.search(
-        r"host reference: the tracker's frame in this process, hot, no bus \(decode, 3 classes, encode\): "
-        rf"median \d+ us over 0003's {frames} frames",
-        out,
-    ), out
+    for when in ("", " after the runs"):
+        found = re.search(
+            rf"host reference{when}: the tracker's frame in this process, hot, no bus \(decode, 3 classes, encode\): "
+            rf"median (\d+) us over 0003's {frames} frames \(5 passes: (\d+)-(\d+) us;",
+            out,
+        )
+        assert found, out
+        median, low, high = map(int, found.groups())
+        assert 0 < low <= median <= high, found.group(0)
     assert re.search(r"pipeline / baseline: p50 \d+\.\dx, p99 \d+\.\dx", out), out
     assert re.search(r"run 1: [\d,]+ frames/s; CPU per frame: detector_replay [\d,]+ us, evaluator", out), out
     assert re.search(

@@ -6,8 +6,10 @@ up to half between sessions (docs/latency.md), and a pipeline figure alone canno
 change or the host moved it. This one can: a detections message decoded, its three classes
 tracked in the node's one compiled call (`frames.track_frame`) and the tracks encoded, frame
 after frame of one sequence, with no other process, no hub and no idle time between frames. The
-sequence is tracked twice on fresh trackers; the second pass is timed, so code and data are warm
-(the first loads the compiled kernels).
+sequence is tracked PASSES + 1 times on fresh trackers; the first pass loads the compiled kernels
+and warms code and data, the others are timed: the reference is the median of their medians, and
+their range says how much the host moved during them. The bench prints it before its runs and
+again after them, so a drift of the host within one command shows too.
 """
 
 from __future__ import annotations
@@ -25,9 +27,12 @@ CATEGORIES = ("Car", "Pedestrian", "Cyclist")
 DETECTOR = "pointrcnn"
 
 
-def frame_path_us(layout: KittiLayout, seq: str) -> np.ndarray:
-    """Per frame of `seq`, the microseconds of its decode, tracking and encode, in the second of
-    two passes."""
+PASSES = 5  # timed passes over the sequence (its 154 frames took 25 ms a pass here)
+
+
+def frame_path_us(layout: KittiLayout, seq: str, passes: int = PASSES) -> np.ndarray:
+    """Per timed pass (rows) and frame of `seq` (columns), the microseconds of its decode,
+    tracking and encode; an untimed pass comes first."""
     configs = [TrackerConfig.for_category(c) for c in CATEGORIES]
     payloads = [
         codecs.encode(
@@ -38,23 +43,25 @@ def frame_path_us(layout: KittiLayout, seq: str) -> np.ndarray:
         )
         for f, d in enumerate(read_detection_frames(layout, seq, DETECTOR, list(CATEGORIES), layout.count_frames(seq)))
     ]
-    for _ in range(2):
+    took = np.zeros((passes + 1, len(payloads)), dtype=np.int64)
+    for row in took:
         tracker = StreamTracker(configs, extra_dim=frames.EXTRA_DIM)
-        took = []
         for f, payload in enumerate(payloads):
             start = time.perf_counter_ns()
             detections = codecs.decode(codecs.Detections, payload)
             header = codecs.Header(codecs.Tracks.SCHEMA, codecs.Tracks.VERSION, seq, f, 1, f, "tracker", "ego")
             tracks, _ = frames.track_frame(tracker, detections, header)
             codecs.encode(tracks)
-            took.append(time.perf_counter_ns() - start)
-    return np.array(took) / 1e3
+            row[f] = time.perf_counter_ns() - start
+    return took[1:] / 1e3
 
 
-def line(layout: KittiLayout, seq: str) -> str:
+def line(layout: KittiLayout, seq: str, when: str = "") -> str:
     took = frame_path_us(layout, seq)
+    medians = np.median(took, axis=1)
     return (
-        f"host reference: the tracker's frame in this process, hot, no bus (decode, {len(CATEGORIES)} classes, "
-        f"encode): median {np.median(took):.0f} us over {seq}'s {len(took)} frames "
-        "(it moves with the host's phase, as every figure below does: compare commands by it)"
+        f"host reference{when}: the tracker's frame in this process, hot, no bus (decode, {len(CATEGORIES)} classes, "
+        f"encode): median {np.median(medians):.0f} us over {seq}'s {took.shape[1]} frames "
+        f"({len(medians)} passes: {medians.min():.0f}-{medians.max():.0f} us; the host's phase moves it with every "
+        "figure of the bench: compare commands by it)"
     )

@@ -122,6 +122,7 @@ def _run(args, wakeup_request: str) -> int:
     baseline_ms = echo.echo_latency_ms(args.rate, len(paced.latency_ms))
     lidar = lidar_run(args) if args.lidar_frames > 0 else None
     overshoot_ms = echo.sleep_overshoot_ms(OVERSHOOT_PROBE_S)
+    reference_after = frame_path.line(layout, seqs[0], " after the runs")
 
     with_eval = " + evaluator" if args.with_evaluator else ""
     print(f"pipeline (detector_replay -> tracker{with_eval}, 3 classes), {len(seqs)} sequences, {frames} frames:")
@@ -132,6 +133,7 @@ def _run(args, wakeup_request: str) -> int:
     if lidar is not None:
         print_lidar(lidar, args)
     print_overshoot(overshoot_ms)
+    print(reference_after)
     print_load("at the end: ")
     return 0
 
