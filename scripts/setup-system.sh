@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# System packages the Python stack needs on Debian. Installs only what is missing, and says so.
+# System packages the Python stack needs on Debian (open3d's libraries, python3-venv). Installs only what is missing, and says so.
 set -euo pipefail
 missing=()
 # open3d's wheel links libusb-1.0 (and libgomp); kiss-icp/open3d need them at import time.
@@ -7,10 +7,15 @@ missing=()
 for pkg in libusb-1.0-0 libgomp1 libegl1 libgl1 libx11-6 libudev1 libidn2-0; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
+# the Makefile makes .venv with Debian's python3 (3.11 or newer): its venv module is a package of its own
+if /usr/bin/python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null \
+  && ! /usr/bin/python3 -c 'import ensurepip, venv' 2>/dev/null; then
+  missing+=(python3-venv)
+fi
 if [ ${#missing[@]} -eq 0 ]; then
   exit 0
 fi
-echo "setup-system: installing Debian packages needed by open3d: ${missing[*]}"
+echo "setup-system: installing Debian packages needed by open3d and .venv: ${missing[*]}"
 if [ "$(id -u)" -ne 0 ]; then
   SUDO=sudo
 else

@@ -1,5 +1,6 @@
 """The benchmark commands' own measurements, at a tiny size (the figures are printed by `mot3d bench ...`)."""
 
+import platform
 import re
 import subprocess
 import sys
@@ -157,6 +158,9 @@ def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(
     out = done.stdout
     assert done.returncode == 0, out + done.stderr
     assert out.startswith("load average ")
+    assert re.search(
+        rf"interpreter: CPython {re.escape(platform.python_version())} from {re.escape(sys.base_prefix)} ", out
+    )
     frames = KittiLayout(kitti_root).count_frames("0003")
     for when in ("", " after the runs"):
         found = re.search(

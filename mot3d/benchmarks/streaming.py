@@ -10,7 +10,8 @@ right after it: the same path and rate with no work (mot3d/benchmarks/echo.py), 
 1 ms sleep wakes up. The LiDAR path: the synthetic scenario with its point clouds through
 replay -> ego_motion (KISS-ICP) -> tracker at 10 Hz, scan published -> tracks received next to
 the ego_motion node's own median update time. Figures taken while other jobs load the machine
-are not comparable: the load average is printed first, with a warning above 1, then the host's
+are not comparable: the load average is printed first, with a warning above 1, then the
+interpreter (its build moves every figure: Debian's ran the nodes' Python faster than pyenv's), the host's
 phase (mot3d/benchmarks/frame_path.py: the tracker's frame in this process, hot).
 """
 
@@ -18,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import platform
+import sys
 from dataclasses import dataclass
 
 from nodes.tracker.settings import TrackerNodeConfig
@@ -105,6 +108,11 @@ def _run(args, wakeup_request: str) -> int:
     from pipeline.formats.dataset import KittiLayout
 
     print_load()
+    print(
+        f"interpreter: {platform.python_implementation()} {platform.python_version()} from {sys.base_prefix} "
+        "(the nodes' too; the Makefile's choice: README Dependencies)",
+        flush=True,
+    )
     print(f"CPU wake-up latency request (--cpu-wakeup-latency-us): {wakeup_request}", flush=True)
     keep_warm_ms = (
         settings.default_of(TrackerNodeConfig, "keep_warm_ms") if args.keep_warm_ms is None else args.keep_warm_ms
