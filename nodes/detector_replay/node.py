@@ -70,6 +70,16 @@ class SequenceFrames:
     ego_from_velo: np.ndarray | None  # the boxes' frame <- LiDAR, from the calibration
 
 
+@dataclass
+class FrameAhead:
+    """A frame's small messages, encoded before the replay's first frame (codecs.prepare): those
+    that go before its scan (the pose), those after it (the detections), and its ground truth."""
+
+    before_scan: list[tuple[str, codecs.Prepared]]
+    after_scan: list[tuple[str, codecs.Prepared]]
+    groundtruth: tuple[str, codecs.Prepared]
+
+
 def load_frames(layout: KittiLayout, seq: str, config: DetectorReplayConfig, n_frames: int) -> SequenceFrames:
     categories = parse_categories(config.categories)
     detections = (
@@ -139,11 +149,14 @@ class Replay(bus.NodeLogic):
         self.wait_for = [n for n in config.wait_for.split(",") if n]
         self.linger_for = self.wait_for if config.linger_for is None else [n for n in config.linger_for.split(",") if n]
         self.published = 0  # sequences published so far
+        self.ahead: dict[str, list[FrameAhead]] = {}  # per stream not published yet, its frames encoded (prepare_ahead)
         self.next_frame_at = 0.0  # (monotonic) when the next sequence's first frame is due: one period after the last's
         self.linger_until: float | None = None
 
     def subscribe(self) -> None:
-        """Nothing to subscribe to: wait for the consumers, before anything (health included) is published."""
+        """Nothing to subscribe to: encode the frames' small messages while the consumers start,
+        and wait for them, before anything (health included) is published."""
+        self.prepare_ahead()
         if self.wait_for:
             self.node.wait_for(self.wait_for, self.config.wait_timeout, setting="--wait-timeout")
             log.info("nodes up: %s", ", ".join(self.wait_for))
@@ -216,6 +229,7 @@ class Replay(bus.NodeLogic):
         start = max(time.monotonic(), self.next_frame_at)
         for f in range(frames.n_frames):
             self.publish_frames(start, f, [self.prepare_frame(frames, f)])
+        self.ahead.pop(frames.seq, None)
         self.publish_end(frames, streams)
         if self.config.rate > 0:
             self.next_frame_at = start + frames.n_frames / self.config.rate
@@ -236,6 +250,7 @@ class Replay(bus.NodeLogic):
             self.publish_frames(start, f, [self.prepare_frame(s, f) for s in self.sequences if f < s.n_frames])
             for seq in self.streams:
                 if by_name[seq].n_frames == f + 1:
+                    self.ahead.pop(seq, None)
                     self.publish_end(by_name[seq], self.streams)
         seconds = time.monotonic() - start
         log.info("published %d sequences interleaved in %.2f s", len(self.sequences), seconds)
@@ -264,16 +279,21 @@ class Replay(bus.NodeLogic):
         path = frames.velodyne / f"{f:06d}.bin"
         return read_scan(path) if path.is_file() else None
 
-    def prepare_frame(
-        self, frames: SequenceFrames, f: int
-    ) -> tuple[list[tuple[str, codecs.Prepared]], tuple[str, codecs.Prepared]]:
-        """Frame f's messages as (key, codecs.Prepared), read and encoded before the frame's time
-        (at that time only their stamp and sequence number are written): what the tracker waits
-        for, in the order it needs them (pose, scan, detections), and the ground truth, which only
-        the evaluator takes."""
+    def prepare_ahead(self) -> None:
+        """Every stream's frames' small messages (pose, detections, ground truth), encoded before
+        the first frame (`frame_ahead`; a scan is read and encoded at its frame, `prepare_frame`):
+        frame by frame, this encoding was about 35 us of the replay's 75-100 us of CPU per frame
+        flat out, on the two cores the tracker and the evaluator share (docs/latency.md). The train
+        split's 4,100 frames take about 0.15 s and 25 MB; a stream's go once it is published."""
+        for frames in self.sequences:
+            self.ahead[frames.seq] = [self.frame_ahead(frames, f) for f in range(frames.n_frames)]
+
+    def frame_ahead(self, frames: SequenceFrames, f: int) -> FrameAhead:
+        """Frame f's pose, detections and ground truth, encoded (only their stamp and sequence
+        number are written when they are published)."""
         node, cfg, seq = self.node, self.config, frames.seq
         keys = self.stream_keys(frames)
-        out = []
+        before_scan, after_scan = [], []
         if frames.poses is not None:
             pose = codecs.EgoPose(
                 node.header(codecs.EgoPose, seq, f, 0),
@@ -281,13 +301,7 @@ class Replay(bus.NodeLogic):
                 body_from_ego=frames.poses.body_from_ego,
                 ego_from_body=frames.poses.ego_from_body,
             )
-            out.append((keys[codecs.EgoPose], codecs.prepare(pose)))
-        scan = self.scan_of(frames, f)
-        if scan is not None:
-            cloud = codecs.PointCloud(
-                node.header(codecs.PointCloud, seq, f, 0, "velodyne"), *scan, frames.ego_from_velo
-            )
-            out.append((keys[codecs.PointCloud], codecs.prepare(cloud)))
+            before_scan.append((keys[codecs.EgoPose], codecs.prepare(pose)))
         if frames.detections is not None:
             dets = frames.detections[f]
             detections = codecs.Detections(
@@ -299,9 +313,26 @@ class Replay(bus.NodeLogic):
                 alpha=dets.alpha,
                 kitti_ry=dets.kitti_ry,
             )
-            out.append((keys[codecs.Detections], codecs.prepare(detections)))
+            after_scan.append((keys[codecs.Detections], codecs.prepare(detections)))
         groundtruth = codecs.GroundTruth(node.header(codecs.GroundTruth, seq, f, 0), **frames.groundtruth[f])
-        return out, (keys[codecs.GroundTruth], codecs.prepare(groundtruth))
+        return FrameAhead(before_scan, after_scan, (keys[codecs.GroundTruth], codecs.prepare(groundtruth)))
+
+    def prepare_frame(
+        self, frames: SequenceFrames, f: int
+    ) -> tuple[list[tuple[str, codecs.Prepared]], tuple[str, codecs.Prepared]]:
+        """Frame f's messages as (key, codecs.Prepared), before the frame's time: what the tracker
+        waits for, in the order it needs them (pose, scan, detections), and the ground truth,
+        which only the evaluator takes. The small ones were encoded ahead (a stream not in
+        `sequences` has them encoded now); the scan is read and encoded now."""
+        ahead = self.ahead[frames.seq][f] if frames.seq in self.ahead else self.frame_ahead(frames, f)
+        scan = self.scan_of(frames, f)
+        clouds = []
+        if scan is not None:
+            cloud = codecs.PointCloud(
+                self.node.header(codecs.PointCloud, frames.seq, f, 0, "velodyne"), *scan, frames.ego_from_velo
+            )
+            clouds.append((self.stream_keys(frames)[codecs.PointCloud], codecs.prepare(cloud)))
+        return ahead.before_scan + clouds + ahead.after_scan, ahead.groundtruth
 
     def publish_messages(self, messages: list[tuple[str, codecs.Prepared]], stamp: int) -> None:
         """Prepared messages, stamped `stamp` (their frame's publish time)."""
