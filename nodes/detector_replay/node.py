@@ -284,7 +284,7 @@ class Replay(bus.NodeLogic):
         the first frame (`frame_ahead`; a scan is read and encoded at its frame, `prepare_frame`):
         frame by frame, this encoding was about 35 us of the replay's 75-100 us of CPU per frame
         flat out, on the two cores the tracker and the evaluator share (docs/latency.md). The train
-        split's 4,100 frames take about 0.15 s and 25 MB; a stream's go once it is published."""
+        split's 4,100 frames take 0.14-0.16 s and 11 MB of payloads; a stream's go once it is published."""
         for frames in self.sequences:
             self.ahead[frames.seq] = [self.frame_ahead(frames, f) for f in range(frames.n_frames)]
 
