@@ -75,6 +75,11 @@ def test_what_bounds_a_flat_out_rate_by_hand():
     assert bound_by(one_core) == (
         "the tracker's one core, busy 97%-98% of the time: its 970-980 us per frame allow at most 1,020-1,031 frames/s"
     )
+    beyond_one_core = [run(1.08, 0.0, 0.07), run(1.09, 0.0, 0.07)]  # its threads together: 108-109% of one core
+    assert bound_by(beyond_one_core) == (
+        "the tracker, busy 108%-109% of one core's time (its thread that handles the frames flat out, zenoh's "
+        "threads beside it): 1,080-1,090 us of CPU per frame"
+    )
     assert bound_by([run(0.6, 0.3, 0.2)]) == (
         "neither the cores (62% busy) nor one node's core: the hand-offs between the processes"
     )
@@ -177,7 +182,7 @@ def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(
         r"hub \+ collector \(this process\) [\d,]+ us; total [\d,]+ us, \d+% of the \d+ cores' time; \w+ \d+% of a core",
         out,
     ), out
-    assert re.search(r"what bounds it: (the \d+ cores, busy|the \w+'s one core, busy|neither the cores)", out), out
+    assert re.search(r"what bounds it: (the \d+ cores, busy|the \w+'s one core, busy|the \w+, busy \d+%|neither the cores)", out), out
     for hop in ("tracker: decode", "tracker: tracking", "tracker: put tracks", "ego_motion: KISS-ICP update"):
         assert re.search(rf"{hop}.* +\d+\.\d{{3}} +\d+\.\d{{3}} +\d+\.\d{{2}}\n", out), hop
     assert re.search(r"scan published -> tracks received: p50 [\d.]+ ms.*update: median [\d.]+ ms", out), out

@@ -355,7 +355,8 @@ class RunCpu:
 
 def bound_by(runs: list[RunCpu], target_fps: float | None = None) -> str:
     """What bounds the flat-out rate of `runs`: all the cores (busy at least BUSY of their time),
-    the busiest node's one core, or neither (the hand-offs between the processes); with
+    the busiest node's one core (more than a core's time: its frame-handling thread, with zenoh's
+    threads working beside it, so no rate follows from its CPU per frame alone), or neither (the hand-offs between the processes); with
     `target_fps` (a target not met), the CPU per frame it would allow."""
     shares = [r.cores_share() for r in runs]
     if min(shares) >= BUSY:
@@ -367,6 +368,11 @@ def bound_by(runs: list[RunCpu], target_fps: float | None = None) -> str:
     core = [r.core_share(busiest) if r.busiest() == busiest else 0.0 for r in runs]
     if min(core) >= BUSY:
         node_us = [r.per_frame_us(r.nodes_s[busiest]) for r in runs]
+        if max(core) > 1.0:  # its threads together: zenoh's beside the one that handles the frames, on the other core
+            return (
+                f"the {busiest}, busy {span(core, '{:.0%}')} of one core's time (its thread that handles the frames "
+                f"flat out, zenoh's threads beside it): {span(node_us, '{:,.0f}')} us of CPU per frame"
+            )
         return (
             f"the {busiest}'s one core, busy {span(core, '{:.0%}')} of the time: its {span(node_us, '{:,.0f}')} us "
             f"per frame allow at most {span([1e6 / u for u in node_us], '{:,.0f}')} frames/s"
