@@ -1,8 +1,9 @@
 # The two commands of the README: `make demo` and `make test`. Both set up .venv on first use.
 VENV ?= .venv
-# .venv's interpreter: the distribution's /usr/bin/python3 when it is 3.11 or newer (Debian builds it with PGO and LTO,
-# libpython linked in: pure Python ran 1.36x faster here than in pyenv's default build, and the pipeline's CPU per frame
-# fell 7%, README "Dependencies"), else the python3 on PATH. `make clean setup` rebuilds a .venv made with another one.
+# .venv's interpreter: the distribution's /usr/bin/python3 when it is 3.11 or newer (Debian's optimised build, the
+# interpreter linked into the executable: pure Python ran 1.36x faster here than in pyenv's default source build, and the
+# pipeline's CPU per frame fell 7%, README "Dependencies"), else the python3 on PATH. `make clean setup` rebuilds a
+# .venv made with another one.
 PYTHON ?= $(shell /usr/bin/python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null \
 	&& echo /usr/bin/python3 || echo python3)
 PY := $(VENV)/bin/python

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# System packages the Python stack needs on Debian (open3d's libraries, python3-venv). Installs only what is missing, and says so.
+# System packages the Python stack needs on Debian (open3d's libraries, python3-venv).
+# Installs only what is missing, and says so.
 set -euo pipefail
 missing=()
 # open3d's wheel links libusb-1.0 (and libgomp); kiss-icp/open3d need them at import time.

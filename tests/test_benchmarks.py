@@ -182,7 +182,9 @@ def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(
         r"hub \+ collector \(this process\) [\d,]+ us; total [\d,]+ us, \d+% of the \d+ cores' time; \w+ \d+% of a core",
         out,
     ), out
-    assert re.search(r"what bounds it: (the \d+ cores, busy|the \w+'s one core, busy|the \w+, busy \d+%|neither the cores)", out), out
+    assert re.search(
+        r"what bounds it: (the \d+ cores, busy|the \w+'s one core, busy|the \w+, busy \d+%|neither the cores)", out
+    ), out
     for hop in ("tracker: decode", "tracker: tracking", "tracker: put tracks", "ego_motion: KISS-ICP update"):
         assert re.search(rf"{hop}.* +\d+\.\d{{3}} +\d+\.\d{{3}} +\d+\.\d{{2}}\n", out), hop
     assert re.search(r"scan published -> tracks received: p50 [\d.]+ ms.*update: median [\d.]+ ms", out), out

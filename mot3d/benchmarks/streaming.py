@@ -11,8 +11,9 @@ right after it: the same path and rate with no work (mot3d/benchmarks/echo.py), 
 replay -> ego_motion (KISS-ICP) -> tracker at 10 Hz, scan published -> tracks received next to
 the ego_motion node's own median update time. Figures taken while other jobs load the machine
 are not comparable: the load average is printed first, with a warning above 1, then the
-interpreter (its build moves every figure: Debian's ran the nodes' Python faster than pyenv's), the host's
-phase (mot3d/benchmarks/frame_path.py: the tracker's frame in this process, hot).
+interpreter (its build moves every figure: Debian's ran the nodes' Python faster than pyenv's),
+then the host's phase (mot3d/benchmarks/frame_path.py: the tracker's frame in this process, hot),
+again after the runs.
 """
 
 from __future__ import annotations
@@ -356,8 +357,9 @@ class RunCpu:
 def bound_by(runs: list[RunCpu], target_fps: float | None = None) -> str:
     """What bounds the flat-out rate of `runs`: all the cores (busy at least BUSY of their time),
     the busiest node's one core (more than a core's time: its frame-handling thread, with zenoh's
-    threads working beside it, so no rate follows from its CPU per frame alone), or neither (the hand-offs between the processes); with
-    `target_fps` (a target not met), the CPU per frame it would allow."""
+    threads working beside it, so no rate follows from its CPU per frame alone), or neither (the
+    hand-offs between the processes); with `target_fps` (a target not met), the CPU per frame it
+    would allow."""
     shares = [r.cores_share() for r in runs]
     if min(shares) >= BUSY:
         cores = runs[0].cores

@@ -282,9 +282,10 @@ class Replay(bus.NodeLogic):
     def prepare_ahead(self) -> None:
         """Every stream's frames' small messages (pose, detections, ground truth), encoded before
         the first frame (`frame_ahead`; a scan is read and encoded at its frame, `prepare_frame`):
-        frame by frame, this encoding was about 35 us of the replay's 75-100 us of CPU per frame
-        flat out, on the two cores the tracker and the evaluator share (docs/latency.md). The train
-        split's 4,100 frames take 0.14-0.16 s and 11 MB of payloads; a stream's go once it is published."""
+        frame by frame, this encoding took 34-39 us in one process, and the replay 72-131 us of CPU
+        per frame flat out (21-34 now), on the two cores the tracker and the evaluator share
+        (docs/latency.md). The train split's 4,100 frames take 0.14-0.16 s and 11 MB of payloads;
+        a stream's go once it is published."""
         for frames in self.sequences:
             self.ahead[frames.seq] = [self.frame_ahead(frames, f) for f in range(frames.n_frames)]
 
