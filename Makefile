@@ -1,12 +1,13 @@
 # The two commands of the README: `make demo` and `make test`. Both set up .venv on first use.
 VENV ?= .venv
 # .venv's interpreter: the distribution's /usr/bin/python3 when it is 3.11 or newer (Debian's optimised build, the
-# interpreter linked into the executable: pure Python ran 1.36x faster here than in pyenv's default source build, and the
-# pipeline's CPU per frame fell 7%, README "Dependencies"), else the python3 on PATH. `make clean setup` rebuilds a
-# .venv made with another one.
+# interpreter linked into its executable: pure Python ran 1.36x faster here than in pyenv's default source build,
+# and the pipeline's CPU per frame fell 7%, README "Dependencies"), else the python3 on PATH. A .venv made with
+# another one is kept (setup says so); `make clean setup` remakes it.
 PYTHON ?= $(shell /usr/bin/python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null \
 	&& echo /usr/bin/python3 || echo python3)
 PY := $(VENV)/bin/python
+OTHER_INTERPRETER = setup: $(VENV) is another interpreter's than $(PYTHON)'s; kept (make clean setup remakes it)
 STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast test-interop lint clean
@@ -14,6 +15,8 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml scripts/setup-system.sh
 	bash scripts/setup-system.sh
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@$(PY) -c 'import sys; sys.exit(sys.base_prefix != sys.argv[1])' \
+		"$$($(PYTHON) -c 'import sys; print(sys.base_prefix)')" || echo "$(OTHER_INTERPRETER)"
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
 	$(VENV)/bin/mot3d compile  # numba's cache: no node's first start waits for the compiler
