@@ -4,8 +4,10 @@ VENV ?= .venv
 # interpreter linked into its executable: pure Python ran 1.36x faster here than in pyenv's default source build,
 # and the pipeline's CPU per frame fell 7%, README "Dependencies"), else the python3 on PATH. A .venv made with
 # another one is kept (setup says so); `make clean setup` remakes it.
-PYTHON ?= $(shell /usr/bin/python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null \
+ifeq ($(origin PYTHON),undefined)
+PYTHON := $(shell /usr/bin/python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null \
 	&& echo /usr/bin/python3 || echo python3)
+endif
 PY := $(VENV)/bin/python
 OTHER_INTERPRETER = setup: $(VENV) is another interpreter's than $(PYTHON)'s; kept (make clean setup remakes it)
 STAMP := $(VENV)/.installed
@@ -13,7 +15,7 @@ STAMP := $(VENV)/.installed
 .PHONY: setup demo test test-fast test-interop lint clean
 
 $(STAMP): pyproject.toml scripts/setup-system.sh
-	bash scripts/setup-system.sh
+	bash scripts/setup-system.sh $(PYTHON)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@$(PY) -c 'import sys; sys.exit(sys.base_prefix != sys.argv[1])' \
 		"$$($(PYTHON) -c 'import sys; print(sys.base_prefix)')" || echo "$(OTHER_INTERPRETER)"

@@ -8,9 +8,8 @@ missing=()
 for pkg in libusb-1.0-0 libgomp1 libegl1 libgl1 libx11-6 libudev1 libidn2-0; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
-# the Makefile makes .venv with Debian's python3 (3.11 or newer): its venv module is a package of its own
-if /usr/bin/python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null \
-  && ! /usr/bin/python3 -c 'import ensurepip, venv' 2>/dev/null; then
+# $1: the interpreter the Makefile makes .venv with; Debian's python3 has its venv module in a package of its own
+if [ "${1:-}" = /usr/bin/python3 ] && ! /usr/bin/python3 -c 'import ensurepip, venv' 2>/dev/null; then
   missing+=(python3-venv)
 fi
 if [ ${#missing[@]} -eq 0 ]; then

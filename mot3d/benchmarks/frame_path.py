@@ -30,11 +30,9 @@ DETECTOR = "pointrcnn"
 PASSES = 5  # timed passes over the sequence (its 154 frames took 25 ms a pass here)
 
 
-def frame_path_us(layout: KittiLayout, seq: str, passes: int = PASSES) -> np.ndarray:
-    """Per timed pass (rows) and frame of `seq` (columns), the microseconds of its decode,
-    tracking and encode; an untimed pass comes first."""
-    configs = [TrackerConfig.for_category(c) for c in CATEGORIES]
-    payloads = [
+def reference_payloads(layout: KittiLayout, seq: str) -> list[bytes]:
+    """The detections messages of `seq`, encoded once for every `line` of a command."""
+    return [
         codecs.encode(
             codecs.Detections(
                 codecs.Header(codecs.Detections.SCHEMA, codecs.Detections.VERSION, seq, f, 1, f, DETECTOR, "ego"),
@@ -43,21 +41,28 @@ def frame_path_us(layout: KittiLayout, seq: str, passes: int = PASSES) -> np.nda
         )
         for f, d in enumerate(read_detection_frames(layout, seq, DETECTOR, list(CATEGORIES), layout.count_frames(seq)))
     ]
-    took = np.zeros((passes + 1, len(payloads)), dtype=np.int64)
+
+
+def frame_path_us(payloads: list[bytes]) -> np.ndarray:
+    """Per timed pass (rows) and frame (columns), the microseconds of its decode, tracking and
+    encode; an untimed pass comes first."""
+    configs = [TrackerConfig.for_category(c) for c in CATEGORIES]
+    took = np.zeros((PASSES + 1, len(payloads)), dtype=np.int64)
     for row in took:
         tracker = StreamTracker(configs, extra_dim=frames.EXTRA_DIM)
         for f, payload in enumerate(payloads):
             start = time.perf_counter_ns()
             detections = codecs.decode(codecs.Detections, payload)
-            header = codecs.Header(codecs.Tracks.SCHEMA, codecs.Tracks.VERSION, seq, f, 1, f, "tracker", "ego")
+            h = detections.header
+            header = codecs.Header(codecs.Tracks.SCHEMA, codecs.Tracks.VERSION, h.stream, f, 1, f, "tracker", "ego")
             tracks, _ = frames.track_frame(tracker, detections, header)
             codecs.encode(tracks)
             row[f] = time.perf_counter_ns() - start
     return took[1:] / 1e3
 
 
-def line(layout: KittiLayout, seq: str, when: str = "") -> str:
-    took = frame_path_us(layout, seq)
+def line(payloads: list[bytes], seq: str, when: str = "") -> str:
+    took = frame_path_us(payloads)
     medians = np.median(took, axis=1)
     return (
         f"host reference{when}: the tracker's frame in this process, hot, no bus (decode, {len(CATEGORIES)} classes, "

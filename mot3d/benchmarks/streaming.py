@@ -123,7 +123,8 @@ def _run(args, wakeup_request: str) -> int:
     data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "kitti"
     layout = KittiLayout(data)
     seqs = layout.resolve_sequences(args.seqs)
-    print(frame_path.line(layout, seqs[0]), flush=True)
+    reference = frame_path.reference_payloads(layout, seqs[0])
+    print(frame_path.line(reference, seqs[0]), flush=True)
     frames = sum(frames_of(layout, s) for s in seqs)
     latency_seqs = first_sequences(layout, seqs, args.latency_frames)
     runs = [throughput(layout, seqs, args, i) for i in range(args.repeats)]
@@ -131,7 +132,7 @@ def _run(args, wakeup_request: str) -> int:
     baseline_ms = echo.echo_latency_ms(args.rate, len(paced.latency_ms))
     lidar = lidar_run(args) if args.lidar_frames > 0 else None
     overshoot_ms = echo.sleep_overshoot_ms(OVERSHOOT_PROBE_S)
-    reference_after = frame_path.line(layout, seqs[0], " after the runs")
+    reference_after = frame_path.line(reference, seqs[0], " after the runs")
 
     with_eval = " + evaluator" if args.with_evaluator else ""
     print(f"pipeline (detector_replay -> tracker{with_eval}, 3 classes), {len(seqs)} sequences, {frames} frames:")
