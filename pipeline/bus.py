@@ -52,6 +52,18 @@ process, whose interpreter is never finalised (pipeline/node_process.py ends wit
 such thread keeps the thread state of its first callback for good (`keep_callback_thread_states`):
 a sample then costs its subscriber 14 us of CPU instead of 21 us (an empty callback, 2.5 kB, here).
 
+Transmit threads. Zenoh sends what a process publishes from its transmit thread (`tx-0`), which
+the publishing thread wakes for every message. Woken as an ordinary thread, it preempts the
+thread that woke it, or whatever runs on the other core, to send that one message, and the
+receiver is woken for each. As SCHED_BATCH (Linux: a thread that never preempts on waking; it still
+gets its fair share of the CPU) it sends when a core comes free, by then often several messages in
+one write: flat out with the evaluator, median 2,602 frames/s against 2,165 (six alternating
+pairs, faster in each; the hub's CPU per frame 66-120 us against 110-156), and at 10 Hz the same
+latency (three pairs: p50 1.26-1.43 ms against 1.34, p99 1.94-2.47 against 1.92-3.54). The same
+for zenoh's other threads gave nothing more. Every session this module opens does so
+(`batch_transmit_threads`; the hub's thread starts with its first link, so a launcher applies it
+once its nodes connect); MOT3D_TX_SCHED=normal leaves the threads as they are.
+
 Tracing (`--trace`, `BusNode(trace=True)`): `HopTrace` times each hop of a message through the
 node — stamp -> zenoh callback, callback -> the loop, decode, the node's work, encode, put — and the
 final health message carries the p50 / p99 of each (`extra` keys `trace.<message>.<hop>.*`).
@@ -106,6 +118,9 @@ CACHED_SCHEMAS = frozenset(
 BUS_CONFIG_ENV = (
     "MOT3D_BUS_CONFIG"  # set by the launcher: JSON {zenoh config key: value} (TLS, lease; pipeline/hosts.py)
 )
+
+TX_SCHED_ENV = "MOT3D_TX_SCHED"  # "normal": zenoh's transmit threads keep the default policy (see above)
+TX_THREAD_PREFIX = "tx-"  # zenoh's transmit threads are named tx-0, tx-1, ... (its runtime "tx")
 
 log = logging.getLogger("mot3d.bus")
 
@@ -225,7 +240,47 @@ def zenoh_reason(exc: Exception) -> str:
 
 
 def open_client(endpoint: str = DEFAULT_ENDPOINT, extra: dict | None = None):
-    return _zenoh().open(_config("client", endpoint, extra))
+    session = _zenoh().open(_config("client", endpoint, extra))
+    batch_transmit_threads()  # its link to the hub is up: the transmit thread exists
+    return session
+
+
+_transmit_threads_done = False
+
+
+def batch_transmit_threads() -> bool:
+    """Make this process's zenoh transmit threads SCHED_BATCH (see "Transmit threads" above),
+    unless $MOT3D_TX_SCHED is "normal"; True once nothing is left to do (zenoh starts them with the
+    process's first link and keeps them, so one call after that suffices). A system without the
+    policy, or a thread that refuses it, is left as it is (logged at debug level)."""
+    global _transmit_threads_done
+    if _transmit_threads_done or os.environ.get(TX_SCHED_ENV) == "normal" or not hasattr(os, "SCHED_BATCH"):
+        return True
+    tids = transmit_threads()
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
+        except OSError as exc:
+            log.debug("zenoh's transmit thread %d keeps its policy: %s", tid, exc)
+    _transmit_threads_done = bool(tids)
+    return _transmit_threads_done
+
+
+def transmit_threads() -> list[int]:
+    """The thread ids of this process's zenoh transmit threads (Linux; none elsewhere)."""
+    tids = []
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return tids
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                if f.read().startswith(TX_THREAD_PREFIX):
+                    tids.append(int(tid))
+        except OSError:
+            continue  # a thread that ended meanwhile
+    return tids
 
 
 def free_endpoint() -> str:

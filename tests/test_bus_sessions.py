@@ -482,6 +482,46 @@ def test_a_node_processs_callback_threads_keep_their_thread_state(hub, mode):
         assert fresh == 40
 
 
+TX_POLICY_SCRIPT = """
+import os, sys
+from pipeline import bus
+hub = bus.open_hub(sys.argv[1])
+before = bus.batch_transmit_threads()  # a hub without a link has no transmit thread yet
+client = bus.open_client(sys.argv[1])  # a node's session: its link starts the process's transmit thread
+after = bus.batch_transmit_threads()
+policies = {}
+for tid in os.listdir("/proc/self/task"):
+    name = open(f"/proc/self/task/{tid}/comm").read().strip()
+    if name.startswith(("tx-", "rx-")):
+        policies.setdefault(name[:3], set()).add(os.sched_getscheduler(int(tid)))
+print(before, after, sorted(policies["tx-"]), sorted(policies["rx-"]), flush=True)
+os._exit(0)
+"""
+
+
+@pytest.mark.parametrize("setting", [None, "normal"])
+def test_zenohs_transmit_threads_are_batch_threads_unless_told_otherwise(setting):
+    """Every session opened by the bus makes the process's zenoh transmit thread SCHED_BATCH (its
+    receive threads keep the default policy); MOT3D_TX_SCHED=normal leaves it so."""
+    env = {k: v for k, v in os.environ.items() if k != bus.TX_SCHED_ENV}
+    if setting is not None:
+        env[bus.TX_SCHED_ENV] = setting
+    out = subprocess.run(
+        [sys.executable, "-c", TX_POLICY_SCRIPT, bus.free_endpoint()],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+        env=env,
+    )
+    before, after, tx, rx = out.stdout.split(" ", 3)
+    assert rx.strip() == f"[{os.SCHED_OTHER}]", out.stderr
+    if setting is None:
+        assert (before, after, tx) == ("False", "True", f"[{os.SCHED_BATCH}]"), out.stderr
+    else:
+        assert (before, after, tx) == ("True", "True", f"[{os.SCHED_OTHER}]"), out.stderr
+
+
 def test_the_local_endpoint_is_a_unix_socket_beside_a_loopback_hub_only():
     path = f"{tempfile.gettempdir()}/mot3d-hub-{os.getpid()}-7447.sock"
     assert bus.local_endpoint("tcp/127.0.0.1:7447") == f"unixsock-stream/{path}"

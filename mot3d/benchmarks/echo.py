@@ -41,6 +41,7 @@ def echo_latency_ms(rate: float, frames: int) -> np.ndarray:
     processes = [subprocess.Popen(command + ["--role", "echo"])]
     try:
         bus.BusNode("bench_echo_probe", session=hub, announce=False).wait_for(["bench_echo"], 60)
+        bus.batch_transmit_threads()  # the hub's, started with the echo's link, as a launcher does
         processes.append(subprocess.Popen(command + ["--role", "source", "--rate", str(rate), "--frames", str(frames)]))
         deadline = time.monotonic() + frames / rate + 60
         while len(latencies) < frames and time.monotonic() < deadline and processes[-1].poll() is None:
