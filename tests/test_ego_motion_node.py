@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +17,8 @@ from nodes.ego_motion.node import EgoMotionNode
 from nodes.ego_motion.settings import EgoMotionNodeConfig
 from pipeline import bus, codecs
 from pipeline.bus import BusNode
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 class RecordingBus:
@@ -82,6 +87,29 @@ def test_node_publishes_a_pose_per_scan_and_forwards_the_end():
     assert town[-1].matrix[0, 3] > 4.0  # about 1 m per frame forward
     assert not any(m.valid for m in corridor[2:])
     assert recorder.extra["unreliable_poses"] >= 4
+
+
+WARM_UP_SCRIPT = """
+from nodes.ego_motion import lie
+from nodes.ego_motion.node import EgoMotionNode
+from nodes.ego_motion.settings import EgoMotionNodeConfig
+class Subscribing:
+    keys = []
+    def subscribe(self, key, cls):
+        self.keys.append(key)
+before = len(lie._twist_fractions.signatures)
+EgoMotionNode(EgoMotionNodeConfig(), Subscribing()).subscribe()
+print(before, len(lie._twist_fractions.signatures), Subscribing.keys)
+"""
+
+
+def test_the_node_loads_its_compiled_deskew_and_registers_made_up_scans_before_it_announces():
+    """subscribe(), which bus.run_node calls before announcing the node, runs the estimator on
+    made-up scans (node.warm_up): in a fresh process the compiled deskew is loaded by it, not by the
+    second real scan, which took 350 ms in the pipeline for it (the next ones 60-80 ms)."""
+    out = subprocess.run([sys.executable, "-c", WARM_UP_SCRIPT], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.stdout.split(" ", 2)[:2] == ["0", "1"], out.stderr
+    assert "['mot/*/points', 'mot/*/eos/detector_replay']" in out.stdout
 
 
 def test_scans_without_times_and_out_of_order_scans():

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nodes.ego_motion.core import EgoMotionEstimator
-from nodes.ego_motion.settings import EgoMotionNodeConfig
+from nodes.ego_motion.settings import EgoMotionConfig, EgoMotionNodeConfig
 from pipeline import bus, codecs
 from pipeline.formats.velodyne import azimuth_times
 
@@ -55,6 +55,7 @@ class EgoMotionNode(bus.NodeLogic):
     def subscribe(self) -> None:
         self.node.subscribe("mot/*/points", codecs.PointCloud)
         self.node.subscribe(f"mot/*/eos/{self.config.eos_from}", codecs.EndOfStream)
+        warm_up(self.config.core)  # before the node announces itself (bus.run_node)
 
     def done(self) -> bool:
         return self.expected_streams is not None and self.expected_streams <= self.ended
@@ -133,6 +134,28 @@ def in_ego_frame(sensor_pose: np.ndarray, ego_from_sensor: np.ndarray | None) ->
     if ego_from_sensor is None:
         return sensor_pose
     return ego_from_sensor @ sensor_pose @ np.linalg.inv(ego_from_sensor)
+
+
+def warm_up(config: EgoMotionConfig) -> None:
+    """Register made-up scans (a walled yard, the second one moved), so that the first real scans
+    do not wait for what a process does once: loading the compiled deskew, KISS-ICP's first
+    registration. In the pipeline the second scan of a run took 350 ms where the next ones took
+    60-80: at 10 Hz five more scans queued behind it."""
+    estimator = EgoMotionEstimator(config)
+    for shift in (0.0, 0.5, 1.0):
+        cloud = walled_yard() + [shift, 0.0, 0.0]
+        estimator.update(cloud, azimuth_times(cloud))
+
+
+def walled_yard(size: float = 30.0, spacing: float = 0.5) -> np.ndarray:
+    """Points (N, 3) on the ground and four 3 m walls of a square yard around the sensor."""
+    side = np.arange(-size / 2, size / 2, spacing)
+    ground = np.stack(np.meshgrid(side, side), -1).reshape(-1, 2)
+    heights = np.arange(-1.5, 1.5, spacing)
+    along, up = (a.reshape(-1) for a in np.meshgrid(side, heights))
+    edge = np.full_like(along, size / 2)
+    walls = [np.stack(c, 1) for c in ((edge, along, up), (-edge, along, up), (along, edge, up), (along, -edge, up))]
+    return np.concatenate([np.column_stack([ground, np.full(len(ground), -1.7)]), *walls])
 
 
 def run(config: EgoMotionNodeConfig) -> int:
