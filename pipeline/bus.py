@@ -59,8 +59,8 @@ receiver is woken for each. As SCHED_BATCH (Linux: a thread that never preempts 
 gets its fair share of the CPU) it sends when a core comes free, by then often several messages in
 one write: flat out with the evaluator, median 2,602 frames/s against 2,165 (six alternating
 pairs, faster in each; the hub's CPU per frame 66-120 us against 110-156), and at 10 Hz the same
-latency (three pairs: p50 1.26-1.43 ms against 1.34, p99 1.94-2.47 against 1.92-3.54). The same
-for zenoh's other threads gave nothing more. Every session this module opens does so
+latency (three pairs with the evaluator, three without; docs/latency.md, "The evening round").
+The same for zenoh's other threads gave nothing more. Every session this module opens does so
 (`batch_transmit_threads`; the hub's thread starts with its first link, so a launcher applies it
 once its nodes connect); MOT3D_TX_SCHED=normal leaves the threads as they are.
 
