@@ -137,7 +137,7 @@ def in_ego_frame(sensor_pose: np.ndarray, ego_from_sensor: np.ndarray | None) ->
 
 
 def warm_up(config: EgoMotionConfig) -> None:
-    """Register made-up scans (a walled yard, the second one moved), so that the first real scans
+    """Register made-up scans (a walled yard, moved a little each time), so that the first real scans
     do not wait for what a process does once: loading the compiled deskew, KISS-ICP's first
     registration. In the pipeline the second scan of a run took 350 ms where the next ones took
     60-80: at 10 Hz five more scans queued behind it."""
