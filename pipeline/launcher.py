@@ -550,10 +550,8 @@ class Launcher:
                         pass  # its last lines could not be written either: in log_errors
 
     def _supervise(self) -> int:
-        tx_batched = False
         while True:
-            if not tx_batched:  # the hub's transmit thread starts with its first link (bus: "Transmit threads")
-                tx_batched = bus.batch_transmit_threads()
+            bus.batch_transmit_threads()  # the hub's starts with its first link (bus: "Transmit threads")
             running = 0
             for child in self.children.values():
                 if child.process is None or child.exit_code is not None:

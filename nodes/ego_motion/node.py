@@ -141,9 +141,9 @@ def warm_up(config: EgoMotionConfig) -> None:
     do not wait for what a process does once: loading the compiled deskew, KISS-ICP's first
     registration. In the pipeline the second scan of a run took 350 ms where the next ones took
     60-80: at 10 Hz five more scans queued behind it."""
-    estimator = EgoMotionEstimator(config)
+    estimator, yard = EgoMotionEstimator(config), walled_yard()
     for shift in (0.0, 0.5, 1.0):
-        cloud = walled_yard() + [shift, 0.0, 0.0]
+        cloud = yard + [shift, 0.0, 0.0]
         estimator.update(cloud, azimuth_times(cloud))
 
 
