@@ -1008,25 +1008,20 @@ def _handle_and_tick(node: BusNode, logic: NodeLogic, received: Received) -> Non
 
 
 def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None) -> int:
-    """Entry point of a node process: its options from its config dataclass (pipeline/config.py),
-    logging, SIGTERM and SIGINT handling, and `run(config)`; bad input is one error line and exit code 2, a
-    wait that timed out one error line and exit code 1."""
-    import argparse
-
-    from pipeline import config as settings
+    """Entry point of a node process: SIGTERM and SIGINT handling, logging, its options from its
+    config dataclass (pipeline/config.py), and `run(config)`; bad input is one error line and exit
+    code 2, a wait that timed out one error line and exit code 1. The signal handlers come first and
+    the argument parsing is inside the `try`: a launch stopped while this node parsed its options
+    (argparse's first gettext lookups, a few ms on a loaded machine) printed a traceback, not the
+    "interrupted" line."""
     from pipeline.errors import InputError
 
-    parser = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0])
-    settings.add_arguments(parser, config_cls)
-    try:
-        config = settings.from_namespace(config_cls, parser.parse_args(argv))
-    except ValueError as exc:  # a config's own check of its values
-        parser.error(str(exc))
-    setup_node_logging()
     signal.signal(signal.SIGTERM, _stop_requested)
     signal.signal(signal.SIGINT, _interrupt_requested)
-    _watch_launcher()
+    setup_node_logging()
     try:
+        config = _node_config(prog, doc, config_cls, argv)
+        _watch_launcher()
         return int(run(config) or 0)
     except InputError as exc:
         log.error("%s: error: %s", prog, exc)
@@ -1040,6 +1035,20 @@ def node_main(prog: str, doc: str, config_cls: type, run, argv: list[str] | None
     except KeyboardInterrupt:
         log.info("interrupted (SIGINT)")
         return 130
+
+
+def _node_config(prog: str, doc: str, config_cls: type, argv: list[str] | None):
+    """The node's config from its command line; a bad value is argparse's usage error (exit code 2)."""
+    import argparse
+
+    from pipeline import config as settings
+
+    parser = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0])
+    settings.add_arguments(parser, config_cls)
+    try:
+        return settings.from_namespace(config_cls, parser.parse_args(argv))
+    except ValueError as exc:  # a config's own check of its values
+        parser.error(str(exc))
 
 
 class StopRequested(Exception):

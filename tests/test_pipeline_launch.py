@@ -241,6 +241,37 @@ def test_mot3d_node_runs_a_node_module(capsys):
     assert "unknown node 'teleporter' (known: " in capsys.readouterr().err
 
 
+SIGNAL_WHILE_PARSING = """
+import argparse, os, signal, sys
+from pipeline import bus
+from pipeline.config import NodeSettings
+
+parse_args = argparse.ArgumentParser.parse_args
+def parse_after_the_signal(self, *args, **kwargs):  # the launch stopped while this node parsed its options
+    os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+    return parse_args(self, *args, **kwargs)
+argparse.ArgumentParser.parse_args = parse_after_the_signal
+
+def run(config):
+    print("ran", flush=True)
+    return 0
+
+sys.exit(bus.node_main("parsing", "a node", NodeSettings, run, []))
+"""
+
+
+@pytest.mark.parametrize(
+    ("signame", "line", "code"), [("SIGINT", "interrupted (SIGINT)", 130), ("SIGTERM", "stopped (SIGTERM)", 0)]
+)
+def test_a_node_stopped_while_it_parses_its_options_says_so_without_a_traceback(tmp_path, signame, line, code):
+    script = tmp_path / "parsing.py"
+    script.write_text(SIGNAL_WHILE_PARSING)
+    done = subprocess.run([sys.executable, str(script), signame], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert "Traceback" not in done.stderr, done.stderr
+    assert line in done.stdout and "ran" not in done.stdout, done.stdout
+    assert done.returncode == code, done.stdout + done.stderr
+
+
 SWALLOWED_SIGINT = """
 import ctypes, os, signal, sys
 from pipeline import bus
