@@ -21,9 +21,7 @@ class EgoMotionConfig:
         10, "KISS-ICP map points per voxel (its default 20; 10 keeps the median update under 70 ms here)"
     )
     max_iterations: int = setting(500, "KISS-ICP ICP iterations at most")
-    convergence: float = setting(
-        1e-3, "KISS-ICP ICP convergence: the update of an iteration below it (m and rad; its default 1e-4)"
-    )
+    convergence: float = setting(1e-4, "KISS-ICP ICP convergence criterion")
     threads: int = setting(0, "KISS-ICP threads; 0 = all cores")
     deskew: bool = setting(True, "deskew scans with their per-point times")
     min_points: int = setting(500, "a scan with fewer valid points is not registered (pose predicted)")
