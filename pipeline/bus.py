@@ -86,7 +86,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 
 from pipeline import cadence, codecs, guards, recovery
-from pipeline.config import DEFAULT_ENDPOINT
+from pipeline.config import DEFAULT_ENDPOINT, add_arguments, from_namespace
 from pipeline.logs import RateLimitedLog
 
 ALIVE_PREFIX = "mot/@alive"
@@ -1041,12 +1041,10 @@ def _node_config(prog: str, doc: str, config_cls: type, argv: list[str] | None):
     """The node's config from its command line; a bad value is argparse's usage error (exit code 2)."""
     import argparse
 
-    from pipeline import config as settings
-
     parser = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0])
-    settings.add_arguments(parser, config_cls)
+    add_arguments(parser, config_cls)
     try:
-        return settings.from_namespace(config_cls, parser.parse_args(argv))
+        return from_namespace(config_cls, parser.parse_args(argv))
     except ValueError as exc:  # a config's own check of its values
         parser.error(str(exc))
 
