@@ -188,3 +188,14 @@ def test_bench_pipeline_prints_the_ratio_the_hops_and_the_lidar_path_of_one_run(
     for hop in ("tracker: decode", "tracker: tracking", "tracker: put tracks", "ego_motion: KISS-ICP update"):
         assert re.search(rf"{hop}.* +\d+\.\d{{3}} +\d+\.\d{{3}} +\d+\.\d{{2}}\n", out), hop
     assert re.search(r"scan published -> tracks received: p50 [\d.]+ ms.*update: median [\d.]+ ms", out), out
+
+
+@pytest.mark.pipeline
+def test_bench_pipeline_with_no_throughput_runs_measures_the_latency_alone(kitti_root):
+    argv = ["bench", "pipeline", "--data", str(kitti_root), "--seqs", "0003", "--repeats", "0"]
+    argv += ["--latency-frames", "10", "--rate", "50", "--lidar-frames", "0"]
+    done = subprocess.run([sys.executable, "-m", "mot3d.cli", *argv], capture_output=True, text=True, timeout=300)
+    out = done.stdout
+    assert done.returncode == 0, out + done.stderr
+    assert re.search(r"pipeline / baseline: p50 \d+\.\dx, p99 \d+\.\dx", out), out
+    assert "frames/s" not in out and "scan published" not in out, out

@@ -69,7 +69,7 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--seqs", default=None, help="comma-separated sequences (default: all with labels = the shared train split)"
     )
-    parser.add_argument("--repeats", type=int, default=3, help="throughput runs (default: 3)")
+    parser.add_argument("--repeats", type=int, default=3, help="throughput runs (default: 3; 0 skips them)")
     parser.add_argument(
         "--latency-frames", type=int, default=300, help="frames replayed at 10 Hz for the latency (default: 300 = 30 s)"
     )
@@ -136,7 +136,8 @@ def _run(args, wakeup_request: str) -> int:
 
     with_eval = " + evaluator" if args.with_evaluator else ""
     print(f"pipeline (detector_replay -> tracker{with_eval}, 3 classes), {len(seqs)} sequences, {frames} frames:")
-    print_throughput(runs, args.with_evaluator)
+    if runs:
+        print_throughput(runs, args.with_evaluator)
     print_latency(paced, baseline_ms, args.rate, latency_seqs)
     if args.trace:
         print_hops(paced, DETECTION_HOPS)
