@@ -358,7 +358,9 @@ class Publisher:
         self.seq = 0
         self.trace = trace
         self.cache = None
-        self._source = None
+        self._source = None  # (this publisher's id, zenoh.SourceInfo): each sample's source
+        self._next_source = None  # the next sample's, made after the one before went out
+        self._sent_ns = 0  # traced: when the last put returned
         if latest:
             ext = _zenoh_ext()
             self._publisher = ext.declare_advanced_publisher(
@@ -368,6 +370,7 @@ class Publisher:
             self._publisher = session.declare_publisher(key, **delivery_options(reliable))
             pid = self._publisher.id
             self._source = (pid, _zenoh().SourceInfo)
+            self._next_source = _zenoh().SourceInfo(pid, self.seq)
             if cache:
                 self.cache = recovery.MessageCache(key, f"{pid.zid}/{pid.eid}")  # as guards.sample_session reads it
 
@@ -386,16 +389,24 @@ class Publisher:
 
     def _send(self, schema: str, payload: bytes | bytearray, stamp_ns: int, start: int) -> None:
         encoded = time.time_ns() if self.trace is not None else 0
-        if self.cache is not None:
-            self.cache.add(bytes(payload))
+        if self.cache is None:
+            self._put(payload)
+        else:
+            self.cache.send_and_add(self._put, payload)
+        if self.trace is not None:
+            self.trace.published(schema, stamp_ns, start, encoded, self._sent_ns)
+        self.seq += 1
+        if self._source is not None:  # the next message's source, made now rather than on its way
+            pid, source_info = self._source
+            self._next_source = source_info(pid, self.seq)
+
+    def _put(self, payload: bytes | bytearray) -> None:
         if self._source is None:
             self._publisher.put(payload)
         else:
-            pid, source_info = self._source
-            self._publisher.put(payload, source_info=source_info(pid, self.seq))
+            self._publisher.put(payload, source_info=self._next_source)
         if self.trace is not None:
-            self.trace.published(schema, stamp_ns, start, encoded, time.time_ns())
-        self.seq += 1
+            self._sent_ns = time.time_ns()
 
     def undeclare(self) -> None:
         self._publisher.undeclare()
