@@ -72,6 +72,7 @@ final health message carries the p50 / p99 of each (`extra` keys `trace.<message
 from __future__ import annotations
 
 import ctypes
+import functools
 import gc
 import itertools
 import json
@@ -358,9 +359,8 @@ class Publisher:
         self.seq = 0
         self.trace = trace
         self.cache = None
-        self._source = None  # (this publisher's id, zenoh.SourceInfo): each sample's source
+        self._source = None  # zenoh.SourceInfo with this publisher's id, for a sequence number
         self._next_source = None  # the next sample's, made after the one before went out
-        self._sent_ns = 0  # traced: when the last put returned
         if latest:
             ext = _zenoh_ext()
             self._publisher = ext.declare_advanced_publisher(
@@ -369,8 +369,8 @@ class Publisher:
         else:
             self._publisher = session.declare_publisher(key, **delivery_options(reliable))
             pid = self._publisher.id
-            self._source = (pid, _zenoh().SourceInfo)
-            self._next_source = _zenoh().SourceInfo(pid, self.seq)
+            self._source = functools.partial(_zenoh().SourceInfo, pid)
+            self._next_source = self._source(self.seq)
             if cache:
                 self.cache = recovery.MessageCache(key, f"{pid.zid}/{pid.eid}")  # as guards.sample_session reads it
 
@@ -389,24 +389,20 @@ class Publisher:
 
     def _send(self, schema: str, payload: bytes | bytearray, stamp_ns: int, start: int) -> None:
         encoded = time.time_ns() if self.trace is not None else 0
-        if self.cache is None:
-            self._put(payload)
-        else:
-            self.cache.send_and_add(self._put, payload)
+        sent = self._put(payload) if self.cache is None else self.cache.send_and_add(self._put, payload)
         if self.trace is not None:
-            self.trace.published(schema, stamp_ns, start, encoded, self._sent_ns)
+            self.trace.published(schema, stamp_ns, start, encoded, sent)
         self.seq += 1
         if self._source is not None:  # the next message's source, made now rather than on its way
-            pid, source_info = self._source
-            self._next_source = source_info(pid, self.seq)
+            self._next_source = self._source(self.seq)
 
-    def _put(self, payload: bytes | bytearray) -> None:
+    def _put(self, payload: bytes | bytearray) -> int:
+        """Put `payload`; when it returned (ns, traced only; else 0)."""
         if self._source is None:
             self._publisher.put(payload)
         else:
             self._publisher.put(payload, source_info=self._next_source)
-        if self.trace is not None:
-            self._sent_ns = time.time_ns()
+        return time.time_ns() if self.trace is not None else 0
 
     def undeclare(self) -> None:
         self._publisher.undeclare()

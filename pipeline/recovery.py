@@ -36,14 +36,15 @@ class MessageCache:
         self._payloads: deque[bytes] = deque(maxlen=size)
         self._lock = threading.Lock()
 
-    def send_and_add(self, send, payload: bytes | bytearray) -> None:
-        """`send(payload)`, then `payload` kept, with no query answered in between: a query answered
-        after the send has the payload, so a consumer that subscribed too late to get it live
-        gets it from the cache. Kept after the send, off the message's way: at a frame's time
+    def send_and_add(self, send, payload: bytes | bytearray):
+        """`send(payload)`, then `payload` kept, with no query answered in between (returns what
+        `send` returned): a query answered after the send has the payload, so a consumer that
+        subscribed too late to get it live gets it from the cache. Kept after the send, off the message's way: at a frame's time
         after 100 ms idle the entry took 22 us of the replay's 167 (docs/latency.md)."""
         with self._lock:
-            send(payload)
+            sent = send(payload)
             self._payloads.append(bytes(payload))
+            return sent
 
     def payloads(self) -> list[bytes]:
         with self._lock:
